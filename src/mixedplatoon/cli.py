@@ -1,0 +1,44 @@
+"""The `mixedplatoon` command line. Subcommands live in mixedplatoon.commands.* and load lazily,
+so `mixedplatoon --help` stays fast and a command's heavy imports (torch, SUMO) load only when
+it runs."""
+
+from __future__ import annotations
+
+import importlib
+
+import click
+
+# name -> (module, attribute, one-line help)
+COMMANDS: dict[str, tuple[str, str, str]] = {
+    "data": ("mixedplatoon.commands.data", "command", "Field data: summary, list, export."),
+    "simulate": ("mixedplatoon.commands.simulate", "command",
+                 "Simulate a mixed platoon behind a leader and score it."),
+    "calibrate-idm": ("mixedplatoon.commands.calibrate", "command",
+                      "Fit IDM to the recorded followers of the training split."),
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return sorted(set(super().list_commands(ctx)) | set(COMMANDS))
+
+    def get_command(self, ctx, name):
+        if name in COMMANDS:
+            module, attr, _ = COMMANDS[name]
+            return getattr(importlib.import_module(module), attr)
+        return super().get_command(ctx, name)
+
+    def format_commands(self, ctx, formatter):
+        rows = [(name, COMMANDS[name][2]) for name in sorted(COMMANDS)]
+        with formatter.section("Commands"):
+            formatter.write_dl(rows)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="mixedplatoon")
+def main():
+    """mixedplatoon: cooperative CAV control in mixed platoons (Shi et al.), on NGSIM data."""
+
+
+if __name__ == "__main__":
+    main()

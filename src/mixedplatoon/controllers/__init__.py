@@ -1,0 +1,1 @@
+"""CAV controllers: observation of the platoon -> commanded accelerations."""

@@ -1,0 +1,60 @@
+"""VT-Micro instantaneous fuel rate (Ahn, Rakha, Trani, Van Aerde 2002; paper eq. 13).
+
+e(v, a) = exp(sum_ij K_ij v^i a^j) with v in km/h, a in km/h/s, result in L/s; one matrix for
+a >= 0 and another for a < 0. ``vt_micro`` takes SI and returns ml/s.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, FREE_FLOW_SPEED_MPS, KMH_PER_MPS
+
+# Row i = power of speed (km/h), column j = power of acceleration (km/h/s).
+K_ACCEL = np.array(
+    [
+        [-7.73452, 0.22946, -0.00561, 9.773e-05],
+        [0.02799, 0.0068, -0.00077221, 8.38e-06],
+        [-0.0002228, -4.402e-05, 7.90e-07, 8.17e-07],
+        [1.09e-06, 4.80e-08, 3.27e-08, -7.79e-09],
+    ]
+)
+K_DECEL = np.array(
+    [
+        [-7.73452, -0.01799, -0.00427, 0.00018829],
+        [0.02804, 0.00772, 0.00083744, -3.387e-05],
+        [-0.00021988, -5.219e-05, -7.44e-06, 2.77e-07],
+        [1.08e-06, 2.47e-07, 4.87e-08, 3.79e-10],
+    ]
+)
+
+
+def _log_rate(k: np.ndarray, v_kmh: np.ndarray, a_kmhs: np.ndarray) -> np.ndarray:
+    # Horner in both variables: sum_i v^i (sum_j K_ij a^j)
+    out = np.zeros_like(v_kmh)
+    for i in range(3, -1, -1):
+        row = ((k[i, 3] * a_kmhs + k[i, 2]) * a_kmhs + k[i, 1]) * a_kmhs + k[i, 0]
+        out = out * v_kmh + row
+    return out
+
+
+def vt_micro(speed_mps, accel_mps2):
+    """Fuel rate in ml/s for speed (m/s) and acceleration (m/s^2), element-wise.
+
+    Speed is clipped to [0, v_f] and acceleration to [a_min, a_max] (SPEC 7) before evaluating.
+    """
+    v = np.clip(np.asarray(speed_mps, dtype=float), 0.0, FREE_FLOW_SPEED_MPS)
+    a = np.clip(np.asarray(accel_mps2, dtype=float), ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)
+    v, a = np.broadcast_arrays(v, a)
+    v_kmh = v * KMH_PER_MPS
+    a_kmhs = a * KMH_PER_MPS
+    log_rate = np.where(
+        a >= 0.0, _log_rate(K_ACCEL, v_kmh, a_kmhs), _log_rate(K_DECEL, v_kmh, a_kmhs)
+    )
+    out = np.exp(log_rate) * 1000.0
+    return out if out.ndim else float(out)
+
+
+def excess_fuel(speed_mps, accel_mps2):
+    """Fuel above cruising at the same speed, e(v, a) - e(v, 0), in ml/s (reward variants)."""
+    return vt_micro(speed_mps, accel_mps2) - vt_micro(speed_mps, 0.0)

@@ -1,0 +1,1 @@
+"""Batched longitudinal vehicle physics: kinematics, IDM, and the platoon rollout engine."""

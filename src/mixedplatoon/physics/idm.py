@@ -1,0 +1,126 @@
+"""Intelligent Driver Model (Treiber, Hennecke, Helbing 2000), batched, for HDVs (SPEC 11).
+
+a = a_max [1 - (v/v0)^delta - (s*/s)^2],  s* = s0 + max(0, v T + v dv / (2 sqrt(a_max b)))
+with s the bumper-to-bumper gap and dv = v - v_leader. Parameters may be floats or arrays that
+broadcast against the state (per-vehicle heterogeneity).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields, replace
+from importlib import resources
+
+import numpy as np
+
+MIN_GAP_EPS_M = 1e-3  # keeps (s*/s)^2 finite at contact; a gap this small is a collision anyway
+
+
+@dataclass(frozen=True)
+class IDMParams:
+    """IDM parameters in SI. Each field is a float or an array broadcastable to the state."""
+
+    desired_speed_mps: float | np.ndarray = 33.3  # v0
+    time_gap_s: float | np.ndarray = 1.6  # T
+    min_gap_m: float | np.ndarray = 2.0  # s0 (bumper to bumper)
+    max_accel_mps2: float | np.ndarray = 0.73  # a
+    comfort_decel_mps2: float | np.ndarray = 1.67  # b
+    delta: float | np.ndarray = 4.0
+
+    def __post_init__(self):
+        for f in fields(self):
+            value = np.asarray(getattr(self, f.name), dtype=float)
+            if not np.all(np.isfinite(value)) or np.any(value <= 0):
+                raise ValueError(f"IDM parameter {f.name} must be finite and > 0, got {value}")
+
+    def to_dict(self) -> dict:
+        return {k: (np.asarray(v).tolist()) for k, v in asdict(self).items()}
+
+    def index(self, idx) -> IDMParams:
+        """Parameters of a subset of vehicles (for array-valued parameters)."""
+        return IDMParams(
+            **{
+                f.name: (np.asarray(getattr(self, f.name))[idx]
+                         if np.ndim(getattr(self, f.name)) else getattr(self, f.name))
+                for f in fields(self)
+            }
+        )
+
+
+TREIBER2000 = IDMParams(33.3, 1.6, 2.0, 0.73, 1.67, 4.0)
+# Pooled gap-RMSE fit on set A lane 2 (SPEC 11 reference; the project's own fit is `calibrated`).
+SETA_LANE2_QUICKFIT = IDMParams(17.1, 1.49, 0.5, 2.55, 2.51, 4.0)
+
+
+def _load_calibrated() -> IDMParams | None:
+    try:
+        text = resources.files("mixedplatoon.resources").joinpath("idm_calibrated.json").read_text()
+    except (FileNotFoundError, ModuleNotFoundError):
+        return None
+    data = json.loads(text)["params"]
+    return IDMParams(**{f.name: float(data[f.name]) for f in fields(IDMParams)})
+
+
+def idm_preset(name: str = "calibrated") -> IDMParams:
+    """Named IDM parameter sets: 'calibrated' (default, fitted on the training pairs),
+    'treiber2000', 'seta-lane2-quickfit'."""
+    key = name.strip().lower().replace("_", "-")
+    if key == "treiber2000":
+        return TREIBER2000
+    if key in ("seta-lane2-quickfit", "seta-lane2"):
+        return SETA_LANE2_QUICKFIT
+    if key in ("calibrated", "default"):
+        params = _load_calibrated()
+        if params is None:
+            raise FileNotFoundError(
+                "the calibrated IDM parameters (resources/idm_calibrated.json) are missing: "
+                "run `mixedplatoon calibrate-idm` or choose --idm treiber2000"
+            )
+        return params
+    raise ValueError(
+        f"unknown IDM preset {name!r}: use calibrated, treiber2000 or seta-lane2-quickfit"
+    )
+
+
+IDM_PRESETS = ("calibrated", "treiber2000", "seta-lane2-quickfit")
+
+
+def idm_acceleration(speed_mps, gap_m, leader_speed_mps, params: IDMParams):
+    """IDM acceleration (m/s^2) for arrays of follower speed, bumper gap and leader speed."""
+    v0 = params.desired_speed_mps
+    a = params.max_accel_mps2
+    approach = speed_mps - leader_speed_mps
+    s_star = params.min_gap_m + np.maximum(
+        0.0, speed_mps * params.time_gap_s + speed_mps * approach / (2.0 * np.sqrt(a * params.comfort_decel_mps2))
+    )
+    gap = np.maximum(gap_m, MIN_GAP_EPS_M)
+    return a * (1.0 - (speed_mps / v0) ** params.delta - (s_star / gap) ** 2)
+
+
+def idm_equilibrium_gap(speed_mps, params: IDMParams):
+    """Bumper gap s_e(v) = (s0 + v T) / sqrt(1 - (v/v0)^delta) at which IDM holds speed v."""
+    v = np.asarray(speed_mps, dtype=float)
+    ratio = 1.0 - (v / params.desired_speed_mps) ** params.delta
+    if np.any(ratio <= 0):
+        raise ValueError(
+            f"no IDM equilibrium at speed {v.max():.2f} m/s >= desired speed "
+            f"{np.min(params.desired_speed_mps):.2f} m/s"
+        )
+    return (params.min_gap_m + v * params.time_gap_s) / np.sqrt(ratio)
+
+
+def heterogeneous(params: IDMParams, shape, rel_std: float = 0.1, seed: int = 0) -> IDMParams:
+    """Per-vehicle draws: each parameter times a lognormal factor (median 1, ~rel_std spread).
+
+    delta is kept. The draw is seeded, so the same seed gives the same drivers.
+    """
+    rng = np.random.default_rng(seed)
+    sigma = float(np.sqrt(np.log1p(rel_std**2)))
+    values = {}
+    for f in fields(IDMParams):
+        base = np.asarray(getattr(params, f.name), dtype=float)
+        if f.name == "delta" or rel_std == 0:
+            values[f.name] = np.broadcast_to(base, shape).copy()
+        else:
+            values[f.name] = base * rng.lognormal(0.0, sigma, size=shape)
+    return replace(params, **values)

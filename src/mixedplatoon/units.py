@@ -1,0 +1,54 @@
+"""Constants of the paper (Table 2) in SI, and every unit conversion of the project.
+
+Everything inside mixedplatoon is SI (m, s, m/s, m/s^2). The paper's cost indexes and reward are
+defined on feet (ft, ft/s, ft/s^2); convert with the helpers here, nowhere else.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FT_M = 0.3048  # 1 ft in metres, exact
+KMH_PER_MPS = 3.6
+
+DT_S = 0.1  # NGSIM sampling step and simulation step
+
+VEHICLE_LENGTH_M = 15 * FT_M  # l_v = 15 ft = 4.572 m, simulated vehicles
+STANDSTILL_SPACING_M = 21 * FT_M  # l_i = 21 ft (front-to-front) = 6.4008 m
+TIME_GAP_S = 1.0  # tau*, constant time-gap policy (eq. 2)
+SAFE_TIME_GAP_S = 0.6  # g_t
+FREE_FLOW_SPEED_MPS = 124 * FT_M  # v_f = 124 ft/s = 37.7952 m/s
+ACCEL_MIN_MPS2 = -13 * FT_M  # -3.9624 m/s^2
+ACCEL_MAX_MPS2 = 13 * FT_M  # +3.9624 m/s^2
+MAX_MODULE_SIZE = 5  # N
+STABILITY_WINDOW_STEPS = 50  # n_d (5 s)
+
+# Reward / cost weights (Table 2); they act on feet units.
+Q_SPACING = 1.0  # alpha_1 on dd^2 (ft^2)
+Q_SPEED = 0.5  # alpha_2 on dv^2 ((ft/s)^2)
+COMFORT_WEIGHT = 0.5  # M on a^2 ((ft/s^2)^2)
+COST_WEIGHT_C = 1.0
+ENERGY_WEIGHT_F = 2.5  # models M_k; 0 for M_k^0
+STRING_PENALTY_S = -0.1
+TIME_GAP_PENALTY_G = -0.05
+SPEED_PENALTY_D = -0.05
+
+
+def m_to_ft(x):
+    """Metres (or m/s, m/s^2) to feet (ft/s, ft/s^2)."""
+    return np.asarray(x, dtype=float) / FT_M
+
+
+def ft_to_m(x):
+    """Feet (or ft/s, ft/s^2) to metres (m/s, m/s^2)."""
+    return np.asarray(x, dtype=float) * FT_M
+
+
+def mps_to_kmh(v):
+    """m/s to km/h (also m/s^2 to km/h/s)."""
+    return np.asarray(v, dtype=float) * KMH_PER_MPS
+
+
+def equilibrium_spacing_m(speed_mps, time_gap_s=TIME_GAP_S, standstill_m=STANDSTILL_SPACING_M):
+    """Front-to-front equilibrium spacing d* = v tau* + l_i (eq. 2), in metres."""
+    return np.asarray(speed_mps, dtype=float) * time_gap_s + standstill_m
