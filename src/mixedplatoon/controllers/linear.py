@@ -28,10 +28,13 @@ class ConstantTimeGap:
         return None
 
     def __call__(self, obs: Observation) -> np.ndarray:
-        a = self.spacing_gain * obs.dd + self.speed_gain * obs.dv
+        a = np.zeros_like(obs.speed)
+        f = a[:, 1:]  # followers; column 0 is the platoon leader
+        np.multiply(obs.dd[:, 1:], self.spacing_gain, out=f)
+        f += self.speed_gain * obs.dv[:, 1:]
         if self.feedforward_gain:
-            a[:, 1:] += self.feedforward_gain * obs.accel[:, :-1]
-        return np.nan_to_num(a)
+            f += self.feedforward_gain * obs.accel[:, :-1]
+        return a
 
 
 @dataclass
@@ -48,5 +51,7 @@ class MilanesACC:
         return None
 
     def __call__(self, obs: Observation) -> np.ndarray:
-        error = obs.gap - self.min_gap_m - self.time_gap_s * obs.speed
-        return np.nan_to_num(self.gap_gain * error + self.speed_gain * obs.dv)
+        a = np.zeros_like(obs.speed)
+        error = obs.gap[:, 1:] - self.min_gap_m - self.time_gap_s * obs.speed[:, 1:]
+        a[:, 1:] = self.gap_gain * error + self.speed_gain * obs.dv[:, 1:]
+        return a

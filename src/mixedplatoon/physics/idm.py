@@ -40,8 +40,11 @@ class IDMParams:
         """Parameters of a subset of vehicles (for array-valued parameters)."""
         return IDMParams(
             **{
-                f.name: (np.asarray(getattr(self, f.name))[idx]
-                         if np.ndim(getattr(self, f.name)) else getattr(self, f.name))
+                f.name: (
+                    np.asarray(getattr(self, f.name))[idx]
+                    if np.ndim(getattr(self, f.name))
+                    else getattr(self, f.name)
+                )
                 for f in fields(self)
             }
         )
@@ -91,7 +94,9 @@ def idm_acceleration(speed_mps, gap_m, leader_speed_mps, params: IDMParams):
     a = params.max_accel_mps2
     approach = speed_mps - leader_speed_mps
     s_star = params.min_gap_m + np.maximum(
-        0.0, speed_mps * params.time_gap_s + speed_mps * approach / (2.0 * np.sqrt(a * params.comfort_decel_mps2))
+        0.0,
+        speed_mps * params.time_gap_s
+        + speed_mps * approach / (2.0 * np.sqrt(a * params.comfort_decel_mps2)),
     )
     gap = np.maximum(gap_m, MIN_GAP_EPS_M)
     return a * (1.0 - (speed_mps / v0) ** params.delta - (s_star / gap) ** 2)

@@ -13,13 +13,13 @@ from typing import Protocol
 
 import numpy as np
 
-from mixedplatoon.physics.idm import IDMParams, idm_acceleration, idm_equilibrium_gap
-from mixedplatoon.physics.kinematics import (
-    MAX_VEHICLE_SPEED_MPS,
-    ballistic_step,
-    bound_acceleration,
-    first_order_lag,
+from mixedplatoon.physics.idm import (
+    MIN_GAP_EPS_M,
+    IDMParams,
+    idm_acceleration,
+    idm_equilibrium_gap,
 )
+from mixedplatoon.physics.kinematics import MAX_VEHICLE_SPEED_MPS, first_order_lag
 from mixedplatoon.units import (
     ACCEL_MAX_MPS2,
     ACCEL_MIN_MPS2,
@@ -81,8 +81,10 @@ class LeaderProfiles:
             speed[b, len(s) :] = s[-1]
         if np.any(~np.isfinite(speed)) or np.any(speed < 0):
             raise ValueError("leader speeds must be finite and >= 0")
-        x0 = np.zeros(len(speeds)) if initial_positions_m is None else np.asarray(
-            initial_positions_m, dtype=float
+        x0 = (
+            np.zeros(len(speeds))
+            if initial_positions_m is None
+            else np.asarray(initial_positions_m, dtype=float)
         )
         increments = (speed[:, 1:] + speed[:, :-1]) * (0.5 * dt_s)
         position = np.concatenate([x0[:, None], x0[:, None] + np.cumsum(increments, axis=1)], 1)
@@ -167,8 +169,9 @@ class Rollout:
         return np.where(self.collision_step >= 0, np.minimum(self.collision_step, end), end)
 
 
-def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDMParams,
-                     leader_length_m: np.ndarray) -> np.ndarray:
+def initial_spacings(
+    speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDMParams, leader_length_m: np.ndarray
+) -> np.ndarray:
     """Front-to-front spacings (B, N) of each follower at the initial equilibrium (SPEC 4)."""
     n = len(topology)
     b = speed0_mps.shape[0]
@@ -187,27 +190,99 @@ def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDM
 
 
 def _params_for(params: IDMParams, b: int, v: int, cols) -> IDMParams:
-    """Broadcast array-valued IDM parameters to (B, V) and take columns ``cols``."""
+    """Broadcast IDM parameters to (B, V) and take columns ``cols``.
+
+    Array-valued parameters are per follower: shape (N,) or (B, N) with N = V - 1 followers
+    (the leader column is filled with the first follower's value and never used).
+    """
     out = {}
     for name, value in params.__dict__.items():
         arr = np.asarray(value, dtype=float)
         if arr.ndim == 0:
             out[name] = float(arr)
-        else:
-            if arr.ndim == 1 and arr.shape[0] == v - 1:  # one value per follower
-                arr = np.concatenate([[arr[0]], arr])
-            out[name] = np.broadcast_to(arr, (b, v))[:, cols]
+            continue
+        if arr.shape[-1] != v - 1 or arr.ndim > 2 or (arr.ndim == 2 and arr.shape[0] not in (1, b)):
+            raise ValueError(
+                f"IDM parameter {name} has shape {arr.shape}: use a float, one value per "
+                f"follower ({v - 1},) or per platoon and follower ({b}, {v - 1})"
+            )
+        arr = np.broadcast_to(arr, (b, v - 1))
+        out[name] = np.concatenate([arr[:, :1], arr], axis=1)[:, cols]
     return IDMParams(**out)
 
 
+def _vehicle_major(b: int, v: int) -> np.ndarray:
+    """A (B, V) array stored vehicle-major, so follower slices [:, 1:] are contiguous."""
+    return np.zeros((v, b)).T
+
+
+class _Workspace:
+    """Preallocated (B, V) buffers for one rollout, so each step allocates (almost) nothing."""
+
+    def __init__(self, b: int, v_count: int, lengths: np.ndarray):
+        self.lengths = lengths
+        self.obs = Observation(0, *(_vehicle_major(b, v_count) for _ in range(7)))
+        for name in ("spacing", "gap", "dv", "dd"):
+            getattr(self.obs, name)[:, 0] = np.nan
+        self.cmd = _vehicle_major(b, v_count - 1)
+        self.tmp = _vehicle_major(b, v_count - 1)
+        self.tmp2 = _vehicle_major(b, v_count - 1)
+
+    def observe(self, position, speed, accel, step: int) -> Observation:
+        o = self.obs
+        o.step = step
+        o.position[:] = position
+        o.speed[:] = speed
+        o.accel[:] = accel
+        np.subtract(position[:, :-1], position[:, 1:], out=o.spacing[:, 1:])
+        np.subtract(o.spacing[:, 1:], self.lengths[:, 1:], out=o.gap[:, 1:])
+        np.subtract(speed[:, :-1], speed[:, 1:], out=o.dv[:, 1:])
+        np.multiply(speed[:, 1:], TIME_GAP_S, out=o.dd[:, 1:])
+        o.dd[:, 1:] += STANDSTILL_SPACING_M
+        np.subtract(o.spacing[:, 1:], o.dd[:, 1:], out=o.dd[:, 1:])
+        return o
+
+
+def _copy_obs(o: Observation) -> Observation:
+    return Observation(
+        o.step,
+        *(
+            getattr(o, n).copy()
+            for n in ("position", "speed", "accel", "spacing", "gap", "dv", "dd")
+        ),
+    )
+
+
 def _observe(position, speed, accel, lengths) -> Observation:
-    spacing = np.full_like(position, np.nan)
-    spacing[:, 1:] = position[:, :-1] - position[:, 1:]
-    gap = spacing - lengths
-    dv = np.full_like(speed, np.nan)
-    dv[:, 1:] = speed[:, :-1] - speed[:, 1:]
-    dd = spacing - (speed * TIME_GAP_S + STANDSTILL_SPACING_M)
-    return Observation(0, position, speed, accel, spacing, gap, dv, dd)
+    ws = _Workspace(position.shape[0], position.shape[1], lengths)
+    return _copy_obs(ws.observe(position, speed, accel, 0))
+
+
+def _idm_into(out, tmp, speed, gap, dv, p: IDMParams, scalar: bool):
+    """IDM acceleration for all followers into ``out`` (dv = v_pred - v), in place."""
+    if not scalar:
+        out[:] = idm_acceleration(speed, gap, speed + dv, p)
+        return out
+    v0, T, s0 = float(p.desired_speed_mps), float(p.time_gap_s), float(p.min_gap_m)
+    am, b, delta = float(p.max_accel_mps2), float(p.comfort_decel_mps2), float(p.delta)
+    # s* = s0 + max(0, v (T + (v - v_pred) / (2 sqrt(a b))))
+    np.multiply(dv, -0.5 / np.sqrt(am * b), out=tmp)
+    tmp += T
+    tmp *= speed
+    np.maximum(tmp, 0.0, out=tmp)
+    tmp += s0
+    np.divide(tmp, np.maximum(gap, MIN_GAP_EPS_M, out=out), out=tmp)
+    tmp *= tmp  # (s*/s)^2
+    np.multiply(speed, 1.0 / v0, out=out)
+    if delta == 4.0:
+        out *= out
+        out *= out
+    else:
+        np.power(out, delta, out=out)
+    out += tmp
+    np.subtract(1.0, out, out=out)
+    out *= am
+    return out
 
 
 def simulate(
@@ -221,9 +296,10 @@ def simulate(
     """Run B platoons behind their leaders over the leaders' common horizon.
 
     HDVs follow IDM with ``hdv_params`` (floats, or arrays per follower / per (platoon,
-    vehicle)); CAVs follow ``cav_controller``. Followers start in equilibrium at the leader's
-    initial speed (SPEC 4). With ``record=False`` only the final state and collisions are kept
-    (for throughput benchmarks).
+    vehicle)); CAVs follow ``cav_controller``, which receives an Observation whose arrays are
+    only valid during the call (copy what you keep). Followers start in equilibrium at the
+    leader's initial speed (SPEC 4). With ``record=False`` only the final state and collisions
+    are kept (for throughput benchmarks).
     """
     from mixedplatoon.topology import parse_topology
 
@@ -233,88 +309,109 @@ def simulate(
     b, horizon = leaders.speed_mps.shape
     v_count = n_f + 1
     is_cav = np.array([False] + [t == 0 for t in topo])
-    is_hdv = np.array([False] + [t == 1 for t in topo])
     if is_cav.any() and cav_controller is None:
         raise ValueError(f"topology {''.join(map(str, topo))} has CAVs but no CAV controller")
+    any_cav, all_cav = bool(is_cav.any()), bool(is_cav[1:].all())
+    cav_f = is_cav[1:]  # over followers
     dt = opts.dt_s
-    lengths = np.empty((b, v_count))
+    lengths = _vehicle_major(b, v_count)
     lengths[:, 0] = np.nan
     lengths[:, 1] = leaders.length_m
     lengths[:, 2:] = VEHICLE_LENGTH_M
-    hdv_cols = np.flatnonzero(is_hdv)
-    hdv = _params_for(hdv_params, b, v_count, hdv_cols)
+    scalar_idm = all(np.ndim(getattr(hdv_params, f)) == 0 for f in hdv_params.__dict__)
+    hdv = hdv_params if scalar_idm else _params_for(hdv_params, b, v_count, slice(1, None))
 
     # Initial equilibrium.
     v0 = leaders.speed_mps[:, 0]
     spacing0 = initial_spacings(v0, topo, hdv_params, leaders.length_m)
-    position = np.empty((b, v_count))
+    position = _vehicle_major(b, v_count)
     position[:, 0] = leaders.position_m[:, 0]
     position[:, 1:] = position[:, :1] - np.cumsum(spacing0, axis=1)
-    speed = np.repeat(v0[:, None], v_count, axis=1)
-    accel = np.zeros((b, v_count))
+    speed = _vehicle_major(b, v_count)
+    speed[:] = v0[:, None]
+    accel = _vehicle_major(b, v_count)
     accel[:, 0] = leaders.accel_mps2[:, 0]
     actual = np.zeros((b, v_count))  # lagged actuator state
 
     rng = np.random.default_rng(opts.seed)
     noisy = opts.speed_noise_std_mps > 0 or opts.position_noise_std_m > 0
+    keep_copies = opts.v2x_delay_steps > 0
     history: deque[Observation] = deque(maxlen=opts.v2x_delay_steps + 1)
     if cav_controller is not None:
         cav_controller.reset(b, topo)
+    ws = _Workspace(b, v_count, lengths)
+    seen_ws = _Workspace(b, v_count, lengths) if noisy else None
 
-    shape = (b, horizon, v_count) if record else (b, 1, v_count)
-    rec_x, rec_v, rec_a, rec_g = (np.zeros(shape) for _ in range(4))
+    # recorded as (T, V, B) for contiguous writes, returned as (B, T, V) views
+    shape = (horizon if record else 1, v_count, b)
+    rec_x, rec_v, rec_a, rec_g = (np.zeros(shape).transpose(2, 0, 1) for _ in range(4))
     collision = np.full(b, -1, dtype=np.int64)
     last_valid = leaders.n_samples - 1
+    cmd, tmp, vplus = ws.cmd, ws.tmp, ws.tmp2
+    half_dt = 0.5 * dt
 
     for t in range(horizon):
-        obs = _observe(position, speed, accel, lengths)
-        obs.step = t
+        obs = ws.observe(position, speed, accel, t)
         gap_now = obs.gap
-        hit = (collision < 0) & np.any(gap_now[:, 1:] <= 0.0, axis=1) & (t <= last_valid)
-        collision[hit] = t
+        hit = np.min(gap_now[:, 1:], axis=1) <= 0.0
+        if hit.any():
+            hit &= (collision < 0) & (t <= last_valid)
+            collision[hit] = t
         if record:
             rec_x[:, t], rec_v[:, t], rec_g[:, t] = position, speed, gap_now
         if t == horizon - 1 or (opts.stop_on_collision and np.all(collision >= 0)):
             if record:
                 rec_a[:, t] = accel
             break
-        cmd = np.zeros((b, v_count))
-        if hdv_cols.size:
-            cmd[:, hdv_cols] = idm_acceleration(
-                speed[:, hdv_cols], gap_now[:, hdv_cols], speed[:, hdv_cols - 1], hdv
-            )
-        if is_cav.any():
+        fspeed = speed[:, 1:]
+        if not all_cav:
+            _idm_into(cmd, tmp, fspeed, gap_now[:, 1:], obs.dv[:, 1:], hdv, scalar_idm)
+        if any_cav:
             seen = obs
             if noisy:
-                seen = _observe(
+                seen = seen_ws.observe(
                     position + rng.normal(0.0, opts.position_noise_std_m, position.shape),
                     np.maximum(0.0, speed + rng.normal(0.0, opts.speed_noise_std_mps, speed.shape)),
                     accel,
-                    lengths,
+                    t,
                 )
-                seen.step = t
-            history.append(seen)
+            history.append(_copy_obs(seen) if keep_copies else seen)
             cav_cmd = np.asarray(cav_controller(history[0]), dtype=float)
             if opts.actuator_lag_s > 0:
                 actual = first_order_lag(actual, cav_cmd, opts.actuator_lag_s, dt)
                 cav_cmd = actual
-            cmd[:, is_cav] = cav_cmd[:, is_cav]
-        follower_a = bound_acceleration(
-            speed[:, 1:], cmd[:, 1:], dt, opts.a_min_mps2, opts.a_max_mps2, opts.max_speed_mps
-        )
-        new_x, new_v, a_eff = ballistic_step(position[:, 1:], speed[:, 1:], follower_a, dt)
-        accel[:, 1:] = a_eff
+            if all_cav:
+                cmd[:] = cav_cmd[:, 1:]
+            else:
+                np.copyto(cmd, cav_cmd[:, 1:], where=cav_f)
+        # bounds (SPEC 4): [a_min, a_max], and 0 <= v + a dt <= v_max
+        np.clip(cmd, opts.a_min_mps2, opts.a_max_mps2, out=cmd)
+        np.multiply(fspeed, -1.0 / dt, out=tmp)
+        np.maximum(cmd, tmp, out=cmd)
+        np.subtract(opts.max_speed_mps, fspeed, out=tmp)
+        tmp *= 1.0 / dt
+        np.minimum(cmd, tmp, out=cmd)
+        # ballistic update, in place on the follower columns
+        np.multiply(cmd, dt, out=vplus)
+        vplus += fspeed
+        np.maximum(vplus, 0.0, out=vplus)  # v'
+        np.subtract(vplus, fspeed, out=tmp)
+        tmp *= 1.0 / dt  # effective acceleration
+        accel[:, 1:] = tmp
         accel[:, 0] = leaders.accel_mps2[:, t]
         if record:
             rec_a[:, t] = accel
-        position = np.concatenate([leaders.position_m[:, t + 1, None], new_x], axis=1)
-        speed = np.concatenate([leaders.speed_mps[:, t + 1, None], new_v], axis=1)
-        accel = accel.copy()
+        np.add(fspeed, vplus, out=tmp)
+        tmp *= half_dt
+        position[:, 1:] += tmp
+        fspeed[:] = vplus
+        position[:, 0] = leaders.position_m[:, t + 1]
+        speed[:, 0] = leaders.speed_mps[:, t + 1]
         accel[:, 0] = leaders.accel_mps2[:, t + 1]
 
     if not record:
         rec_x[:, 0], rec_v[:, 0], rec_a[:, 0] = position, speed, accel
-        rec_g[:, 0] = _observe(position, speed, accel, lengths).gap
+        rec_g[:, 0] = ws.observe(position, speed, accel, horizon - 1).gap
     return Rollout(
         time_s=np.arange(horizon) * dt if record else np.array([horizon * dt]),
         position=rec_x,
