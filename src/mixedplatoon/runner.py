@@ -1,0 +1,189 @@
+"""Running many independent jobs (trainings, sweep cells): locally on a process pool, or as Ray
+tasks on a cluster; results stored atomically so an interrupted run resumes where it stopped.
+
+Ray is optional (`pip install mixedplatoon[ray]`); it is imported only when an address is given.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+from tqdm.auto import tqdm
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` via a temporary file in the same folder and os.replace, so a
+    reader never sees a half-written file, even if the process is killed mid-way."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
+    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False, default=_jsonable))
+
+
+def _jsonable(x):
+    import numpy as np
+
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"cannot write {type(x).__name__} as JSON")
+
+
+class CellStore:
+    """One JSON file per finished cell under ``root``; the key is any JSON-able dict."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    @staticmethod
+    def key_text(key: dict) -> str:
+        return json.dumps(key, sort_keys=True, default=_jsonable)
+
+    def path(self, key: dict) -> Path:
+        digest = hashlib.sha1(self.key_text(key).encode()).hexdigest()[:16]
+        return self.root / f"cell-{digest}.json"
+
+    def has(self, key: dict) -> bool:
+        return self.path(key).exists()
+
+    def get(self, key: dict):
+        return json.loads(self.path(key).read_text())["result"]
+
+    def put(self, key: dict, result) -> None:
+        atomic_write_json(self.path(key), {"key": key, "result": result})
+
+    def all(self) -> list[dict]:
+        return [json.loads(p.read_text()) for p in sorted(self.root.glob("cell-*.json"))]
+
+
+def _call(fn: Callable, kwargs: dict):
+    return fn(**kwargs)
+
+
+def run_tasks(
+    fn: Callable[..., Any],
+    tasks: Sequence[dict],
+    *,
+    workers: int | None = None,
+    ray_address: str | None = None,
+    store: CellStore | None = None,
+    desc: str = "tasks",
+    progress: bool = True,
+) -> list:
+    """Run ``fn(**task)`` for every task; return results in task order.
+
+    - ``ray_address``: run as Ray tasks on that cluster ('auto', 'ray://host:port', or 'local'
+      to start a local Ray with ``workers`` CPUs); else a local process pool of ``workers``
+      processes (1 = in this process, no pool).
+    - ``store``: finished results are written there atomically as they arrive and tasks whose
+      result is already stored are skipped, so an interrupted run resumes without redoing work.
+    ``fn`` must be a module-level function (it is pickled to the workers).
+    """
+    results: list = [None] * len(tasks)
+    todo = []
+    for i, task in enumerate(tasks):
+        if store is not None and store.has(task):
+            results[i] = store.get(task)
+        else:
+            todo.append(i)
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=desc, disable=not progress)
+
+    def finish(i, value):
+        results[i] = value
+        if store is not None:
+            store.put(tasks[i], value)
+        bar.update(1)
+
+    try:
+        if not todo:
+            return results
+        if ray_address:
+            _run_ray(fn, tasks, todo, ray_address, workers, finish)
+        elif (workers or 1) <= 1:
+            for i in todo:
+                finish(i, fn(**tasks[i]))
+        else:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+                futures = {pool.submit(_call, fn, tasks[i]): i for i in todo}
+                for fut in as_completed(futures):
+                    finish(futures[fut], fut.result())
+    finally:
+        bar.close()
+    return results
+
+
+def _run_ray(fn, tasks, todo: Iterable[int], address: str, workers, finish) -> None:
+    try:
+        import ray
+    except ImportError as exc:  # pragma: no cover - depends on the extra
+        raise RuntimeError(
+            "--ray-address needs Ray: pip install 'mixedplatoon[ray]'"
+        ) from exc
+    started_here = not ray.is_initialized()
+    if started_here:
+        if address == "local":
+            ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
+                     log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    try:
+        remote = ray.remote(_call)
+        pending = {remote.remote(fn, tasks[i]): i for i in todo}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                finish(pending.pop(ref), ray.get(ref))
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def parse_range(text: str) -> list[int]:
+    """'0-9' -> [0..9]; '1,3,5' -> [1, 3, 5]; '1-3,7' -> [1, 2, 3, 7]."""
+    out: list[int] = []
+    for part in str(text).split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            if "-" in part:
+                lo, hi = (int(p) for p in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                out.extend(range(lo, hi + 1))
+            else:
+                out.append(int(part))
+        except ValueError as exc:
+            raise ValueError(f"cannot read {text!r} as integers like '0-9' or '1,3,5'") from exc
+    if not out:
+        raise ValueError(f"{text!r} names no integers")
+    return out
