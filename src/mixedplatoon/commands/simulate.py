@@ -1,0 +1,255 @@
+"""`mixedplatoon simulate`: one mixed platoon behind one leader, scored and plotted.
+
+Writes DIR/metrics.json, DIR/trajectories.csv, DIR/heatmaps.png and DIR/traces.png (each
+atomically) and prints a per-vehicle table. See docs/simulate.md.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from mixedplatoon.controllers.registry import controller_names
+from mixedplatoon.physics.idm import IDM_PRESETS
+
+FALLBACK_IDM = "seta-lane2-quickfit"
+
+
+def _resolve(spec: str, duration_s: float | None, seed: int):
+    """Leader spec -> list of FieldPlatoon: synthetic specs here, data ids/paths via the data
+    package's resolve_leaders (imported lazily)."""
+    from mixedplatoon.data.model import DataError
+    from mixedplatoon.data.synthetic import DEFAULT_DURATION_S, is_synthetic, synthetic_leader
+
+    if is_synthetic(spec):
+        try:
+            return synthetic_leader(spec, duration_s=duration_s or DEFAULT_DURATION_S, seed=seed)
+        except DataError as exc:
+            raise click.BadParameter(str(exc), param_hint="--leader") from exc
+    try:
+        from mixedplatoon.data import resolve_leaders
+    except ImportError as exc:
+        raise click.ClickException(
+            f"leader {spec!r}: the field-data loader (mixedplatoon.data.resolve_leaders) is not "
+            "available in this build; use a synthetic leader such as 'synthetic:brake'"
+        ) from exc
+    try:
+        platoons = list(resolve_leaders(spec))
+    except (DataError, FileNotFoundError, KeyError, ValueError) as exc:
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        raise click.BadParameter(f"{spec!r}: {msg}", param_hint="--leader") from exc
+    if not platoons:
+        raise click.BadParameter(f"{spec!r} gives no leader trajectory", param_hint="--leader")
+    return platoons
+
+
+def _truncate(platoon, duration_s: float):
+    """The first duration_s seconds of a field platoon (leader kept, followers dropped)."""
+    from dataclasses import replace
+
+    from mixedplatoon.data.model import VehicleTrack
+
+    n = min(platoon.n_samples, int(round(duration_s / platoon.dt_s)) + 1)
+    lead = platoon.leader
+    track = VehicleTrack(lead.vehicle_id, lead.position_m[:n], lead.speed_mps[:n],
+                         lead.accel_mps2[:n], lead.length_m)
+    return replace(platoon, vehicles=(track,))
+
+
+def _idm(preset: str):
+    from mixedplatoon.physics.idm import idm_preset
+
+    try:
+        return idm_preset(preset), preset, None
+    except FileNotFoundError as exc:
+        if preset.strip().lower() not in ("calibrated", "default"):
+            raise
+        note = (f"note: {exc}; falling back to the '{FALLBACK_IDM}' IDM preset "
+                "(SPEC 11 pooled fit on set A lane 2)")
+        return idm_preset(FALLBACK_IDM), FALLBACK_IDM, note
+
+
+def trajectories_frame(rollout, platoon: int = 0):
+    """Long table of one platoon: time_s, vehicle, role, position_m, speed_mps, accel_mps2,
+    gap_m (leader gap empty; accel at the last sample is the leader's data value / 0)."""
+    import numpy as np
+    import pandas as pd
+
+    from mixedplatoon.metrics import roles
+
+    n = int(rollout.n_samples[platoon])
+    v_count = rollout.speed.shape[2]
+    role = np.array(roles(rollout.topology))
+    return pd.DataFrame({
+        "time_s": np.repeat(np.round(rollout.time_s[:n], 6), v_count),
+        "vehicle": np.tile(np.arange(v_count), n),
+        "role": np.tile(role, n),
+        "position_m": rollout.position[platoon, :n].reshape(-1),
+        "speed_mps": rollout.speed[platoon, :n].reshape(-1),
+        "accel_mps2": rollout.accel[platoon, :n].reshape(-1),
+        "gap_m": rollout.gap[platoon, :n].reshape(-1),
+    })
+
+
+def format_table(records: list[dict]) -> str:
+    """A short per-vehicle table for the terminal."""
+    head = (f"{'veh':>3} {'role':<6} {'DR':>6} {'ctrl':>8} {'comfort':>8} {'running':>8} "
+            f"{'fuel':>6} {'v_mean':>6} {'v_min':>6} {'gap_min':>7} {'tg_min':>6} {'coll':>4}")
+    units = (f"{'':>3} {'':<6} {'':>6} {'ft2':>8} {'ft2/s4':>8} {'':>8} "
+             f"{'ml/s':>6} {'m/s':>6} {'m/s':>6} {'m':>7} {'s':>6} {'':>4}")
+
+    def f(x, spec):
+        return format(x, spec) if x is not None else "-"
+
+    lines = [head, units]
+    for r in records:
+        lines.append(
+            f"{r['index']:>3} {r['role']:<6} {f(r['dampening_ratio'], '6.3f'):>6} "
+            f"{f(r['control_efficiency_cost'], '8.2f'):>8} {f(r['comfort_cost'], '8.3f'):>8} "
+            f"{f(r['running_cost'], '8.2f'):>8} {f(r['fuel_ml_per_s'], '6.3f'):>6} "
+            f"{f(r['mean_speed_mps'], '6.2f'):>6} {f(r['min_speed_mps'], '6.2f'):>6} "
+            f"{f(r['min_gap_m'], '7.2f'):>7} {f(r['min_time_gap_s'], '6.2f'):>6} "
+            f"{r['collisions']:>4}"
+        )
+    return "\n".join(lines)
+
+
+@click.command("simulate")
+@click.option("--topology", required=True,
+              help="Followers head first, 0 = CAV, 1 = HDV, e.g. 1010110.")
+@click.option("--leader", "leader_spec", required=True,
+              help="Shipped data id, a trajectory file (any supported format), or "
+                   "synthetic:brake / synthetic:sine / synthetic:stopgo[?param=value&...].")
+@click.option("--cav-controller", "controller", default="acc", show_default=True,
+              help=f"CAV controller: {', '.join(controller_names())} "
+                   "(mixedplatoon.controllers.registry).")
+@click.option("--idm", "idm_name", default="calibrated", show_default=True,
+              type=click.Choice(IDM_PRESETS, case_sensitive=False),
+              help="IDM preset of the HDVs; without the calibrated file it falls back to "
+                   f"{FALLBACK_IDM} and says so.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Output directory (created).")
+@click.option("--seed", default=0, show_default=True, type=int,
+              help="Seed of the sensor noise and of synthetic leaders' jitter.")
+@click.option("--duration", "duration_s", default=None, type=click.FloatRange(min=0.2),
+              help="Seconds to simulate (synthetic: profile length, default 60; data: the first "
+                   "DURATION seconds, default the whole trajectory).")
+@click.option("--lag", "lag_s", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
+              help="CAV actuator first-order lag time constant T_a (s).")
+@click.option("--delay", "delay_steps", default=0, show_default=True,
+              type=click.IntRange(min=0), help="CAV V2X/observation delay (whole 0.1 s steps).")
+@click.option("--noise", "noise_mps", default=0.0, show_default=True,
+              type=click.FloatRange(min=0.0),
+              help="Std of Gaussian noise on observed speeds (m/s).")
+@click.option("--position-noise", "position_noise_m", default=0.0, show_default=True,
+              type=click.FloatRange(min=0.0),
+              help="Std of Gaussian noise on observed positions (m).")
+@click.option("--engine", default="internal", show_default=True,
+              type=click.Choice(["internal", "sumo"], case_sensitive=False),
+              help="Simulator: the internal batched engine or Eclipse SUMO (extra `sumo`).")
+@click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
+def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration_s, lag_s,
+            delay_steps, noise_mps, position_noise_m, engine, no_figures):
+    """Simulate a mixed platoon behind a leader and score it (SPEC 8 indexes)."""
+    from mixedplatoon.controllers.registry import UnknownControllerError, make_controller
+    from mixedplatoon.data.model import leader_profiles
+    from mixedplatoon.data.synthetic import is_synthetic
+    from mixedplatoon.engines import get_engine
+    from mixedplatoon.metrics import evaluate
+    from mixedplatoon.physics.rollout import SimulationOptions
+    from mixedplatoon.report import atomic_write_text
+    from mixedplatoon.topology import TopologyError, parse_topology
+
+    try:
+        topo = parse_topology(topology)
+    except TopologyError as exc:
+        raise click.BadParameter(str(exc), param_hint="--topology") from exc
+    try:
+        cav = make_controller(controller)
+    except UnknownControllerError as exc:
+        raise click.BadParameter(str(exc), param_hint="--cav-controller") from exc
+
+    platoons = _resolve(leader_spec, duration_s, seed)
+    if len(platoons) != 1:
+        ids = ", ".join(p.id for p in platoons[:5]) + (", ..." if len(platoons) > 5 else "")
+        raise click.BadParameter(
+            f"{leader_spec!r} gives {len(platoons)} leaders ({ids}); simulate takes one: "
+            "pass a single id", param_hint="--leader")
+    platoon = platoons[0]
+    if duration_s is not None and not is_synthetic(leader_spec):
+        if duration_s > platoon.duration_s + 1e-9:
+            click.echo(f"note: leader {platoon.id} lasts {platoon.duration_s:.1f} s < "
+                       f"--duration {duration_s:g} s; using all of it", err=True)
+        platoon = _truncate(platoon, duration_s)
+    if platoon.n_samples < 2:
+        raise click.BadParameter(f"leader {platoon.id} has fewer than 2 samples",
+                                 param_hint="--leader")
+
+    hdv, idm_used, note = _idm(idm_name)
+    if note:
+        click.echo(note, err=True)
+    options = SimulationOptions(actuator_lag_s=lag_s, v2x_delay_steps=delay_steps,
+                                speed_noise_std_mps=noise_mps,
+                                position_noise_std_m=position_noise_m, seed=seed)
+    leaders = leader_profiles([platoon])
+    try:
+        rollout = get_engine(engine)(leaders, topo, cav, hdv, options)
+    except ImportError as exc:  # SUMO extra missing
+        raise click.ClickException(str(exc)) from exc
+    except ValueError as exc:  # e.g. no IDM equilibrium at the leader's initial speed
+        raise click.ClickException(f"cannot simulate behind {platoon.id}: {exc}") from exc
+
+    metrics = evaluate(rollout)
+    records = metrics.vehicle_records(0)
+    plat = metrics.platoon_record(0)
+    collided = bool(plat["collided"])
+    payload = {
+        "topology": "".join(map(str, topo)),
+        "leader": platoon.id,
+        "leader_spec": leader_spec,
+        "controller": controller.strip().lower(),
+        "idm_preset": idm_used,
+        "idm_params": hdv.to_dict(),
+        "seed": seed,
+        "engine": engine.lower(),
+        "dt_s": float(leaders.dt_s),
+        "n_steps": int(rollout.n_samples[0]) - 1,
+        "valid_steps": int(rollout.valid_steps[0]),
+        "collided": collided,
+        "collision_time_s": (float(rollout.time_s[int(rollout.collision_step[0])])
+                             if collided else None),
+        "options": {"actuator_lag_s": lag_s, "v2x_delay_steps": delay_steps,
+                    "speed_noise_std_mps": noise_mps, "position_noise_std_m": position_noise_m},
+        "dampening_reference": "platoon leader (vehicle 0)",
+        "vehicles": records,
+        "platoon": plat,
+    }
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / "metrics.json", json.dumps(payload, indent=2, allow_nan=False))
+    table = trajectories_frame(rollout, 0)
+    atomic_write_text(out_dir / "trajectories.csv", table.to_csv(index=False, float_format="%.10g"))
+    written = ["metrics.json", "trajectories.csv"]
+    if not no_figures:
+        from mixedplatoon.report.figures import plot_heatmaps, plot_traces
+
+        plot_heatmaps(rollout, out_dir / "heatmaps.png")
+        plot_traces(rollout, out_dir / "traces.png")
+        written += ["heatmaps.png", "traces.png"]
+
+    n_cav = topo.count(0)
+    click.echo(f"leader {platoon.id}: {platoon.duration_s:.1f} s, topology "
+               f"{payload['topology']} ({n_cav} CAV, {len(topo) - n_cav} HDV), CAV controller "
+               f"{payload['controller']}{'' if n_cav else ' (unused)'}, IDM {idm_used}")
+    click.echo(format_table(records))
+    status = (f"COLLISION at t = {payload['collision_time_s']:.1f} s (indexes cover the "
+              f"{payload['valid_steps']} steps before it)" if collided else "no collision")
+    def fmt(x, spec):
+        return format(x, spec) if x is not None else "-"
+
+    click.echo(f"followers: DR {fmt(plat['dampening_ratio'], '.3f')}, running cost "
+               f"{fmt(plat['running_cost'], '.2f')}, fuel "
+               f"{fmt(plat['fuel_ml_per_s'], '.3f')} ml/s, mean speed "
+               f"{fmt(plat['mean_speed_mps'], '.2f')} m/s; {status}")
+    click.echo(f"wrote {', '.join(written)} to {out_dir}")

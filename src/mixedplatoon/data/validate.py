@@ -1,0 +1,189 @@
+"""Validation of loaded field data. Every failure raises DataError naming file, column, row, value.
+
+Rows are counted from 0 over the data rows of the file as read (the header is not a row), so
+"row 5" of a CSV is its 7th line. Checks run on SI values, after the loader's unit conversion.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from mixedplatoon.data.model import DataError
+
+# Plausibility limits that betray wrong units (e.g. ft/s read as m/s): no car in NGSIM I-80
+# congestion (or on any freeway) exceeds 45 m/s (162 km/h, 148 ft/s); no car or truck in the data
+# is longer than 25 m or shorter than 1.5 m (a 4.5 m car read as feet gives 1.37 m);
+# |a| beyond 15 m/s^2 (1.5 g) is not a car's acceleration.
+MAX_PLAUSIBLE_SPEED_MPS = 45.0
+MAX_PLAUSIBLE_LENGTH_M = 25.0
+MIN_PLAUSIBLE_LENGTH_M = 1.5
+MAX_PLAUSIBLE_ACCEL_MPS2 = 15.0
+# median(|dx/dt|) / median(v) outside this band means position and speed are in different units
+# (a feet/metre mix gives 3.28 or 0.305).
+POSITION_SPEED_RATIO_BAND = (0.6, 1.6)
+
+
+def _fmt(value) -> str:
+    try:
+        return f"{float(value):.6g}"
+    except (TypeError, ValueError):
+        return repr(value)
+
+
+def require_columns(columns: Iterable[str], required: Sequence[str], path: str,
+                    what: str = "") -> None:
+    """Raise if any required column is missing."""
+    have = set(columns)
+    missing = [c for c in required if c not in have]
+    if missing:
+        kind = f" for {what}" if what else ""
+        raise DataError(
+            f"{path}: missing column(s) {', '.join(repr(c) for c in missing)}{kind}; "
+            f"found {', '.join(sorted(map(str, have)))}"
+        )
+
+
+def to_float(values, path: str, column: str, rows: np.ndarray | None = None) -> np.ndarray:
+    """Convert a column to float; a non-numeric cell raises naming its row and value."""
+    raw = np.asarray(values)
+    try:
+        return raw.astype(float)
+    except (TypeError, ValueError):
+        for i, v in enumerate(raw):
+            try:
+                float(v)
+            except (TypeError, ValueError):
+                row = int(rows[i]) if rows is not None else i
+                raise DataError(
+                    f"{path}: column {column!r}, row {row}: value {v!r} is not a number"
+                ) from None
+        raise
+
+
+def check_finite(values: np.ndarray, path: str, column: str,
+                 rows: np.ndarray | None = None) -> None:
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        i = int(bad[0])
+        row = int(rows[i]) if rows is not None else i
+        raise DataError(
+            f"{path}: column {column!r}, row {row}: value {_fmt(values[i])} is not finite "
+            f"({bad.size} such row(s))"
+        )
+
+
+def check_range(values: np.ndarray, path: str, column: str, lo: float | None, hi: float | None,
+                rows: np.ndarray | None = None, hint: str = "") -> None:
+    """Raise on the first value outside [lo, hi] (None = unbounded)."""
+    bad = np.zeros(values.shape, bool)
+    if lo is not None:
+        bad |= values < lo
+    if hi is not None:
+        bad |= values > hi
+    idx = np.flatnonzero(bad)
+    if idx.size:
+        i = int(idx[0])
+        row = int(rows[i]) if rows is not None else i
+        bound = (f">= {lo:g}" if hi is None else f"<= {hi:g}" if lo is None
+                 else f"in [{lo:g}, {hi:g}]")
+        raise DataError(
+            f"{path}: column {column!r}, row {row}: value {_fmt(values[i])} must be {bound}"
+            f" ({idx.size} such row(s)){'; ' + hint if hint else ''}"
+        )
+
+
+def check_speed(values, path, column, rows=None, unit_hint=True) -> None:
+    check_finite(values, path, column, rows)
+    check_range(values, path, column, 0.0, None, rows, "speeds cannot be negative")
+    check_range(
+        values, path, column, None, MAX_PLAUSIBLE_SPEED_MPS, rows,
+        "implausible for a car in m/s: is the column in ft/s or km/h (wrong units)?"
+        if unit_hint else "",
+    )
+
+
+def check_length(values, path, column, rows=None) -> None:
+    check_finite(values, path, column, rows)
+    check_range(values, path, column, MIN_PLAUSIBLE_LENGTH_M, MAX_PLAUSIBLE_LENGTH_M, rows,
+                "implausible vehicle length in m: is the column in feet (wrong units)?")
+
+
+def check_accel(values, path, column, rows=None) -> None:
+    check_finite(values, path, column, rows)
+    check_range(values, path, column, -MAX_PLAUSIBLE_ACCEL_MPS2, MAX_PLAUSIBLE_ACCEL_MPS2, rows,
+                "implausible acceleration in m/s^2: is the column in ft/s^2 (wrong units)?")
+
+
+def check_position_speed_units(position_m: np.ndarray, speed_mps: np.ndarray, dt_s: float,
+                               path: str, pos_col: str, speed_col: str) -> None:
+    """Position and speed must describe the same motion: the ratio of the median of |dx/dt| to
+    the median speed is ~1; 3.28 or 0.305 means one of them is in feet."""
+    if len(position_m) < 3:
+        return
+    moving = speed_mps[1:] > 1.0
+    if moving.sum() < 5:
+        return
+    dxdt = np.abs(np.diff(position_m)) / dt_s
+    ratio = float(np.median(dxdt[moving]) / np.median(speed_mps[1:][moving]))
+    lo, hi = POSITION_SPEED_RATIO_BAND
+    if not lo <= ratio <= hi:
+        raise DataError(
+            f"{path}: columns {pos_col!r} and {speed_col!r} disagree: median |dx/dt| / median "
+            f"speed = {ratio:.3g} (expected ~1; 3.28 or 0.305 means one is in feet, wrong units)"
+        )
+
+
+def check_frames(frames: np.ndarray, path: str, column: str,
+                 rows: np.ndarray | None = None) -> None:
+    """Frames (or time steps) must strictly increase: duplicates and reversals raise."""
+    if frames.size < 2:
+        return
+    step = np.diff(frames)
+    dup = np.flatnonzero(step == 0)
+    if dup.size:
+        i = int(dup[0]) + 1
+        row = int(rows[i]) if rows is not None else i
+        raise DataError(
+            f"{path}: column {column!r}, row {row}: value {_fmt(frames[i])} is duplicated "
+            f"(same as the previous row)"
+        )
+    back = np.flatnonzero(step < 0)
+    if back.size:
+        i = int(back[0]) + 1
+        row = int(rows[i]) if rows is not None else i
+        raise DataError(
+            f"{path}: column {column!r}, row {row}: value {_fmt(frames[i])} is smaller than the "
+            f"previous row's {_fmt(frames[i - 1])} (not monotone)"
+        )
+
+
+def time_to_frames(time_s: np.ndarray, dt_s: float, path: str, column: str,
+                   rows: np.ndarray | None = None) -> np.ndarray:
+    """Times on a dt grid -> integer frame numbers; an off-grid time raises."""
+    frames_f = time_s / dt_s
+    frames = np.rint(frames_f).astype(np.int64)
+    off = np.flatnonzero(np.abs(frames_f - frames) > 1e-3)
+    if off.size:
+        i = int(off[0])
+        row = int(rows[i]) if rows is not None else i
+        raise DataError(
+            f"{path}: column {column!r}, row {row}: value {_fmt(time_s[i])} is not on the "
+            f"{dt_s:g} s grid (the simulator runs at dt = {dt_s:g} s)"
+        )
+    return frames
+
+
+def contiguous_segments(frames: np.ndarray, min_samples: int) -> list[slice]:
+    """Split strictly increasing integer frames at every gap (step > 1).
+
+    Returns slices of the runs with at least ``min_samples`` samples. Gap policy of the project:
+    SPLIT at every missing frame (no interpolation), drop pieces shorter than the minimum.
+    """
+    if frames.size == 0:
+        return []
+    cuts = np.flatnonzero(np.diff(frames) != 1) + 1
+    bounds = np.concatenate([[0], cuts, [frames.size]])
+    return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)
+            if b - a >= min_samples]
