@@ -143,8 +143,10 @@ def test_registry_controllers():
     ff = make_controller("CTG-FF")
     assert ff.feedforward_gain == 0.4 and ff.name == "ctg-ff"
     assert make_controller("ctg").feedforward_gain == 0.0
-    assert make_controller("acc").gap_gain == 0.23
-    with pytest.raises(KeyError, match="available: acc, ctg, ctg-ff"):
+    assert make_controller("acc-simple").gap_gain == 0.23
+    assert make_controller("acc").gap_gain_space == 0.23
+    assert make_controller("cacc-paper").spacing == "paper"
+    with pytest.raises(KeyError, match="available: acc, .*ctg, ctg-ff"):
         make_controller("nope")
 
 

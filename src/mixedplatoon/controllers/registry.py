@@ -10,18 +10,30 @@ from __future__ import annotations
 from collections.abc import Callable
 
 from mixedplatoon.controllers.linear import ConstantTimeGap, MilanesACC
+from mixedplatoon.controllers.milanes import make_acc, make_cacc
+from mixedplatoon.controllers.mpc import make_mpc
 from mixedplatoon.physics.rollout import Controller
 
 CTG_FF_GAIN = 0.4  # feed-forward gain of `ctg-ff` on the predecessor's acceleration (SPEC 6)
 
 CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
-    "acc": (MilanesACC, "Milanes & Shladover 2014 ACC gap control (SUMO gains 0.23 / 0.07)"),
+    "acc": (make_acc, "ACC of Milanes & Shladover 2014 as in SUMO's MSCFModel_ACC (t_hw 1.0 s)"),
+    "acc-paper": (lambda **kw: make_acc(spacing="paper", **kw),
+                  "the same ACC modes and gains on the paper's spacing policy (tau* 1 s)"),
+    "acc-simple": (MilanesACC, "ACC gap-control law alone, a = 0.23 (g - 2 - v) + 0.07 dv"),
+    "cacc": (make_cacc, "CACC of Milanes & Shladover 2014 as in SUMO's MSCFModel_CACC (0.6 s)"),
+    "cacc-paper": (lambda **kw: make_cacc(spacing="paper", **kw),
+                   "the same CACC on the paper's spacing policy (tau* 1 s)"),
     "ctg": (ConstantTimeGap, "constant time gap, a = 0.2 dd + 0.6 dv (tau* = 1 s)"),
     "ctg-ff": (
         lambda **kw: ConstantTimeGap(**{"feedforward_gain": CTG_FF_GAIN, "name": "ctg-ff", **kw}),
         "ctg + 0.4 x predecessor acceleration (CACC on the same spacing policy)",
     ),
+    "mpc": (make_mpc, "receding-horizon QP over each subsystem (OSQP, H = 50 x 0.1 s)"),
 }
+# Controllers that act on whole subsystems and so take a `strategy` (cooperative,
+# non-cooperative, 2-2-1, ...). The others act per vehicle: a strategy changes nothing for them.
+SUBSYSTEM_CONTROLLERS = {"mpc"}
 
 
 class UnknownControllerError(KeyError, ValueError):
@@ -32,24 +44,61 @@ class UnknownControllerError(KeyError, ValueError):
 
 
 def register(
-    name: str, factory: Callable[..., Controller], description: str = "", replace: bool = False
+    name: str,
+    factory: Callable[..., Controller],
+    description: str = "",
+    replace: bool = False,
+    uses_strategy: bool = False,
 ) -> None:
     """Add a controller factory under ``name``; refuses to overwrite unless ``replace``."""
     key = name.strip().lower()
     if key in CONTROLLERS and not replace:
         raise ValueError(f"controller {key!r} is already registered")
     CONTROLLERS[key] = (factory, description)
+    if uses_strategy:
+        SUBSYSTEM_CONTROLLERS.add(key)
 
 
 def controller_names() -> tuple[str, ...]:
+    _load_plugins()
     return tuple(sorted(CONTROLLERS))
 
 
 def make_controller(name: str, **options) -> Controller:
-    """A fresh controller instance for ``name`` (case-insensitive)."""
+    """A fresh controller instance for ``name`` (case-insensitive).
+
+    A ``strategy`` option goes to subsystem controllers (rl, rl0, mpc) and is dropped for
+    per-vehicle ones, whose behaviour does not depend on how CAVs are grouped.
+    """
     key = name.strip().lower()
+    _load_plugins()
     if key not in CONTROLLERS:
         raise UnknownControllerError(
             f"unknown CAV controller {name!r}; available: {', '.join(controller_names())}"
         )
+    if key not in SUBSYSTEM_CONTROLLERS:
+        options.pop("strategy", None)
     return CONTROLLERS[key][0](**options)
+
+
+def uses_strategy(name: str) -> bool:
+    """Whether controller ``name`` groups CAVs into subsystems (so a strategy matters)."""
+    _load_plugins()
+    return name.strip().lower() in SUBSYSTEM_CONTROLLERS
+
+
+_PLUGINS_LOADED = False
+
+
+def _load_plugins() -> None:
+    """Register the RL modules (rl, rl0) on first use; they need the `rl` extra (torch-free
+    at inference, but their module loads the shipped files)."""
+    global _PLUGINS_LOADED
+    if _PLUGINS_LOADED:
+        return
+    _PLUGINS_LOADED = True
+    from importlib import import_module
+    from importlib.util import find_spec
+
+    if find_spec("mixedplatoon.controllers.rl") is not None:
+        import_module("mixedplatoon.controllers.rl")  # registers rl, rl0

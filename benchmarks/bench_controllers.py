@@ -1,0 +1,180 @@
+"""Per-control-decision latency of the CAV controllers, side by side on the same states.
+
+    python benchmarks/bench_controllers.py [--steps 600] [--rounds 5] [--json out.json]
+
+A "decision" is one controller call for one platoon (B = 1) whose CAVs form one subsystem of k
+CAVs behind the platoon leader (k = 1: topology "0"; k = 5: "00000"): the controller returns
+all k accelerations. The states are recorded once from a ctg rollout behind a sinusoidal leader
+with a braking episode, and every controller sees the same sequence, in order (so the MPC's warm
+start works as in closed loop). Rounds interleave the controllers, so machine noise hits them
+alike; the table gives the median and p99 over all timed calls (the first 20 of each pass are
+warm-up and not timed), in microseconds, on one core.
+
+To add a controller (e.g. an RL module's policy), register a factory:
+
+    BENCHMARKS["m5"] = Bench(lambda: MyPolicyController(...), sizes=(5,))
+
+where the object has ``reset(n_platoons, topology)`` and ``__call__(obs) -> (B, V)``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+from mixedplatoon.controllers.linear import ConstantTimeGap  # noqa: E402
+from mixedplatoon.controllers.milanes import SumoACC, SumoCACC  # noqa: E402
+from mixedplatoon.controllers.mpc import MPCController  # noqa: E402
+from mixedplatoon.physics.idm import TREIBER2000  # noqa: E402
+from mixedplatoon.physics.rollout import (  # noqa: E402
+    LeaderProfiles,
+    Observation,
+    _copy_obs,
+    simulate,
+)
+
+WARMUP = 20
+
+
+@dataclass
+class Bench:
+    factory: Callable[[], object]  # -> a fresh Controller
+    sizes: tuple[int, ...] = (1, 5)  # subsystem sizes k to time it on
+
+
+BENCHMARKS: dict[str, Bench] = {
+    "acc": Bench(SumoACC),
+    "cacc": Bench(SumoCACC),
+    "acc spacing=paper": Bench(lambda: SumoACC(spacing="paper"), sizes=(5,)),
+    "cacc spacing=paper": Bench(lambda: SumoCACC(spacing="paper"), sizes=(5,)),
+    "ctg": Bench(ConstantTimeGap),
+    "ctg-ff": Bench(lambda: ConstantTimeGap(feedforward_gain=0.4, name="ctg-ff"), sizes=(5,)),
+    "mpc H=50 h=0.1": Bench(lambda: MPCController(horizon=50, step_s=0.1)),
+    "mpc H=25 h=0.2": Bench(lambda: MPCController(horizon=25, step_s=0.2)),
+}
+
+
+def leader_speeds(n_steps: int) -> np.ndarray:
+    t = np.arange(n_steps) * 0.1
+    v = 15.0 + 2.0 * np.sin(2 * np.pi * t / 10.0) + 1.0 * np.sin(2 * np.pi * t / 3.7)
+    k = n_steps // 2
+    v[k:] = np.maximum(v[k - 1] - 0.3 * np.arange(1, n_steps - k + 1), 5.0)
+    return v
+
+
+def record_states(k: int, n_steps: int) -> list[Observation]:
+    """Observations (B = 1) of a k-CAV platoon driven by ctg, one per step."""
+    states: list[Observation] = []
+
+    class Recorder(ConstantTimeGap):
+        def __call__(self, obs):
+            states.append(_copy_obs(obs))
+            return super().__call__(obs)
+
+    simulate(LeaderProfiles.from_speeds([leader_speeds(n_steps)]), "0" * k, Recorder(), TREIBER2000)
+    return states
+
+
+def time_pass(ctrl, k: int, states: list[Observation]) -> list[float]:
+    ctrl.reset(1, "0" * k)
+    out = []
+    for i, obs in enumerate(states):
+        t0 = time.perf_counter()
+        ctrl(obs)
+        dt = time.perf_counter() - t0
+        if i >= WARMUP:
+            out.append(dt)
+    return out
+
+
+def run(n_steps: int, rounds: int, names: list[str] | None = None) -> list[dict]:
+    names = names or list(BENCHMARKS)
+    sizes = sorted({k for n in names for k in BENCHMARKS[n].sizes})
+    states = {k: record_states(k, n_steps) for k in sizes}
+    samples: dict[tuple[str, int], list[float]] = {
+        (n, k): [] for n in names for k in BENCHMARKS[n].sizes
+    }
+    for _ in range(rounds):
+        for name in names:
+            for k in BENCHMARKS[name].sizes:
+                samples[(name, k)] += time_pass(BENCHMARKS[name].factory(), k, states[k])
+    rows = []
+    for (name, k), s in samples.items():
+        us = np.array(s) * 1e6
+        rows.append(
+            {
+                "controller": name,
+                "k": k,
+                "median_us": float(np.median(us)),
+                "p99_us": float(np.percentile(us, 99)),
+                "calls": int(us.size),
+            }
+        )
+    return rows
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| controller | k | median (us) | p99 (us) | calls |", "|---|---|---|---|---|"]
+    for r in rows:
+        lines.append(
+            f"| {r['controller']} | {r['k']} | {r['median_us']:.1f} | {r['p99_us']:.1f} "
+            f"| {r['calls']} |"
+        )
+    return "\n".join(lines)
+
+
+def closed_loop(n_steps: int, names: list[str] | None = None, k: int = 5) -> str:
+    """Indexes (SPEC 8, metrics.evaluate) of each controller driving k CAVs behind the leader."""
+    from mixedplatoon.metrics import evaluate
+
+    leaders = LeaderProfiles.from_speeds([leader_speeds(n_steps)])
+    lines = [
+        f"| controller (k = {k}) | DR last CAV | mean running cost (ft) | min time gap (s) "
+        "| collisions |",
+        "|---|---|---|---|---|",
+    ]
+    for name in names or list(BENCHMARKS):
+        r = simulate(leaders, "0" * k, BENCHMARKS[name].factory(), TREIBER2000)
+        m = evaluate(r).platoons.iloc[0]
+        tg = np.min(r.gap[0, :, 1:] / np.maximum(r.speed[0, :, 1:], 1e-9))
+        lines.append(
+            f"| {name} | {m['last_dampening_ratio']:.3f} | {m['running_cost']:.2f} | {tg:.2f} "
+            f"| {int(r.collision_step[0] >= 0)} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--steps", type=int, default=600)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--only", nargs="*", help="controller names (default: all)")
+    ap.add_argument("--json", help="also write the rows to this JSON file")
+    ap.add_argument(
+        "--closed-loop", action="store_true", help="also print closed-loop indexes (k = 5)"
+    )
+    args = ap.parse_args(argv)
+    unknown = [n for n in args.only or [] if n not in BENCHMARKS]
+    if unknown:
+        ap.error(f"unknown controllers {unknown}; available: {', '.join(BENCHMARKS)}")
+    rows = run(args.steps, args.rounds, args.only)
+    print(table(rows))
+    if args.closed_loop:
+        print()
+        print(closed_loop(args.steps, args.only))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(rows, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
