@@ -15,6 +15,14 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                  "Simulate a mixed platoon behind a leader and score it."),
     "calibrate-idm": ("mixedplatoon.commands.calibrate", "command",
                       "Fit IDM to the recorded followers of the training split."),
+    "string-stability": ("mixedplatoon.commands.string_stability", "command",
+                         "Frequency-domain string stability (head-to-tail gains) of platoons."),
+    "train": ("mixedplatoon.commands.train", "command",
+              "Train control modules M_k with PPO (presets paper/default; Ray scale-out)."),
+    "experiment": ("mixedplatoon.commands.experiment", "command",
+                   "Run one experiment of the paper (Figs. 9-22) on the held-out split."),
+    "reproduce": ("mixedplatoon.commands.reproduce", "command",
+                  "Run every experiment and write one self-contained HTML report."),
 }
 
 

@@ -30,10 +30,21 @@ CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
         "ctg + 0.4 x predecessor acceleration (CACC on the same spacing policy)",
     ),
     "mpc": (make_mpc, "receding-horizon QP over each subsystem (OSQP, H = 50 x 0.1 s)"),
+    "rl": (lambda **kw: _rl_module(energy_weight=2.5, **kw),
+           "shipped RL modules M_k (energy weight F = 2.5), one per subsystem"),
+    "rl0": (lambda **kw: _rl_module(energy_weight=0.0, **kw),
+            "shipped RL modules M_k^0 (no energy term, F = 0), one per subsystem"),
 }
 # Controllers that act on whole subsystems and so take a `strategy` (cooperative,
 # non-cooperative, 2-2-1, ...). The others act per vehicle: a strategy changes nothing for them.
-SUBSYSTEM_CONTROLLERS = {"mpc"}
+SUBSYSTEM_CONTROLLERS = {"mpc", "rl", "rl0"}
+
+
+def _rl_module(**options) -> Controller:
+    # imported on use: it loads the shipped module files
+    from mixedplatoon.controllers.rl import ModuleController
+
+    return ModuleController(**options)
 
 
 class UnknownControllerError(KeyError, ValueError):
@@ -60,7 +71,6 @@ def register(
 
 
 def controller_names() -> tuple[str, ...]:
-    _load_plugins()
     return tuple(sorted(CONTROLLERS))
 
 
@@ -71,7 +81,6 @@ def make_controller(name: str, **options) -> Controller:
     per-vehicle ones, whose behaviour does not depend on how CAVs are grouped.
     """
     key = name.strip().lower()
-    _load_plugins()
     if key not in CONTROLLERS:
         raise UnknownControllerError(
             f"unknown CAV controller {name!r}; available: {', '.join(controller_names())}"
@@ -83,22 +92,5 @@ def make_controller(name: str, **options) -> Controller:
 
 def uses_strategy(name: str) -> bool:
     """Whether controller ``name`` groups CAVs into subsystems (so a strategy matters)."""
-    _load_plugins()
     return name.strip().lower() in SUBSYSTEM_CONTROLLERS
 
-
-_PLUGINS_LOADED = False
-
-
-def _load_plugins() -> None:
-    """Register the RL modules (rl, rl0) on first use; they need the `rl` extra (torch-free
-    at inference, but their module loads the shipped files)."""
-    global _PLUGINS_LOADED
-    if _PLUGINS_LOADED:
-        return
-    _PLUGINS_LOADED = True
-    from importlib import import_module
-    from importlib.util import find_spec
-
-    if find_spec("mixedplatoon.controllers.rl") is not None:
-        import_module("mixedplatoon.controllers.rl")  # registers rl, rl0
