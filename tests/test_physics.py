@@ -200,3 +200,23 @@ def test_per_vehicle_idm_parameters_match_scalar_runs():
         assert np.allclose(r.position[b], ref.position[0], atol=1e-12)
     with pytest.raises(ValueError, match="one value per follower"):
         simulate(leaders, "111", None, IDMParams(17.1, np.ones(5), 0.5, 2.55, 2.51, 4.0))
+
+
+def test_packet_loss_holds_last_message():
+    speeds = [_leader(300, 21)] * 3
+    leaders = LeaderProfiles.from_speeds(speeds)
+    base = simulate(leaders, "00", ConstantTimeGap(), TREIBER2000)
+    lost = simulate(leaders, "00", ConstantTimeGap(), TREIBER2000,
+                    SimulationOptions(packet_loss_prob=0.5, seed=3))
+    again = simulate(leaders, "00", ConstantTimeGap(), TREIBER2000,
+                     SimulationOptions(packet_loss_prob=0.5, seed=3))
+    assert np.array_equal(lost.speed, again.speed)
+    assert not np.allclose(lost.speed, base.speed)
+    # a held message repeats the previous command of CAV 1 exactly (same stale input);
+    # with p = 0.5 about half the steps repeat, and never all of them
+    a = lost.accel[:, 1:-1, 1]
+    repeats = np.isclose(np.diff(a, axis=1), 0.0, atol=1e-12).mean()
+    assert 0.3 < repeats < 0.7
+    with pytest.raises(ValueError, match="packet_loss_prob"):
+        simulate(leaders, "00", ConstantTimeGap(), TREIBER2000,
+                 SimulationOptions(packet_loss_prob=1.0))

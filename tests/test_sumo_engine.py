@@ -163,11 +163,11 @@ def test_mixed_platoon_with_ctg_matches_internal_engine(simulate_sumo):
 
 @pytest.mark.sumo
 def test_options_and_ctg_ff_match_internal_engine(simulate_sumo):
-    """Actuator lag, V2X delay and seeded sensor noise reach the CAVs identically."""
+    """Actuator lag, V2X delay, seeded sensor noise and packet loss reach the CAVs identically."""
     speeds = [12.0 + 2.0 * np.sin(np.arange(n) * 0.03 + k) for k, n in enumerate([500, 400])]
     leaders = LeaderProfiles.from_speeds(speeds, initial_positions_m=[0.0, 50.0])
     opts = SimulationOptions(actuator_lag_s=0.3, v2x_delay_steps=2, speed_noise_std_mps=0.1,
-                             position_noise_std_m=0.2, seed=5)
+                             position_noise_std_m=0.2, packet_loss_prob=0.3, seed=5)
     ctg_ff = ConstantTimeGap(feedforward_gain=0.4, name="ctg-ff")
     ro = simulate_sumo(leaders, "01101100", ctg_ff, TREIBER2000, opts)
     ri = simulate(leaders, "01101100", ctg_ff, TREIBER2000, opts)

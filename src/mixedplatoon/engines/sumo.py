@@ -34,7 +34,6 @@ import subprocess
 import sys
 import tempfile
 import warnings
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
@@ -43,14 +42,12 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.kinematics import first_order_lag
 from mixedplatoon.physics.rollout import (
+    CavChannel,
     Controller,
     LeaderProfiles,
-    Observation,
     Rollout,
     SimulationOptions,
-    _copy_obs,
     _observe,
     _params_for,
     _Workspace,
@@ -389,16 +386,12 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
     accel = np.zeros((b, v_count))
     accel[:, 0] = leaders.accel_mps2[:, 0]
     new_accel = np.empty((b, v_count))
-    actual = np.zeros((b, v_count))
-    rng = np.random.default_rng(opts.seed)
-    noisy = opts.speed_noise_std_mps > 0 or opts.position_noise_std_m > 0
-    keep_copies = opts.v2x_delay_steps > 0
-    history: deque[Observation] = deque(maxlen=opts.v2x_delay_steps + 1)
     if cav_controller is not None:
         cav_controller.reset(b, topo)
-    # the internal engine's observation buffers: controllers see the same kind of arrays
+    # the internal engine's observation buffers and CAV channel (noise, delay, loss, lag):
+    # controllers see exactly what they see internally
     ws = _Workspace(b, v_count, lengths)
-    seen_ws = _Workspace(b, v_count, lengths) if noisy else None
+    channel = CavChannel(opts, b, v_count, lengths)
 
     shape = (b, horizon, v_count) if record else (b, 1, v_count)
     rec_x, rec_v, rec_a, rec_g = (np.zeros(shape) for _ in range(4))
@@ -421,19 +414,7 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
                 rec_a[:, t] = accel
             break
         if cav_cols.size:
-            seen = obs
-            if noisy:
-                seen = seen_ws.observe(
-                    position + rng.normal(0.0, opts.position_noise_std_m, position.shape),
-                    np.maximum(0.0, speed + rng.normal(0.0, opts.speed_noise_std_mps, speed.shape)),
-                    accel,
-                    t,
-                )
-            history.append(_copy_obs(seen) if keep_copies else seen)
-            cav_cmd = np.asarray(cav_controller(history[0]), dtype=float)
-            if opts.actuator_lag_s > 0:
-                actual = first_order_lag(actual, cav_cmd, opts.actuator_lag_s, dt)
-                cav_cmd = actual
+            cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
             v_next = _bounded_next_speed(speed[:, cav_cols], cav_cmd[:, cav_cols], opts)
             for vid, vn in zip(cav_ids, v_next.ravel().tolist(), strict=True):
                 set_speed(vid, vn)

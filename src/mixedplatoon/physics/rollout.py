@@ -136,6 +136,8 @@ class SimulationOptions:
     max_speed_mps: float = MAX_VEHICLE_SPEED_MPS
     actuator_lag_s: float = 0.0  # first-order lag T_a of CAV actuators
     v2x_delay_steps: int = 0  # CAV controllers see the observation this many steps old
+    packet_loss_prob: float = 0.0  # per platoon and step: the V2X message is lost, the
+    # controller keeps acting on the last message it received (held last message)
     speed_noise_std_mps: float = 0.0  # Gaussian sensor noise on observed speeds
     position_noise_std_m: float = 0.0  # Gaussian sensor noise on observed positions
     seed: int = 0
@@ -243,14 +245,11 @@ class _Workspace:
         return o
 
 
+_OBS_FIELDS = ("position", "speed", "accel", "spacing", "gap", "dv", "dd")
+
+
 def _copy_obs(o: Observation) -> Observation:
-    return Observation(
-        o.step,
-        *(
-            getattr(o, n).copy()
-            for n in ("position", "speed", "accel", "spacing", "gap", "dv", "dd")
-        ),
-    )
+    return Observation(o.step, *(getattr(o, n).copy() for n in _OBS_FIELDS))
 
 
 def _observe(position, speed, accel, lengths) -> Observation:
@@ -283,6 +282,57 @@ def _idm_into(out, tmp, speed, gap, dv, p: IDMParams, scalar: bool):
     np.subtract(1.0, out, out=out)
     out *= am
     return out
+
+
+class CavChannel:
+    """What stands between the platoon and its CAV controllers, shared by every engine:
+    sensor noise on what CAVs observe, V2X delay, packet loss (held last message) and the
+    first-order actuator lag on what they command (SimulationOptions; all off by default)."""
+
+    def __init__(self, opts: SimulationOptions, b: int, v_count: int, lengths: np.ndarray):
+        if not 0.0 <= opts.packet_loss_prob < 1.0:
+            raise ValueError(f"packet_loss_prob must be in [0, 1), got {opts.packet_loss_prob}")
+        self.opts = opts
+        self.b = b
+        self.rng = np.random.default_rng(opts.seed)
+        self.noisy = opts.speed_noise_std_mps > 0 or opts.position_noise_std_m > 0
+        self.lossy = opts.packet_loss_prob > 0
+        self.keep_copies = opts.v2x_delay_steps > 0 or self.lossy
+        self.history: deque[Observation] = deque(maxlen=opts.v2x_delay_steps + 1)
+        self.received: Observation | None = None  # last message that reached the CAVs
+        self.actual = np.zeros((b, v_count))  # lagged actuator state
+        self.seen_ws = _Workspace(b, v_count, lengths) if self.noisy else None
+
+    def command(self, controller: Controller, obs: Observation, position, speed, accel,
+                t: int) -> np.ndarray:
+        """The CAV commands (B, V) for step t, given the true observation ``obs``."""
+        opts = self.opts
+        seen = obs
+        if self.noisy:
+            rng = self.rng
+            seen = self.seen_ws.observe(
+                position + rng.normal(0.0, opts.position_noise_std_m, position.shape),
+                np.maximum(0.0, speed + rng.normal(0.0, opts.speed_noise_std_mps, speed.shape)),
+                accel,
+                t,
+            )
+        self.history.append(_copy_obs(seen) if self.keep_copies else seen)
+        message = self.history[0]
+        if self.lossy:
+            if self.received is None:
+                self.received = _copy_obs(message)
+            else:
+                arrived = self.rng.random(self.b) >= opts.packet_loss_prob
+                for name in _OBS_FIELDS:
+                    held, new = getattr(self.received, name), getattr(message, name)
+                    held[arrived] = new[arrived]
+                self.received.step = t
+            message = self.received
+        cmd = np.asarray(controller(message), dtype=float)
+        if opts.actuator_lag_s > 0:
+            self.actual = first_order_lag(self.actual, cmd, opts.actuator_lag_s, opts.dt_s)
+            cmd = self.actual
+        return cmd
 
 
 def simulate(
@@ -331,16 +381,10 @@ def simulate(
     speed[:] = v0[:, None]
     accel = _vehicle_major(b, v_count)
     accel[:, 0] = leaders.accel_mps2[:, 0]
-    actual = np.zeros((b, v_count))  # lagged actuator state
-
-    rng = np.random.default_rng(opts.seed)
-    noisy = opts.speed_noise_std_mps > 0 or opts.position_noise_std_m > 0
-    keep_copies = opts.v2x_delay_steps > 0
-    history: deque[Observation] = deque(maxlen=opts.v2x_delay_steps + 1)
     if cav_controller is not None:
         cav_controller.reset(b, topo)
     ws = _Workspace(b, v_count, lengths)
-    seen_ws = _Workspace(b, v_count, lengths) if noisy else None
+    channel = CavChannel(opts, b, v_count, lengths)
 
     # recorded as (T, V, B) for contiguous writes, returned as (B, T, V) views
     shape = (horizon if record else 1, v_count, b)
@@ -367,19 +411,7 @@ def simulate(
         if not all_cav:
             _idm_into(cmd, tmp, fspeed, gap_now[:, 1:], obs.dv[:, 1:], hdv, scalar_idm)
         if any_cav:
-            seen = obs
-            if noisy:
-                seen = seen_ws.observe(
-                    position + rng.normal(0.0, opts.position_noise_std_m, position.shape),
-                    np.maximum(0.0, speed + rng.normal(0.0, opts.speed_noise_std_mps, speed.shape)),
-                    accel,
-                    t,
-                )
-            history.append(_copy_obs(seen) if keep_copies else seen)
-            cav_cmd = np.asarray(cav_controller(history[0]), dtype=float)
-            if opts.actuator_lag_s > 0:
-                actual = first_order_lag(actual, cav_cmd, opts.actuator_lag_s, dt)
-                cav_cmd = actual
+            cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
             if all_cav:
                 cmd[:] = cav_cmd[:, 1:]
             else:
