@@ -1,0 +1,266 @@
+"""The batched core of the module environments: B independent subsystems in one numpy step.
+
+Subsystem = the module leader (a recorded trajectory replayed exactly, physics.rollout style)
+followed by k CAVs moved by physics.kinematics.bound_acceleration + ballistic_step (SPEC 4).
+Both the single gymnasium environment (B = 1) and the vector environments wrap this class,
+so their semantics are identical by construction.
+
+Episodes (SPEC 6): sub-environment b, episode e draws its leader and a start sample from a
+counter-based hash of (seed_b, e) (SplitMix64), so episode contents do not depend on how many
+sub-environments run beside it. Followers start in equilibrium (v_i = v_leader(0),
+d_i = v_i tau* + l_i, accel 0). An episode ends on collision (some gap <= 0: terminated) or at
+the end of its segment (``episode_steps`` transitions, or the leader's end when None:
+truncated).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mixedplatoon.env.leaders import LeaderError, LeaderPool
+from mixedplatoon.env.observation import check_variant, module_observation, observation_size
+from mixedplatoon.env.reward import RewardConfig, module_reward
+from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
+from mixedplatoon.units import (
+    ACCEL_MAX_MPS2,
+    ACCEL_MIN_MPS2,
+    DT_S,
+    MAX_MODULE_SIZE,
+    STANDSTILL_SPACING_M,
+    TIME_GAP_S,
+    VEHICLE_LENGTH_M,
+)
+
+PAPER_EPISODE_STEPS = 218
+_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
+
+
+def splitmix64(x: np.ndarray) -> np.ndarray:
+    """SplitMix64 finaliser, element-wise on uint64 (wrapping arithmetic)."""
+    z = np.asarray(x, dtype=np.uint64).copy()
+    with np.errstate(over="ignore"):
+        z += np.uint64(0x9E3779B97F4A7C15)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+class ModuleCore:
+    """B subsystems of module M_k. State arrays (B, k+1), column 0 the module leader."""
+
+    def __init__(self, k: int, leaders, num_envs: int = 1, reward: RewardConfig | None = None,
+                 obs_variant: str = "paper", episode_steps: int | None = PAPER_EPISODE_STEPS,
+                 guided_leaders=None, guided_episodes: int = 0):
+        if not 1 <= int(k) <= MAX_MODULE_SIZE:
+            raise ValueError(f"module size k must be in 1..{MAX_MODULE_SIZE}, got {k}")
+        if num_envs < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if episode_steps is not None and episode_steps < 1:
+            raise ValueError(f"episode_steps must be >= 1 or None, got {episode_steps}")
+        self.k = int(k)
+        self.num_envs = int(num_envs)
+        self.reward_cfg = reward or RewardConfig()
+        self.obs_variant = check_variant(obs_variant)
+        self.obs_size = observation_size(self.k, obs_variant)
+        self.episode_steps = episode_steps
+        need = 2 if episode_steps is None else episode_steps + 1
+        main = self._usable(LeaderPool.coerce(leaders), need, "leaders")
+        self.n_main = main.size
+        self.guided_episodes = int(guided_episodes) if guided_leaders is not None else 0
+        if guided_leaders is not None:
+            guided = self._usable(LeaderPool.coerce(guided_leaders), need, "guided leaders")
+            self.n_guided = guided.size
+            self.pool = main.concat(guided)
+        else:
+            self.n_guided = 0
+            self.pool = main
+        self._alloc()
+
+    @staticmethod
+    def _usable(pool: LeaderPool, need: int, what: str) -> LeaderPool:
+        ok = pool.n_samples >= need
+        if not ok.any():
+            raise LeaderError(
+                f"no {what} trajectory has the {need} samples an episode needs "
+                f"(longest: {int(pool.n_samples.max())})"
+            )
+        if ok.all():
+            return pool
+        idx = np.flatnonzero(ok)
+        return LeaderPool(pool.position_m[idx], pool.speed_mps[idx], pool.accel_mps2[idx],
+                          pool.length_m[idx], pool.n_samples[idx],
+                          tuple(pool.ids[i] for i in idx) if pool.ids else ())
+
+    def _alloc(self):
+        b, k = self.num_envs, self.k
+        self.seeds = np.zeros(b, np.uint64)
+        self.episode = np.full(b, -1, np.int64)
+        self.leader = np.zeros(b, np.int64)
+        self.offset = np.zeros(b, np.int64)
+        self.t = np.zeros(b, np.int64)
+        self.horizon = np.zeros(b, np.int64)
+        self.x = np.zeros((b, k + 1))
+        self.v = np.zeros((b, k + 1))
+        self.a = np.zeros((b, k + 1))  # col 0: leader's current accel; 1..k: previous effective
+        self.lengths = np.full((b, k), VEHICLE_LENGTH_M)  # length of each CAV's predecessor
+        n_d = self.reward_cfg.window_steps
+        self.sq_cav = np.zeros((b, k))
+        self.sq_lead = np.zeros(b)
+        self.window_count = np.zeros(b, np.int64)
+        if self.reward_cfg.stability_check == "trailing":
+            self.ring_cav = np.zeros((b, n_d, k))
+            self.ring_lead = np.zeros((b, n_d))
+        self.ep_return = np.zeros(b)
+        self.ep_collided = np.zeros(b, bool)
+        self.finished = np.zeros(b, bool)
+
+    # -- state that must survive a checkpoint -------------------------------------------------
+    _STATE = ("seeds", "episode", "leader", "offset", "t", "horizon", "x", "v", "a", "lengths",
+              "sq_cav", "sq_lead", "window_count", "ep_return", "ep_collided", "finished")
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        names = list(self._STATE)
+        if self.reward_cfg.stability_check == "trailing":
+            names += ["ring_cav", "ring_lead"]
+        return {n: getattr(self, n).copy() for n in names}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for name, value in state.items():
+            cur = getattr(self, name)
+            if cur.shape != np.shape(value):
+                raise ValueError(f"core state {name}: shape {np.shape(value)} != {cur.shape}")
+            cur[...] = value
+
+    # -- episodes -----------------------------------------------------------------------------
+    def reset(self, mask=None, seeds=None) -> np.ndarray:
+        """Start a new episode in the rows of ``mask`` (all when None); return the observation.
+
+        With ``seeds`` (one per selected row) the rows restart their episode counter at 0;
+        without, each selected row moves on to its next episode.
+        """
+        rows = np.arange(self.num_envs) if mask is None else np.flatnonzero(mask)
+        if seeds is not None:
+            s = np.asarray(seeds, dtype=np.int64).reshape(-1)
+            if s.shape[0] != rows.shape[0]:
+                raise ValueError(f"{s.shape[0]} seeds for {rows.shape[0]} environments")
+            if np.any(s < 0):
+                raise ValueError(f"seeds must be >= 0, got {s.tolist()}")
+            self.seeds[rows] = s.astype(np.uint64)
+            self.episode[rows] = 0
+        else:
+            self.episode[rows] += 1
+        if rows.size:
+            self._start(rows)
+        return self.observe()
+
+    def _start(self, rows: np.ndarray) -> None:
+        pool = self.pool
+        ep = self.episode[rows].astype(np.uint64)
+        with np.errstate(over="ignore"):
+            h1 = splitmix64(splitmix64(self.seeds[rows]) ^ (ep * np.uint64(0xD1B54A32D192ED03)))
+        h2 = splitmix64(h1)
+        guided = self.episode[rows] < self.guided_episodes
+        n_main, n_guided = np.uint64(self.n_main), np.uint64(max(self.n_guided, 1))
+        leader = np.where(guided, self.n_main + (h1 % n_guided).astype(np.int64),
+                          (h1 % n_main).astype(np.int64))
+        n = pool.n_samples[leader]
+        if self.episode_steps is None:
+            offset = np.zeros_like(leader)
+            horizon = n - 1
+        else:
+            span = (n - self.episode_steps).astype(np.uint64)  # valid offsets 0..span-1
+            offset = (h2 % span).astype(np.int64)
+            horizon = np.full_like(leader, self.episode_steps)
+        self.leader[rows], self.offset[rows], self.horizon[rows] = leader, offset, horizon
+        self.t[rows] = 0
+        v0 = pool.speed_mps[leader, offset]
+        spacing = v0 * TIME_GAP_S + STANDSTILL_SPACING_M
+        self.x[rows, 0] = pool.position_m[leader, offset]
+        self.x[rows, 1:] = self.x[rows, :1] - spacing[:, None] * np.arange(1, self.k + 1)
+        self.v[rows] = v0[:, None]
+        self.a[rows] = 0.0
+        self.a[rows, 0] = pool.accel_mps2[leader, offset]
+        self.lengths[rows, 0] = pool.length_m[leader]
+        self.sq_cav[rows] = 0.0
+        self.sq_lead[rows] = 0.0
+        self.window_count[rows] = 0
+        if self.reward_cfg.stability_check == "trailing":
+            self.ring_cav[rows] = 0.0
+            self.ring_lead[rows] = 0.0
+        self.ep_return[rows] = 0.0
+        self.ep_collided[rows] = False
+        self.finished[rows] = False
+
+    # -- observation ----------------------------------------------------------------------------
+    def relative_state(self):
+        """(gap, dv, dd) of the k CAVs, each (B, k), from the current state (SPEC 4)."""
+        spacing = self.x[:, :-1] - self.x[:, 1:]
+        gap = spacing - self.lengths
+        dv = self.v[:, :-1] - self.v[:, 1:]
+        dd = spacing - (self.v[:, 1:] * TIME_GAP_S + STANDSTILL_SPACING_M)
+        return gap, dv, dd
+
+    def observe(self) -> np.ndarray:
+        gap, dv, dd = self.relative_state()
+        return module_observation(self.v[:, 1:], gap, dv, dd, self.a[:, 0], self.a[:, 1:],
+                                  self.obs_variant)
+
+    # -- one transition for all B subsystems ----------------------------------------------------
+    def step(self, actions):
+        """Apply accelerations (B, k) in m/s^2; return (obs, reward, terminated, truncated, info).
+
+        obs is the observation reached (before any reset); info holds per-row arrays: the
+        effective accelerations, collision flags, the episode return and length so far.
+        """
+        cmd = np.asarray(actions, dtype=float).reshape(self.num_envs, self.k)
+        if not np.all(np.isfinite(cmd)):
+            raise ValueError(f"actions must be finite, got {cmd[~np.isfinite(cmd)][:3]}")
+        if np.any(self.finished):
+            raise RuntimeError("step() on a finished episode: call reset() first")
+        cfg = self.reward_cfg
+        pool = self.pool
+        v_prev = self.v[:, 1:].copy()
+        bounded = bound_acceleration(v_prev, cmd, DT_S, ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)
+        x_new, v_new, a_eff = ballistic_step(self.x[:, 1:], v_prev, bounded, DT_S)
+        col = self.offset + self.t
+        lead_a = pool.accel_mps2[self.leader, col]  # acts from t to t+1
+        self.x[:, 0] = pool.position_m[self.leader, col + 1]
+        self.v[:, 0] = pool.speed_mps[self.leader, col + 1]
+        self.x[:, 1:] = x_new
+        self.v[:, 1:] = v_new
+        self.a[:, 0] = pool.accel_mps2[self.leader, col + 1]
+        self.a[:, 1:] = a_eff
+        gap, dv, dd = self.relative_state()
+
+        sq_a, sq_l = a_eff * a_eff, lead_a * lead_a
+        if cfg.stability_check == "window":
+            self.sq_cav += sq_a
+            self.sq_lead += sq_l
+            self.window_count += 1
+            check = self.window_count >= cfg.window_steps
+            sum_cav, sum_lead = self.sq_cav, self.sq_lead
+        else:
+            slot = self.t % cfg.window_steps
+            rows = np.arange(self.num_envs)
+            self.ring_cav[rows, slot] = sq_a
+            self.ring_lead[rows, slot] = sq_l
+            self.window_count += 1
+            check = self.window_count >= cfg.window_steps
+            sum_cav, sum_lead = self.ring_cav.sum(axis=1), self.ring_lead.sum(axis=1)
+        per_cav = module_reward(dd, dv, gap, v_new, v_prev, a_eff, sum_cav, sum_lead[:, None],
+                                check, cfg)
+        if cfg.stability_check == "window":
+            self.sq_cav[check] = 0.0
+            self.sq_lead[check] = 0.0
+            self.window_count[check] = 0
+        reward = per_cav.sum(axis=1)
+        self.t += 1
+        collided = np.any(gap <= 0.0, axis=1)
+        terminated = collided
+        truncated = (self.t >= self.horizon) & ~terminated
+        self.ep_return += reward
+        self.ep_collided |= collided
+        self.finished |= terminated | truncated
+        info = {"accel": a_eff, "collision": collided, "episode_return": self.ep_return.copy(),
+                "episode_length": self.t.copy(), "reward_per_cav": per_cav}
+        return self.observe(), reward, terminated, truncated, info

@@ -1,0 +1,156 @@
+"""Reward of control module M_k (paper eq. 8-19, SPEC 6) as pure batched functions.
+
+All inputs are SI arrays of shape (B, k) (B sub-environments, k CAVs); the running cost is
+evaluated in feet units (ft, ft/s, ft/s^2) via ``units.m_to_ft`` and fuel in ml/s, exactly as
+the paper defines it (SPEC 2). Variants are selected by name:
+
+``paper``  r_o = exp(-(C l + F e(v, a)))                    (eq. 17, as written)
+``v2``     r_o = exp(-(C l + F (e(v, a) - e(v, 0))))         (excess fuel over cruising)
+
+``RewardConfig.exponent_scale`` s (default 1 = the paper) divides the exponent of either:
+r_o = exp(-(C l + F e) / s), a flatter reward that still grades spacing errors of metres.
+
+Both add the penalties of eq. 18-19: S at the end of every n_d-step window in which the CAV's
+cumulative dampening ratio against the module leader exceeded 1 (0/0 guarded), G when the time
+gap g / v < g_t (only for v > 0), D when v > v_f.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mixedplatoon import units
+from mixedplatoon.fuel import vt_micro
+
+REWARD_VARIANTS = ("paper", "v2")
+STABILITY_CHECKS = ("window", "trailing")
+
+
+class RewardError(ValueError):
+    """An unknown reward variant or an invalid reward setting."""
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Weights of the module reward (paper Table 2 by default; F = 0 gives models M_k^0).
+
+    stability_check: 'window' = the paper's rule (checked every n_d steps over the window just
+    ended); 'trailing' = an option that checks every step over the trailing n_d steps.
+    """
+
+    variant: str = "paper"
+    energy_weight: float = units.ENERGY_WEIGHT_F  # F
+    cost_weight: float = units.COST_WEIGHT_C  # C
+    q_spacing: float = units.Q_SPACING
+    q_speed: float = units.Q_SPEED
+    comfort_weight: float = units.COMFORT_WEIGHT  # M
+    string_penalty: float = units.STRING_PENALTY_S  # S
+    time_gap_penalty: float = units.TIME_GAP_PENALTY_G  # G
+    speed_penalty: float = units.SPEED_PENALTY_D  # D
+    window_steps: int = units.STABILITY_WINDOW_STEPS  # n_d
+    safe_time_gap_s: float = units.SAFE_TIME_GAP_S  # g_t
+    speed_limit_mps: float = units.FREE_FLOW_SPEED_MPS  # v_f
+    stability_check: str = "window"
+    exponent_scale: float = 1.0  # r_o = exp(-(C l + F e) / scale); 1 = the paper
+
+    def __post_init__(self):
+        if self.variant not in REWARD_VARIANTS:
+            raise RewardError(
+                f"unknown reward variant {self.variant!r}: use one of {', '.join(REWARD_VARIANTS)}"
+            )
+        if self.stability_check not in STABILITY_CHECKS:
+            raise RewardError(
+                f"unknown stability_check {self.stability_check!r}: use "
+                f"{' or '.join(STABILITY_CHECKS)}"
+            )
+        if self.window_steps < 1:
+            raise RewardError(f"window_steps (n_d) must be >= 1, got {self.window_steps}")
+        if not self.exponent_scale > 0:
+            raise RewardError(f"exponent_scale must be > 0, got {self.exponent_scale}")
+        if self.energy_weight < 0 or self.cost_weight < 0:
+            raise RewardError(
+                f"energy weight F ({self.energy_weight}) and cost weight C ({self.cost_weight}) "
+                "must be >= 0"
+            )
+
+
+def running_cost_ft(dd_m, dv_mps, accel_mps2, q_spacing=units.Q_SPACING, q_speed=units.Q_SPEED,
+                    comfort_weight=units.COMFORT_WEIGHT):
+    """l = q1 dd^2 + q2 dv^2 + M a^2 on feet units (eq. 8-10); SI in, ft-based cost out."""
+    dd = units.m_to_ft(dd_m)
+    dv = units.m_to_ft(dv_mps)
+    a = units.m_to_ft(accel_mps2)
+    return q_spacing * dd * dd + q_speed * dv * dv + comfort_weight * a * a
+
+
+def energy_term(speed_mps, accel_mps2, variant: str = "paper"):
+    """The fuel term of r_o in ml/s: e(v, a) ('paper') or e(v, a) - e(v, 0) ('v2')."""
+    e = vt_micro(speed_mps, accel_mps2)
+    if variant == "paper":
+        return e
+    if variant == "v2":
+        return e - vt_micro(speed_mps, np.zeros_like(np.asarray(accel_mps2, dtype=float)))
+    raise RewardError(
+        f"unknown reward variant {variant!r}: use one of {', '.join(REWARD_VARIANTS)}"
+    )
+
+
+def original_reward(dd_m, dv_mps, speed_mps, accel_mps2, cfg: RewardConfig):
+    """r_o = exp(-(C l + F e)) per CAV (eq. 17, or the variant's fuel term)."""
+    cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
+                           cfg.comfort_weight)
+    fuel = energy_term(speed_mps, accel_mps2, cfg.variant) if cfg.energy_weight else 0.0
+    return np.exp(-(cfg.cost_weight * cost + cfg.energy_weight * fuel) / cfg.exponent_scale)
+
+
+def dampening_ratio(sq_sum_cav, sq_sum_leader):
+    """||a_i||_2 / ||a_0||_2 from window sums of squares (eq. 11), 0/0 guarded.
+
+    Returns (ratio, checkable): ratio is 1 where both sums are 0 (and checkable False there, the
+    check is skipped); inf where only the leader's is 0.
+    """
+    cav = np.asarray(sq_sum_cav, dtype=float)
+    lead = np.broadcast_to(np.asarray(sq_sum_leader, dtype=float), cav.shape)
+    both_zero = (cav == 0.0) & (lead == 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.sqrt(cav) / np.sqrt(lead)
+    ratio = np.where(both_zero, 1.0, ratio)
+    return ratio, ~both_zero
+
+
+def stability_penalty(sq_sum_cav, sq_sum_leader, check_now, cfg: RewardConfig):
+    """S where the window's dampening ratio > 1 and a check is due (``check_now`` (B,) or (B,k))."""
+    ratio, checkable = dampening_ratio(sq_sum_cav, sq_sum_leader)
+    due = np.asarray(check_now, dtype=bool)
+    if due.ndim == 1 and ratio.ndim == 2:
+        due = due[:, None]
+    fire = due & checkable & (ratio > 1.0)
+    return np.where(fire, cfg.string_penalty, 0.0)
+
+
+def safety_penalties(gap_m, speed_mps, cfg: RewardConfig):
+    """G where v > 0 and g / v < g_t (eq. 19-b), plus D where v > v_f (eq. 19-c)."""
+    gap = np.asarray(gap_m, dtype=float)
+    v = np.asarray(speed_mps, dtype=float)
+    moving = v > 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        short = moving & (gap < cfg.safe_time_gap_s * v)  # g / v < g_t without dividing
+    pen = np.where(short, cfg.time_gap_penalty, 0.0)
+    return pen + np.where(v > cfg.speed_limit_mps, cfg.speed_penalty, 0.0)
+
+
+def module_reward(dd_m, dv_mps, gap_m, speed_next_mps, speed_mps, accel_mps2, sq_sum_cav,
+                  sq_sum_leader, check_now, cfg: RewardConfig):
+    """Per-CAV reward r = r_o + r_p (eq. 16), arrays (B, k); sum over axis 1 for eq. 15.
+
+    Timing (one transition t -> t+1 under the effective acceleration a_t): fuel and comfort use
+    (v_t, a_t); dd, dv, the time gap and the speed limit use the state reached at t+1; the
+    stability sums include step t.
+    """
+    r_o = original_reward(dd_m, dv_mps, speed_mps, accel_mps2, cfg)
+    r_p = safety_penalties(gap_m, speed_next_mps, cfg) + stability_penalty(
+        sq_sum_cav, sq_sum_leader, check_now, cfg
+    )
+    return r_o + r_p

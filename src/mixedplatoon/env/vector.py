@@ -1,0 +1,149 @@
+"""Natively batched vector environments of module M_k: one numpy step for all B subsystems.
+
+``ModuleVectorEnv`` is a gymnasium VectorEnv (autoreset mode SAME_STEP: a finished
+sub-environment is reset inside the same step; its last observation is in
+``infos['final_obs']``). ``ModuleVecEnv`` is a Stable-Baselines3 VecEnv (terminal observation
+in ``infos[i]['terminal_observation']``, ``TimeLimit.truncated`` for segment ends, and
+``infos[i]['episode'] = {'r', 'l'}`` so SB3 logs episode rewards without a VecMonitor).
+Sub-environment b seeded s behaves exactly like ModuleEnv reset with seed s and reset again
+after every episode (tests/test_env_vector.py).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from mixedplatoon.env.core import PAPER_EPISODE_STEPS, ModuleCore
+from mixedplatoon.env.module_env import make_core, spaces_for
+from mixedplatoon.units import ENERGY_WEIGHT_F
+
+
+def _seed_rows(seed, n: int):
+    if seed is None:
+        return None
+    if isinstance(seed, int | np.integer):
+        return [int(seed) + i for i in range(n)]
+    seeds = list(seed)
+    if len(seeds) != n or any(s is None for s in seeds):
+        raise ValueError(f"give one int seed per sub-environment ({n}), got {seed!r}")
+    return seeds
+
+
+class ModuleVectorEnv(VectorEnv):
+    """gymnasium VectorEnv over ModuleCore (kwargs as ModuleEnv, plus num_envs)."""
+
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 4, k: int = 1, energy_weight: float = ENERGY_WEIGHT_F,
+                 leaders=None, reward_variant: str = "paper", obs_variant: str = "paper",
+                 episode_steps: int | None = PAPER_EPISODE_STEPS,
+                 stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
+                 core: ModuleCore | None = None, **_):
+        self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
+                                      obs_variant, episode_steps, stability_check,
+                                      guided_leaders, guided_episodes)
+        self.num_envs = self.core.num_envs
+        self.single_observation_space, self.single_action_space = spaces_for(self.core)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
+                                                              self.num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
+        self._seeded = False
+
+    def reset(self, *, seed=None, options=None):
+        seeds = _seed_rows(seed, self.num_envs)
+        super().reset(seed=None if seeds is None else int(seeds[0]))
+        if seeds is None and not self._seeded:
+            seeds = _seed_rows(int(self.np_random.integers(0, 2**62)), self.num_envs)
+        self._seeded = True
+        return self.core.reset(seeds=seeds), {}
+
+    def step(self, actions):
+        obs, reward, term, trunc, info = self.core.step(actions)
+        done = term | trunc
+        infos = {"collision": info["collision"], "_collision": np.ones(self.num_envs, bool)}
+        if done.any():
+            infos["final_obs"] = obs.copy()
+            infos["_final_obs"] = done
+            infos["episode"] = {"r": np.where(done, info["episode_return"], 0.0),
+                                "l": np.where(done, info["episode_length"], 0)}
+            infos["_episode"] = done
+            obs = self.core.reset(mask=done)
+        return obs, reward.astype(np.float64), term, trunc, infos
+
+
+try:  # the SB3 adapter is optional: the gymnasium side works without stable-baselines3
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv as _SB3VecEnv
+except ImportError:  # pragma: no cover
+    _SB3VecEnv = None
+
+
+if _SB3VecEnv is not None:
+
+    class ModuleVecEnv(_SB3VecEnv):
+        """Stable-Baselines3 VecEnv over ModuleCore (kwargs as ModuleEnv, plus num_envs)."""
+
+        def __init__(self, num_envs: int = 4, k: int = 1,
+                     energy_weight: float = ENERGY_WEIGHT_F, leaders=None,
+                     reward_variant: str = "paper", obs_variant: str = "paper",
+                     episode_steps: int | None = PAPER_EPISODE_STEPS,
+                     stability_check: str = "window", guided_leaders=None,
+                     guided_episodes: int = 0, core: ModuleCore | None = None):
+            self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
+                                          obs_variant, episode_steps, stability_check,
+                                          guided_leaders, guided_episodes)
+            obs_space, act_space = spaces_for(self.core)
+            self.render_mode = None
+            super().__init__(self.core.num_envs, obs_space, act_space)
+            self._actions = None
+            self._episode_seeded = False
+
+        def reset(self):
+            seeds = [s for s in self._seeds]
+            if all(s is not None for s in seeds):
+                obs = self.core.reset(seeds=seeds)
+                self._episode_seeded = True
+            elif not self._episode_seeded:
+                base = int(np.random.SeedSequence().generate_state(1, np.uint64)[0] >> 2)
+                obs = self.core.reset(seeds=[base + i for i in range(self.num_envs)])
+                self._episode_seeded = True
+            else:
+                obs = self.core.reset()
+            self._reset_seeds()
+            self._reset_options()
+            return obs
+
+        def step_async(self, actions):
+            self._actions = actions
+
+        def step_wait(self):
+            obs, reward, term, trunc, info = self.core.step(self._actions)
+            done = term | trunc
+            infos = [{} for _ in range(self.num_envs)]
+            if done.any():
+                for i in np.flatnonzero(done):  # only finished sub-environments (1 in ~218)
+                    infos[i] = {
+                        "terminal_observation": obs[i].copy(),
+                        "TimeLimit.truncated": bool(trunc[i]),
+                        "episode": {"r": float(info["episode_return"][i]),
+                                    "l": int(info["episode_length"][i])},
+                        "collision": bool(info["collision"][i]),
+                    }
+                obs = self.core.reset(mask=done)
+            return obs, reward.astype(np.float32), done, infos
+
+        def close(self):
+            return None
+
+        def get_attr(self, attr_name, indices=None):
+            return [getattr(self, attr_name)] * len(self._get_indices(indices))
+
+        def set_attr(self, attr_name, value, indices=None):
+            setattr(self, attr_name, value)
+
+        def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+            raise NotImplementedError("ModuleVecEnv has no per-environment objects")
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * len(self._get_indices(indices))

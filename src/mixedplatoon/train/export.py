@@ -1,0 +1,176 @@
+"""Ship a trained module: actor MLP + observation normalisation as safetensors, card as JSON.
+
+``save_module(model, path, card, vec_normalize=None)`` writes ``<path>.safetensors`` and
+``<path>.json``; ``load_policy(path)`` returns an ``ExportedPolicy`` whose ``act(obs_batch)``
+gives the deterministic actions (B, k) in m/s^2 from raw ``module_observation`` vectors, exactly
+as SB3's ``model.predict(normalised_obs, deterministic=True)`` (same float32 torch ops). Nothing
+is unpickled: weights come from safetensors, settings from JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "mixedplatoon-module-v1"
+_ACTIVATIONS = ("tanh", "relu")
+
+
+class ExportError(ValueError):
+    """A module file that is missing, malformed or of another format."""
+
+
+def _paths(path) -> tuple[Path, Path]:
+    p = Path(path)
+    base = p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
+    return base.with_suffix(".safetensors"), base.with_suffix(".json")
+
+
+def _atomic_write_bytes(target: Path, data: bytes) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, target)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def save_module(model, path, card: dict, vec_normalize=None) -> tuple[Path, Path]:
+    """Export an SB3 PPO MlpPolicy actor (deterministic mean) and its obs normalisation."""
+    import torch
+    from safetensors.torch import save
+
+    policy = model.policy
+    layers = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    acts = {type(m).__name__.lower() for m in policy.mlp_extractor.policy_net
+            if not isinstance(m, torch.nn.Linear)}
+    activation = acts.pop() if len(acts) == 1 else ("tanh" if not acts else None)
+    if activation not in _ACTIVATIONS:
+        raise ExportError(f"unsupported actor activation(s) {acts}: use tanh or relu")
+    if policy.features_extractor.__class__.__name__ != "FlattenExtractor":
+        raise ExportError("only MlpPolicy with the default FlattenExtractor can be exported")
+    tensors = {}
+    for i, layer in enumerate(layers):
+        tensors[f"actor.{i}.weight"] = layer.weight.detach().cpu().contiguous()
+        tensors[f"actor.{i}.bias"] = layer.bias.detach().cpu().contiguous()
+    tensors["action.weight"] = policy.action_net.weight.detach().cpu().contiguous()
+    tensors["action.bias"] = policy.action_net.bias.detach().cpu().contiguous()
+    if hasattr(policy, "log_std"):
+        tensors["log_std"] = policy.log_std.detach().cpu().contiguous()
+    obs_dim = int(model.observation_space.shape[0])
+    use_norm = vec_normalize is not None and getattr(vec_normalize, "norm_obs", False)
+    if use_norm:
+        mean = np.asarray(vec_normalize.obs_rms.mean, dtype=np.float64)
+        var = np.asarray(vec_normalize.obs_rms.var, dtype=np.float64)
+    else:
+        mean, var = np.zeros(obs_dim), np.ones(obs_dim)
+    tensors["obs_mean"] = torch.from_numpy(mean.copy())
+    tensors["obs_var"] = torch.from_numpy(var.copy())
+    full = dict(card)
+    full.update({
+        "format": FORMAT,
+        "activation": activation,
+        "n_layers": len(layers),
+        "obs_dim": obs_dim,
+        "action_dim": int(model.action_space.shape[0]),
+        "action_low": [float(x) for x in model.action_space.low],
+        "action_high": [float(x) for x in model.action_space.high],
+        "obs_normalized": bool(use_norm),
+        "clip_obs": float(vec_normalize.clip_obs) if use_norm else None,
+        "obs_epsilon": float(vec_normalize.epsilon) if use_norm else None,
+    })
+    st_path, js_path = _paths(path)
+    _atomic_write_bytes(st_path, save(tensors, metadata={"format": FORMAT}))
+    _atomic_write_bytes(js_path, (json.dumps(full, indent=2, sort_keys=True) + "\n").encode())
+    return st_path, js_path
+
+
+@dataclass
+class ExportedPolicy:
+    """A shipped module: ``act(obs (B, obs_dim)) -> (B, k)`` accelerations in m/s^2."""
+
+    card: dict
+    net: object  # torch.nn.Sequential
+    obs_mean: np.ndarray
+    obs_var: np.ndarray
+    log_std: np.ndarray | None
+    low: np.ndarray
+    high: np.ndarray
+
+    @property
+    def k(self) -> int:
+        return int(self.card["action_dim"])
+
+    @property
+    def obs_variant(self) -> str:
+        return str(self.card.get("obs_variant", "paper"))
+
+    def normalize(self, obs: np.ndarray) -> np.ndarray:
+        if not self.card["obs_normalized"]:
+            return obs
+        clip = self.card["clip_obs"]
+        z = (obs - self.obs_mean) / np.sqrt(self.obs_var + self.card["obs_epsilon"])
+        return np.clip(z, -clip, clip)
+
+    def act(self, obs_batch, deterministic: bool = True, rng=None) -> np.ndarray:
+        """Deterministic mean action (or a Gaussian sample with the trained std), clipped."""
+        import torch
+
+        obs = np.asarray(obs_batch)
+        if obs.ndim != 2 or obs.shape[1] != self.card["obs_dim"]:
+            raise ExportError(
+                f"observation batch of shape {obs.shape}, expected (B, {self.card['obs_dim']})"
+            )
+        with torch.no_grad():
+            mean = self.net(torch.as_tensor(self.normalize(obs)).float()).numpy()
+        if not deterministic:
+            if self.log_std is None:
+                raise ExportError("this module has no log_std: only deterministic actions")
+            rng = rng if rng is not None else np.random.default_rng()
+            mean = mean + rng.standard_normal(mean.shape) * np.exp(self.log_std)
+        return np.clip(mean, self.low, self.high)
+
+
+def load_policy(path) -> ExportedPolicy:
+    """Load ``save_module``'s files (no pickle: safetensors + JSON)."""
+    import torch
+    from safetensors.torch import load_file
+
+    st_path, js_path = _paths(path)
+    for p in (st_path, js_path):
+        if not p.exists():
+            raise ExportError(f"module file {p} not found")
+    try:
+        card = json.loads(js_path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ExportError(f"{js_path}: not valid JSON ({exc})") from exc
+    if card.get("format") != FORMAT:
+        raise ExportError(f"{js_path}: format {card.get('format')!r}, expected {FORMAT!r}")
+    tensors = load_file(str(st_path))
+    act_cls = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[card["activation"]]
+    mods = []
+    for i in range(int(card["n_layers"])):
+        w, b = tensors[f"actor.{i}.weight"], tensors[f"actor.{i}.bias"]
+        lin = torch.nn.Linear(w.shape[1], w.shape[0])
+        lin.weight.data.copy_(w)
+        lin.bias.data.copy_(b)
+        mods += [lin, act_cls()]
+    w, b = tensors["action.weight"], tensors["action.bias"]
+    head = torch.nn.Linear(w.shape[1], w.shape[0])
+    head.weight.data.copy_(w)
+    head.bias.data.copy_(b)
+    mods.append(head)
+    net = torch.nn.Sequential(*mods).eval()
+    log_std = tensors["log_std"].numpy() if "log_std" in tensors else None
+    return ExportedPolicy(card, net, tensors["obs_mean"].numpy(), tensors["obs_var"].numpy(),
+                          log_std, np.asarray(card["action_low"], np.float32),
+                          np.asarray(card["action_high"], np.float32))

@@ -1,0 +1,141 @@
+"""PPO trainer: tiny runs, checkpoint + resume equals an uninterrupted run, export round trip."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from mixedplatoon.env.leaders import synthetic_profiles
+from mixedplatoon.train.export import ExportError, load_policy, save_module
+from mixedplatoon.train.plot import moving_average
+from mixedplatoon.train.presets import DEFAULT, PAPER, PresetError, get_preset
+from mixedplatoon.train.trainer import (
+    ResumeError,
+    TrainingInterrupted,
+    build_venv,
+    make_model,
+    train_module,
+)
+
+LEADERS = synthetic_profiles(6, 300, seed=3)
+TINY = DEFAULT.override(n_envs=4, n_steps=32, batch_size=64, n_epochs=2, episode_steps=80,
+                        norm_obs=True)  # 128 steps per update; obs + reward normalisation on
+BUDGET = 128 * 5
+
+
+def _rows(path):
+    with open(path, newline="") as fh:
+        return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(fh)]
+
+
+def _weights(out):
+    from safetensors.numpy import load_file
+
+    return load_file(str(out / "module.safetensors"))
+
+
+def test_resume_after_interruption_equals_uninterrupted(tmp_path):
+    full = tmp_path / "full"
+    res = train_module(2, full, TINY, leaders=LEADERS, timesteps=BUDGET, seed=4,
+                       progress=False, checkpoint_every=1)
+    assert res.timesteps == BUDGET and res.episodes > 0
+    cut = tmp_path / "cut"
+    with pytest.raises(TrainingInterrupted):
+        train_module(2, cut, TINY, leaders=LEADERS, timesteps=BUDGET, seed=4, progress=False,
+                     checkpoint_every=100, stop_after_updates=2)
+    assert not (cut / "module.safetensors").exists()
+    with pytest.raises(ResumeError, match="already holds a run"):
+        train_module(2, cut, TINY, leaders=LEADERS, timesteps=BUDGET, seed=4, progress=False)
+    with pytest.raises(ResumeError, match="seed"):
+        train_module(2, cut, TINY, leaders=LEADERS, timesteps=BUDGET, seed=5, resume=True,
+                     progress=False)
+    train_module(2, cut, TINY, leaders=LEADERS, timesteps=BUDGET, seed=4, resume=True,
+                 progress=False)
+    a, b = _weights(full), _weights(cut)
+    assert a.keys() == b.keys()
+    for name in a:  # bit-identical: same RNG streams, same env state, same optimiser state
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    assert _rows(full / "episodes.csv") == _rows(cut / "episodes.csv")
+    card = json.loads((cut / "module.json").read_text())
+    assert card["timesteps"] == BUDGET and card["module_k"] == 2
+    assert (cut / "training_curve.png").stat().st_size > 0
+
+
+def test_different_seeds_differ_and_no_checkpoint_to_resume(tmp_path):
+    train_module(1, tmp_path / "a", TINY, leaders=LEADERS, timesteps=256, seed=1,
+                 progress=False, plot=False)
+    train_module(1, tmp_path / "b", TINY, leaders=LEADERS, timesteps=256, seed=2,
+                 progress=False, plot=False)
+    wa, wb = _weights(tmp_path / "a"), _weights(tmp_path / "b")
+    assert not np.array_equal(wa["action.weight"], wb["action.weight"])
+    with pytest.raises(ResumeError, match="no complete checkpoint"):
+        train_module(1, tmp_path / "c", TINY, leaders=LEADERS, resume=True, progress=False)
+
+
+def test_export_round_trip_gives_identical_actions(tmp_path):
+    import torch
+
+    torch.set_num_threads(1)
+    venv = build_venv(3, 2.5, TINY, LEADERS)
+    model = make_model(venv, TINY, seed=0)
+    model.learn(256)
+    save_module(model, tmp_path / "m3", {"module_k": 3, "obs_variant": TINY.obs_variant}, venv)
+    policy = load_policy(tmp_path / "m3.safetensors")
+    assert policy.k == 3 and policy.card["obs_normalized"]
+    rng = np.random.default_rng(0)
+    raw = (venv.venv.core.observe() + rng.normal(0, 0.5, (4, venv.observation_space.shape[0])))
+    raw = raw.astype(np.float32)
+    expected, _ = model.predict(venv.normalize_obs(raw), deterministic=True)
+    np.testing.assert_array_equal(policy.act(raw), expected)
+    noisy = policy.act(raw, deterministic=False, rng=np.random.default_rng(1))
+    assert noisy.shape == expected.shape and not np.array_equal(noisy, expected)
+    with pytest.raises(ExportError, match="expected"):
+        policy.act(raw[:, :3])
+    with pytest.raises(ExportError, match="not found"):
+        load_policy(tmp_path / "missing")
+
+
+def test_presets_and_moving_average():
+    assert PAPER.budget(1) == 400 * 218 and PAPER.budget(4) == 230 * 218
+    assert PAPER.learning_rate == 1e-5 and PAPER.batch_size == 512 and PAPER.n_envs == 4
+    assert PAPER.clip_range == 0.2 and PAPER.gamma == 0.99 and PAPER.reward_variant == "paper"
+    assert get_preset("default").reward_variant == "v2"
+    with pytest.raises(PresetError, match="unknown preset"):
+        get_preset("fast")
+    with pytest.raises(PresetError, match="unknown preset fields"):
+        DEFAULT.override(lr=1)
+    np.testing.assert_allclose(moving_average([10.0, 0.0, 0.0]), [10.0, 9.0, 8.1])
+
+
+def test_guided_start_uses_m1_trajectories_first(tmp_path):
+    from mixedplatoon.env.core import ModuleCore
+    from mixedplatoon.train.guided import guided_profiles
+
+    venv = build_venv(1, 2.5, TINY, LEADERS)
+    model = make_model(venv, TINY, seed=0)
+    save_module(model, tmp_path / "m1", {"module_k": 1, "obs_variant": TINY.obs_variant}, venv)
+    m1 = load_policy(tmp_path / "m1")
+    guided = guided_profiles(m1, LEADERS, seed=0, stochastic=True)
+    assert guided.n_platoons >= 1 and all(i.startswith("guided:") for i in guided.ids)
+    # the M_1 follower is not its leader: its speed differs but starts equal
+    np.testing.assert_allclose(guided.speed_mps[:, 0], LEADERS.speed_mps[: guided.n_platoons, 0])
+    assert not np.allclose(guided.speed_mps[0, :100], LEADERS.speed_mps[0, :100])
+    core = ModuleCore(3, LEADERS, num_envs=2, episode_steps=50, guided_leaders=guided,
+                      guided_episodes=2)
+    core.reset(seeds=[0, 1])
+    seen = []
+    for _ in range(3):
+        seen.append(core.leader.copy())
+        core.reset()
+    n_main = LEADERS.n_platoons
+    assert np.all(seen[0] >= n_main) and np.all(seen[1] >= n_main)  # episodes 0, 1: guided
+    assert np.all(seen[2] < n_main)  # then the data leaders
+
+
+def test_episode_budget_stops_at_the_episode_count(tmp_path):
+    p = TINY.override(episodes={1: 10, 2: 5, 3: 5, 4: 5, 5: 5}, episode_steps=40)
+    res = train_module(1, tmp_path / "e", p, leaders=LEADERS, seed=0, progress=False,
+                       plot=False)
+    assert 10 <= res.episodes < 10 + p.n_envs
+    assert res.timesteps <= (10 + p.n_envs) * 40
