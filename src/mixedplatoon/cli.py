@@ -23,6 +23,12 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
                    "Run one experiment of the paper (Figs. 9-22) on the held-out split."),
     "reproduce": ("mixedplatoon.commands.reproduce", "command",
                   "Run every experiment and write one self-contained HTML report."),
+    "evaluate": ("mixedplatoon.commands.evaluate", "command",
+                 "Evaluate a module M_k (any strategy) behind many leaders, with baselines."),
+    "export": ("mixedplatoon.commands.export", "command",
+               "Export a shipped module for deployment (ONNX)."),
+    "robustness": ("mixedplatoon.commands.robustness", "command",
+                   "Controllers under lag, delay, noise, packet loss, HDV shift, hard braking."),
 }
 
 
