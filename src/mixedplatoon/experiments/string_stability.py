@@ -564,3 +564,66 @@ def write_outputs(results: Sequence[SweepResult], out_dir, config: SweepConfig,
         plot_gains(results, out / "string_stability.png", out / "string_stability_vehicles.png")
         written += ["string_stability.png", "string_stability_vehicles.png"]
     return written
+
+
+# ------------------------------------------------------------------------- report experiment
+REPORT_CONTROLLERS = ("rl", "ctg", "ctg-ff", "acc", "cacc", "mpc", "idm")
+
+
+def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5, engine="internal",
+        **_ignored) -> dict:
+    """The report's string-stability section: sweeps of the registry controllers (RL modules
+    included) and the IDM platoon; writes the sweep files and an experiment-style metrics.json.
+
+    Controllers that cannot be built (e.g. RL modules not shipped) are skipped with a note. The
+    sweep uses the internal engine only (``engine`` is accepted for a uniform interface).
+    """
+    import time
+    from pathlib import Path
+
+    from mixedplatoon.experiments import common
+
+    t0 = time.perf_counter()
+    wanted = [c for c in (controllers or REPORT_CONTROLLERS) if c != "field"]
+    cav_names = [c for c in wanted if not c.startswith("idm")]
+    if quick:
+        cav_names = [c for c in cav_names if c != "mpc"]  # the QP sweep takes minutes
+    harness = common.make_harness(cav_names)
+    specs = [n for n in cav_names if n in harness.available] + [c for c in wanted
+                                                                 if c.startswith("idm")]
+    config = SweepConfig(n_followers=followers, n_frequencies=8 if quick else 25)
+    results = run_sweeps(specs, config)
+    out = Path(out_dir)
+    files = write_outputs(results, out / "sweep", config, figures=True)
+    table = summary_table(results, config.tolerance)
+    rows = table[table["vehicle"] == followers].to_dict(orient="records")
+    notes = list(harness.notes) + [
+        f"{len(config.frequencies_hz)} frequencies {config.f_min_hz}-{config.f_max_hz} Hz, "
+        f"{followers} followers at {config.speed_mps} m/s; gain = |A_i / A_0| by least squares "
+        "on sin/cos at the forcing frequency; string stable iff every link gain <= 1 + "
+        f"{config.tolerance}",
+    ]
+    if quick and "mpc" in wanted:
+        notes.append("quick mode: mpc left out of the sweep (several minutes)")
+    by_name = {r["controller"]: r for r in rows}
+    rl = by_name.get("rl")
+    beats = []
+    if rl is not None:
+        for name, row in by_name.items():
+            if name != "rl" and row["max_gain"] < rl["max_gain"]:
+                beats.append(f"{name}: max head-to-tail gain at vehicle {followers} "
+                             f"{row['max_gain']:.3f} < rl {rl['max_gain']:.3f}")
+    result = {
+        "title": "String stability in the frequency domain (head-to-tail gain per vehicle)",
+        "table": rows,
+        "table_columns": ["controller", "vehicle", "max_gain", "f_max_gain_hz", "max_link_gain",
+                          "f_max_link_hz", "platoon_string_stable"],
+        "figures": [f"sweep/{f}" for f in files if f.endswith(".png")],
+        "notes": notes,
+        "skipped": dict(harness.skipped),
+        "classical_beats_rl": beats,
+        "comparisons": [],
+        "quick": quick,
+        "wall_s": round(time.perf_counter() - t0, 2),
+    }
+    return common.write_outputs(out, "string_stability", result, table)

@@ -1,0 +1,47 @@
+"""The paper experiments in report order: name -> (module, one-line help)."""
+
+from __future__ import annotations
+
+import importlib
+
+EXPERIMENTS: dict[str, tuple[str, str]] = {
+    "training_curves": ("mixedplatoon.experiments.training_curves",
+                        "Fig. 9: training curves of the shipped modules (eq. 25)."),
+    "two_vehicle": ("mixedplatoon.experiments.two_vehicle",
+                    "Fig. 10: M_1 vs the recorded follower on every held-out pair."),
+    "six_vehicle": ("mixedplatoon.experiments.six_vehicle",
+                    "Figs. 11-12: M_5 and M_5^0 vs reference followers."),
+    "strategies": ("mixedplatoon.experiments.strategies",
+                   "Fig. 13: cooperative vs non-cooperative vs 2-2-1 (M_k, M_k^0)."),
+    "generalisation": ("mixedplatoon.experiments.generalisation",
+                       "Figs. 14-15: M_3, M_4, M_5 over all held-out leaders."),
+    "long_platoon": ("mixedplatoon.experiments.long_platoon",
+                     "Figs. 16-17: 15-CAV platoon vs IDM HDV platoon."),
+    "penetration": ("mixedplatoon.experiments.penetration",
+                    "Figs. 18-20: 0-100 % CAVs, random order, resumable sweep."),
+    "orders": ("mixedplatoon.experiments.orders",
+               "Figs. 21-22: random / specific / CAV first / HDV first, resumable sweep."),
+    "string_stability": ("mixedplatoon.experiments.string_stability",
+                         "Beyond the paper: frequency-domain head-to-tail gains per controller."),
+    "robustness": ("mixedplatoon.experiments.robustness",
+                   "Beyond the paper: lag, V2X delay, noise, packet loss, HDV shift, braking."),
+}
+SWEEPS = ("penetration", "orders", "robustness")
+
+
+class UnknownExperimentError(KeyError, ValueError):
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+def get(name: str):
+    """The module of experiment ``name`` (it has ``run(out_dir, **options) -> dict``)."""
+    key = name.strip().lower().replace("-", "_")
+    if key not in EXPERIMENTS:
+        raise UnknownExperimentError(
+            f"unknown experiment {name!r}: use one of {', '.join(EXPERIMENTS)}")
+    return importlib.import_module(EXPERIMENTS[key][0])
+
+
+def run(name: str, out_dir, **options) -> dict:
+    return get(name).run(out_dir, **options)

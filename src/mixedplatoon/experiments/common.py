@@ -1,0 +1,355 @@
+"""Shared harness of the paper experiments (SPEC 10): controllers by name, runs, outputs.
+
+Every experiment compares the shipped RL modules (``rl`` = M_k, ``rl0`` = M_k^0) with IDM HDVs
+and the classical CAV controllers in the same harness. A controller that is known to the
+project but not registered (yet) in ``controllers.registry``, or whose factory fails (e.g. the
+shipped module weights are missing), is *skipped with a recorded note*; a name that is not a
+controller at all raises ``UnknownControllerError``.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+import pandas as pd
+
+from mixedplatoon.controllers.registry import (
+    CONTROLLERS,
+    UnknownControllerError,
+    controller_names,
+    make_controller,
+)
+from mixedplatoon.metrics import RunMetrics
+from mixedplatoon.physics.idm import IDMParams, idm_preset
+from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
+from mixedplatoon.runner import atomic_write_json, atomic_write_text
+
+# Controllers every experiment tries, in table order ("idm": all followers HDV by IDM).
+DEFAULT_CONTROLLERS = ("rl", "rl0", "ctg", "ctg-ff", "acc", "cacc", "mpc")
+# Names the project defines in other modules; when not registered they are skipped with a note.
+OPTIONAL_CONTROLLERS = {
+    "rl": "shipped RL modules M_k (F = 2.5)",
+    "rl0": "shipped RL modules M_k^0 (F = 0)",
+    "cacc": "Milanes & Shladover CACC (controllers/milanes.py)",
+    "mpc": "OSQP MPC (controllers/mpc.py)",
+}
+RL_CONTROLLERS = ("rl", "rl0")
+HDV = "idm"
+FIELD = "field"
+PAPER_LABELS = {"rl": "M_k", "rl0": "M_k^0", HDV: "IDM HDV", FIELD: "field (NGSIM)"}
+
+
+class ExperimentError(ValueError):
+    """Experiment settings that cannot be used (names the setting and the value)."""
+
+
+@dataclass
+class Harness:
+    """Which controllers run, with which HDV model and engine; notes of skipped ones."""
+
+    controllers: tuple[str, ...]
+    engine: str = "internal"
+    hdv: IDMParams = field(default_factory=lambda: idm_preset("calibrated"))
+    notes: list[str] = field(default_factory=list)
+    available: tuple[str, ...] = ()
+    skipped: dict[str, str] = field(default_factory=dict)
+
+    def note(self, text: str) -> None:
+        if text not in self.notes:
+            self.notes.append(text)
+
+
+def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
+    """Validate controller names (comma string or sequence); unknown names raise."""
+    if names is None:
+        return DEFAULT_CONTROLLERS
+    if isinstance(names, str):
+        names = [n for n in names.split(",") if n.strip()]
+    out = []
+    for n in names:
+        key = n.strip().lower()
+        if key in (HDV, FIELD):
+            continue  # always part of the comparison
+        if key not in CONTROLLERS and key not in OPTIONAL_CONTROLLERS:
+            pending = sorted(set(OPTIONAL_CONTROLLERS) - set(CONTROLLERS))
+            raise UnknownControllerError(
+                f"unknown CAV controller {n!r}; available: {', '.join(controller_names())}"
+                + (f" (and, once registered, {', '.join(pending)})" if pending else "")
+            )
+        if key not in out:
+            out.append(key)
+    return tuple(out)
+
+
+def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | str | None = None
+                 ) -> Harness:
+    """A Harness: validates names, probes each controller once, records skipped ones."""
+    from mixedplatoon.engines import get_engine
+
+    get_engine(engine)  # validates the name
+    names = check_controllers(controllers)
+    params = idm_preset(hdv or "calibrated") if not isinstance(hdv, IDMParams) else hdv
+    h = Harness(names, engine=engine, hdv=params)
+    avail = []
+    for n in names:
+        if n not in CONTROLLERS:
+            h.skipped[n] = (f"{n}: not registered in controllers.registry yet "
+                            f"({OPTIONAL_CONTROLLERS[n]})")
+            h.note(f"skipped {h.skipped[n]}")
+            continue
+        try:
+            probe = make_controller(n)
+            for k in range(1, 6):  # loads every module size an experiment may need
+                probe.reset(1, (0,) * k)
+        except Exception as exc:  # noqa: BLE001 - recorded, never silent
+            h.skipped[n] = f"{n}: could not be built: {type(exc).__name__}: {exc}"
+            h.note(f"skipped {h.skipped[n]}")
+            continue
+        avail.append(n)
+    h.available = tuple(avail)
+    return h
+
+
+def accepts_option(name: str, option: str) -> bool:
+    """Whether controller ``name`` takes keyword ``option``; for ``strategy`` the registry
+    decides (registry.uses_strategy: subsystem controllers such as rl, rl0, mpc)."""
+    from mixedplatoon.controllers import registry
+
+    if option == "strategy" and hasattr(registry, "uses_strategy"):
+        return bool(registry.uses_strategy(name))
+    return _signature_accepts(name, option)
+
+
+@lru_cache(maxsize=64)
+def _signature_accepts(name: str, option: str) -> bool:
+    factory = CONTROLLERS[name][0]
+    try:
+        sig = inspect.signature(factory)
+    except (TypeError, ValueError):
+        return False
+    return option in sig.parameters
+
+
+def build(name: str, strategy: str | None = None):
+    """A fresh controller; ``strategy`` only for controllers that take it."""
+    if strategy is not None and accepts_option(name, "strategy"):
+        return make_controller(name, strategy=strategy)
+    return make_controller(name)
+
+
+def simulate(h: Harness, leaders: LeaderProfiles, topology, name: str | None,
+             strategy: str | None = None) -> Rollout:
+    """One batched run on the harness's engine; ``name`` None or 'idm' -> all HDV."""
+    from mixedplatoon.engines import get_engine
+
+    sim = get_engine(h.engine)
+    if name in (None, HDV):
+        n = len(topology) if not isinstance(topology, int) else topology
+        return sim(leaders, "1" * n, None, h.hdv)
+    return sim(leaders, topology, build(name, strategy), h.hdv)
+
+
+def subset(leaders: LeaderProfiles, idx: Sequence[int]) -> LeaderProfiles:
+    """The leaders ``idx`` of a LeaderProfiles, trimmed to their longest valid horizon."""
+    idx = np.asarray(list(idx), dtype=int)
+    horizon = int(leaders.n_samples[idx].max())
+    ids = tuple(leaders.ids[i] for i in idx) if leaders.ids else ()
+    return LeaderProfiles(
+        leaders.position_m[idx, :horizon], leaders.speed_mps[idx, :horizon],
+        leaders.accel_mps2[idx, :horizon], leaders.length_m[idx], leaders.n_samples[idx],
+        ids, leaders.dt_s,
+    )
+
+
+# ------------------------------------------------------------------------------ numbers
+def fnum(x) -> float | None:
+    """JSON-safe float (NaN/inf -> None)."""
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def reduction_pct(value, reference) -> float | None:
+    """100 (reference - value) / reference: % reduction of a cost against a reference."""
+    if value is None or reference is None:
+        return None
+    value, reference = float(value), float(reference)
+    if not (math.isfinite(value) and math.isfinite(reference)) or reference == 0:
+        return None
+    return 100.0 * (reference - value) / reference
+
+
+def t_interval(values, level: float = 0.95) -> dict:
+    """Mean and two-sided Student-t confidence interval of the mean."""
+    from scipy.special import stdtrit  # Student-t quantile (scipy ships with osqp / SB3)
+
+    v = np.asarray([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    n = v.size
+    if n == 0:
+        return {"mean": None, "lo": None, "hi": None, "n": 0, "method": "t"}
+    m = float(v.mean())
+    if n == 1:
+        return {"mean": m, "lo": None, "hi": None, "n": 1, "method": "t"}
+    half = float(stdtrit(n - 1, 0.5 + level / 2) * v.std(ddof=1) / math.sqrt(n))
+    return {"mean": m, "lo": m - half, "hi": m + half, "n": int(n), "method": "t"}
+
+
+def summary_row(label: str, metrics: RunMetrics, **extra) -> dict:
+    """One table row: platoon means over non-collided runs, collided count beside."""
+    s = metrics.summary()
+    means = s["means"]
+    row = {"controller": label, "n_platoons": s["n_platoons"], "n_collided": s["n_collided"],
+           "n_averaged": s["n_averaged"]}
+    for key in ("dampening_ratio", "last_dampening_ratio", "control_efficiency_cost",
+                "comfort_cost", "running_cost", "fuel_ml_per_s", "mean_speed_mps",
+                "min_speed_mps", "min_gap_m", "min_time_gap_s", "share_time_gap_below_0_6"):
+        row[key] = fnum(means.get(key))
+    row["per_vehicle"] = s["per_vehicle"]
+    row.update(extra)
+    return row
+
+
+def vehicles_frame(label: str, metrics: RunMetrics, **columns) -> pd.DataFrame:
+    df = metrics.vehicles.copy()
+    df.insert(0, "controller", label)
+    for k, v in columns.items():
+        df.insert(1, k, v)
+    return df
+
+
+def write_outputs(out_dir, name: str, result: dict, vehicles: pd.DataFrame | None) -> dict:
+    """out_dir/metrics.json and out_dir/<name>_vehicles.csv, atomically; returns ``result``."""
+    from pathlib import Path
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if vehicles is not None:
+        csv_path = out / f"{name}_vehicles.csv"
+        atomic_write_text(csv_path, vehicles.to_csv(index=False))
+        result.setdefault("files", {})["vehicles_csv"] = csv_path.name
+    result["experiment"] = name
+    atomic_write_json(out / "metrics.json", _clean(result))
+    return result
+
+
+def _clean(obj):
+    """Make a result JSON-safe: NaN/inf -> None, numpy -> Python."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return fnum(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def load_result(out_dir) -> dict:
+    from pathlib import Path
+
+    return json.loads((Path(out_dir) / "metrics.json").read_text())
+
+
+# ------------------------------------------------------------------------------ result parts
+def comparison(quantity: str, paper, project, unit: str = "%",
+               higher_is_better: bool | None = True,
+               note: str = "") -> dict:
+    """One 'paper vs project' line of an experiment's result (rendered by the report)."""
+    return {"quantity": quantity, "paper": fnum(paper), "project": fnum(project), "unit": unit,
+            "higher_is_better": higher_is_better, "note": note}
+
+
+def vehicle_mean(row: dict, key: str, index: int) -> float | None:
+    per = row.get("per_vehicle", {}).get(key, [])
+    return fnum(per[index]) if index < len(per) else None
+
+
+def classical_vs_rl(rows: Sequence[dict], key: str, lower_is_better: bool = True,
+                    rl_names: Sequence[str] = RL_CONTROLLERS, label: str | None = None
+                    ) -> list[str]:
+    """Sentences naming every classical controller that beats an RL module on ``key``."""
+    by = {r["controller"]: r for r in rows}
+    out = []
+    for rl in rl_names:
+        if rl not in by or by[rl].get(key) is None:
+            continue
+        for name, r in by.items():
+            if name in (*RL_CONTROLLERS, HDV, FIELD) or r.get(key) is None:
+                continue
+            a, b = r[key], by[rl][key]
+            better = a < b if lower_is_better else a > b
+            if better:
+                out.append(f"{name} beats {PAPER_LABELS.get(rl, rl)} on {label or key}: "
+                           f"{a:.4g} vs {b:.4g}.")
+    return out
+
+
+def limit(items: Sequence, n: int | None) -> list:
+    items = list(items)
+    return items if n is None else items[: max(int(n), 1)]
+
+
+def quick_sizes(quick: bool, max_leaders: int | None, quick_n: int, full_n: int | None = None
+                ) -> int | None:
+    """How many leaders an experiment uses: max_leaders if given, else quick_n / full_n."""
+    if max_leaders is not None:
+        if int(max_leaders) < 1:
+            raise ExperimentError(f"max_leaders must be >= 1, got {max_leaders}")
+        return int(max_leaders)
+    return quick_n if quick else full_n
+
+
+# The MPC is the slow one (one OSQP solve per platoon, subsystem and step): its leaders (and,
+# in sweeps, topology seeds) are limited, and the notes say so.
+MPC_LEADERS = {(True, False): 2, (False, False): 12, (True, True): 1, (False, True): 6}
+MPC_SWEEP_SEEDS = {True: 1, False: 2}
+
+
+def leaders_for(name: str, idx: Sequence[int], quick: bool, h: Harness, sweep: bool = False
+                ) -> list[int]:
+    """Leader indices a controller runs on: all, except for the MPC (limited, noted)."""
+    idx = list(idx)
+    if name != "mpc":
+        return idx
+    n = MPC_LEADERS[(bool(quick), bool(sweep))]
+    if len(idx) > n:
+        h.note(f"mpc runs on the first {n} of {len(idx)} leaders only (one OSQP solve per "
+               "platoon, subsystem and step); its rows average over those")
+    return idx[:n]
+
+
+def seeds_for(name: str, seeds: Sequence[int], quick: bool, h: Harness) -> tuple[int, ...]:
+    """Topology seeds a controller runs in a sweep: all, except for the MPC (limited, noted)."""
+    seeds = tuple(seeds)
+    if name != "mpc" or len(seeds) <= MPC_SWEEP_SEEDS[bool(quick)]:
+        return seeds
+    n = MPC_SWEEP_SEEDS[bool(quick)]
+    h.note(f"mpc runs topology seeds {list(seeds[:n])} only of {list(seeds)}")
+    return seeds[:n]
+
+
+def paper_lines(quantity: str, paper, values: dict, unit: str = "%",
+                higher_is_better: bool = True, main: str = "rl") -> list[dict]:
+    """Comparison lines for one paper number: the RL module's value (None when it did not
+    run) and the best of the other controllers, named."""
+    lines = [comparison(f"{quantity} ({PAPER_LABELS.get(main, main)})", paper,
+                        values.get(main), unit, higher_is_better)]
+    others = {k: v for k, v in values.items()
+              if k not in (*RL_CONTROLLERS, HDV, FIELD) and v is not None}
+    if others:
+        best = (max if higher_is_better else min)(others, key=others.get)
+        lines.append(comparison(f"{quantity} (best classical: {best})", paper, others[best],
+                                unit, higher_is_better))
+    return lines

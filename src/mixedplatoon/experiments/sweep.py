@@ -1,0 +1,135 @@
+"""Resumable sweeps over penetration x order x topology seed x leaders (paper Figs. 18-22).
+
+A sweep is a list of *cells*; a cell is one (controller, topology) behind a batch of leaders
+(the physics is batched over platoons, so a cell runs its leaders in one rollout). Cells run
+with mixedplatoon.runner.run_tasks (a local process pool, or Ray tasks with ``ray_address``)
+and are stored in a CellStore under ``<out_dir>/cells``: a rerun skips finished cells, and an
+interrupted run resumes where it stopped. Random orders of different seeds that give the same
+topology share one cell (the key is the topology, not the seed).
+
+Test hook: when the environment variable MIXEDPLATOON_TEST_FAIL_CELL is set, a cell whose key
+text contains that string raises (used by the tests to interrupt a sweep mid-way).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+
+import numpy as np
+
+from mixedplatoon.runner import CellStore, run_tasks
+
+CELL_VERSION = 1
+FAIL_ENV = "MIXEDPLATOON_TEST_FAIL_CELL"
+
+
+class InjectedFailure(RuntimeError):
+    """Raised by the test hook (MIXEDPLATOON_TEST_FAIL_CELL)."""
+
+
+def cell_key(controller: str, topology: str, leader_ids: Sequence[str], engine: str,
+             hdv: str) -> dict:
+    return {"v": CELL_VERSION, "controller": controller, "topology": topology,
+            "leaders": list(leader_ids), "engine": engine, "hdv": hdv}
+
+
+def sweep_cell(v: int, controller: str, topology: str, leaders: list, engine: str,
+               hdv: str) -> dict:
+    """Run one cell (module-level: pickled to workers). Returns per-platoon and per-vehicle
+    numbers as plain lists."""
+    marker = os.environ.get(FAIL_ENV)
+    if marker:
+        from mixedplatoon.runner import CellStore as _CS
+
+        if marker in _CS.key_text(cell_key(controller, topology, leaders, engine, hdv)):
+            raise InjectedFailure(f"test hook {FAIL_ENV}={marker!r} stopped cell {topology}")
+    from mixedplatoon.data import leader_profiles, resolve_leaders
+    from mixedplatoon.experiments import common as C
+    from mixedplatoon.metrics import evaluate
+
+    h = C.Harness((controller,), engine=engine, hdv=C.idm_preset(hdv))
+    lp = leader_profiles(resolve_leaders(",".join(leaders)))
+    name = None if set(topology) == {"1"} else controller
+    r = C.simulate(h, lp, topology, name)
+    m = evaluate(r)
+    p = m.platoons
+    arr = {k: m.vehicles[k].to_numpy(float).reshape(len(p), -1)
+           for k in ("mean_speed_mps", "min_speed_mps", "fuel_ml_per_s", "dampening_ratio")}
+    collided = p["collided"].to_numpy(bool)
+    keep = ~collided
+    per_vehicle = {k: ([C.fnum(x) for x in np.nanmean(a[keep], axis=0)] if keep.any() else [])
+                   for k, a in arr.items()}
+    return {
+        "leader_ids": list(p["leader_id"].astype(str)),
+        "mean_speed_mps": [C.fnum(x) for x in p["mean_speed_mps"]],
+        "min_speed_mps": [C.fnum(x) for x in p["min_speed_mps"]],
+        "fuel_ml_per_s": [C.fnum(x) for x in p["fuel_ml_per_s"]],
+        "last_dampening_ratio": [C.fnum(x) for x in p["last_dampening_ratio"]],
+        "collided": [bool(x) for x in collided],
+        "per_vehicle": per_vehicle,
+    }
+
+
+def chunks(ids: Sequence[str], size: int) -> list[list[str]]:
+    size = max(int(size), 1)
+    return [list(ids[i:i + size]) for i in range(0, len(ids), size)]
+
+
+def run_cells(out_dir, cells: Sequence[dict], *, workers: int = 1, ray_address: str | None = None,
+              progress: bool = False) -> dict[str, dict]:
+    """Run (or load) every cell; returns {key text: result}."""
+    from pathlib import Path
+
+    store = CellStore(Path(out_dir) / "cells")
+    uniq = list({CellStore.key_text(c): c for c in cells}.values())
+    results = run_tasks(sweep_cell, uniq, workers=workers, ray_address=ray_address, store=store,
+                        desc="sweep cells", progress=progress)
+    return {CellStore.key_text(c): r for c, r in zip(uniq, results, strict=True)}
+
+
+def per_leader(results: dict[str, dict], controller: str, topology: str,
+               chunked: Sequence[Sequence[str]], engine: str, hdv: str) -> dict[str, dict]:
+    """{leader id: {mean_speed_mps, fuel_ml_per_s, min_speed_mps, last_dampening_ratio,
+    collided}} for one (controller, topology) over all leader chunks."""
+    out = {}
+    for ch in chunked:
+        r = results[CellStore.key_text(cell_key(controller, topology, ch, engine, hdv))]
+        for j, lid in enumerate(r["leader_ids"]):
+            out[lid] = {k: r[k][j] for k in ("mean_speed_mps", "fuel_ml_per_s", "min_speed_mps",
+                                             "last_dampening_ratio", "collided")}
+    return out
+
+
+def per_vehicle(results, controller, topology, chunked, engine, hdv) -> dict[str, list]:
+    """Per-vehicle means over the cells' non-collided platoons, weighted by chunk size."""
+    acc: dict[str, list] = {}
+    total = 0
+    for ch in chunked:
+        r = results[CellStore.key_text(cell_key(controller, topology, ch, engine, hdv))]
+        n = sum(not c for c in r["collided"])
+        if not n:
+            continue
+        total += n
+        for k, vals in r["per_vehicle"].items():
+            v = np.array([np.nan if x is None else x for x in vals], dtype=float) * n
+            acc[k] = v if k not in acc else acc[k] + v
+    return {k: [None if not np.isfinite(x) else float(x) for x in v / total]
+            for k, v in acc.items()} if total else {}
+
+
+def improvements(run: dict[str, dict], ref: dict[str, dict]) -> dict[str, dict]:
+    """Per leader: travel efficiency (% mean-speed increase) and energy efficiency (% fuel
+    decrease) of ``run`` vs ``ref``; None where either collided."""
+    out = {}
+    for lid, r in run.items():
+        b = ref.get(lid)
+        if b is None or r["collided"] or b["collided"] or None in (
+                r["mean_speed_mps"], b["mean_speed_mps"], r["fuel_ml_per_s"], b["fuel_ml_per_s"]):
+            out[lid] = {"travel": None, "energy": None}
+            continue
+        out[lid] = {"travel": 100.0 * (r["mean_speed_mps"] - b["mean_speed_mps"])
+                    / b["mean_speed_mps"],
+                    "energy": 100.0 * (b["fuel_ml_per_s"] - r["fuel_ml_per_s"])
+                    / b["fuel_ml_per_s"]}
+    return out

@@ -1,0 +1,73 @@
+"""`mixedplatoon reproduce` / `experiment`: bad input, failure isolation, explanations."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from click.testing import CliRunner
+
+from mixedplatoon.cli import main
+from mixedplatoon.report.page import explain
+
+
+def test_unknown_controller_experiment_and_strategy_are_usage_errors(tmp_path):
+    r = CliRunner().invoke(main, ["reproduce", "--out", str(tmp_path), "--controllers",
+                                  "ctg,hovercraft"])
+    assert r.exit_code == 2 and "hovercraft" in r.output
+    r = CliRunner().invoke(main, ["reproduce", "--out", str(tmp_path), "--only", "fig99"])
+    assert r.exit_code == 2 and "unknown experiment 'fig99'" in r.output
+    r = CliRunner().invoke(main, ["experiment", "strategies", "--out", str(tmp_path),
+                                  "--controllers", "ctg", "--strategies", "cooperative,1-1-x"])
+    assert r.exit_code == 2 and "1-1-x" in r.output
+    assert not (tmp_path / "report.html").exists()
+
+
+def test_a_failing_experiment_is_reported_and_the_others_still_run(tmp_path, monkeypatch):
+    from mixedplatoon.experiments import two_vehicle
+
+    def boom(*a, **k):
+        raise RuntimeError("simulated crash in two_vehicle")
+
+    monkeypatch.setattr(two_vehicle, "run", boom)
+    r = CliRunner().invoke(main, ["reproduce", "--out", str(tmp_path), "--quick",
+                                  "--controllers", "ctg", "--max-leaders", "1",
+                                  "--only", "two_vehicle,training_curves"])
+    assert r.exit_code == 1 and "two_vehicle" in r.output
+    page = (tmp_path / "report.html").read_text()
+    assert "simulated crash in two_vehicle" in page
+    assert "Training curves of the shipped modules" in page
+    summary = json.loads((tmp_path / "report.json").read_text())
+    assert {s["experiment"]: s["status"] for s in summary["status"]} == {
+        "training_curves": "ok", "two_vehicle": "failed"}
+    # a later partial run keeps the finished sections of the directory on the page
+    monkeypatch.undo()
+    r = CliRunner().invoke(main, ["reproduce", "--out", str(tmp_path), "--controllers", "ctg",
+                                  "--max-leaders", "1", "--only", "two_vehicle"])
+    assert r.exit_code == 0, r.output
+    page = (tmp_path / "report.html").read_text()
+    assert "simulated crash" not in page and "Training curves of the shipped modules" in page
+    assert "from an earlier run in this directory" in page
+
+
+def test_experiment_command_writes_outputs(tmp_path):
+    r = CliRunner().invoke(main, ["experiment", "two-vehicle", "--out", str(tmp_path),
+                                  "--controllers", "ctg", "--max-leaders", "2"])
+    assert r.exit_code == 0, r.output
+    res = json.loads((tmp_path / "metrics.json").read_text())
+    assert res["experiment"] == "two_vehicle" and (tmp_path / "two_vehicle_vehicles.csv").exists()
+    assert "paper's 36.3 %" in r.output  # the best classical line is explained against it
+
+
+@pytest.mark.parametrize("comp, expect", [
+    ({"quantity": "q", "paper": 10.0, "project": 12.5, "unit": "%", "higher_is_better": True},
+     "higher than the paper's 10 % by 2.50 percentage points, 25 % of the paper's value, "
+     "i.e. better than the paper"),
+    ({"quantity": "q", "paper": 0.32, "project": 0.4, "unit": "", "higher_is_better": False},
+     "higher than the paper's 0.32 by 0.08, 25 % of the paper's value, i.e. worse than"),
+    ({"quantity": "q", "paper": 1.23, "project": 1.0, "unit": "ml/s", "higher_is_better": None},
+     "a property of the data"),
+    ({"quantity": "q", "paper": 5.0, "project": None, "unit": "%"}, "has no value"),
+])
+def test_explanations_follow_the_numbers(comp, expect):
+    assert expect in explain(comp)
