@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 
 from mixedplatoon.controllers.linear import ConstantTimeGap
+from mixedplatoon.controllers.registry import CTG_TUNED_GAINS
 from mixedplatoon.controllers.registry import CONTROLLERS, UnknownControllerError, register
 from mixedplatoon.data import chains, heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
@@ -30,7 +31,7 @@ class ModuleCTG:
 
     def __init__(self, strategy: str | None = None):
         self.strategy = strategy
-        self.plain = ConstantTimeGap()
+        self.plain = ConstantTimeGap(*CTG_TUNED_GAINS)  # the registry's ctg
         self.ff = ConstantTimeGap(feedforward_gain=0.4)
 
     def reset(self, n_platoons, topology):
@@ -122,7 +123,7 @@ def test_two_vehicle_reductions_are_recomputable(tmp_path):
     res = two_vehicle.run(tmp_path, controllers="ctg,acc", max_leaders=3)
     pairs = heldout_leaders(30.0)[:3]
     hdv = idm_preset("calibrated")
-    r = simulate(leader_profiles(pairs), "0", ConstantTimeGap(), hdv)
+    r = simulate(leader_profiles(pairs), "0", ConstantTimeGap(*CTG_TUNED_GAINS), hdv)
     sim = evaluate(r).vehicles.query("index == 1")
     fld = evaluate(field_rollout(pairs)).vehicles.query("index == 1")
     row = next(x for x in res["table"] if x["controller"] == "ctg")
@@ -185,7 +186,8 @@ def test_generalisation_field_reduction_recomputable(tmp_path):
     if not field:
         assert "no 4-vehicle chain" in " ".join(res["notes"])
         return
-    r = simulate(leader_profiles(field), "000", ConstantTimeGap(), idm_preset("calibrated"))
+    r = simulate(leader_profiles(field), "000", ConstantTimeGap(*CTG_TUNED_GAINS),
+                 idm_preset("calibrated"))
     mine = evaluate(r).summary()["means"]["dampening_ratio"]
     ref = evaluate(field_rollout(field)).summary()["means"]["dampening_ratio"]
     assert red == pytest.approx(100 * (ref - mine) / ref, rel=1e-9)
@@ -199,7 +201,7 @@ def test_long_platoon_travel_efficiency_recomputable(tmp_path):
     res = long_platoon.run(tmp_path, controllers="ctg", max_leaders=2)
     leaders = leader_profiles(heldout_leaders(50.0)[:2])
     hdv = idm_preset("calibrated")
-    cav = evaluate(simulate(leaders, "0" * 15, ConstantTimeGap(), hdv)).platoons
+    cav = evaluate(simulate(leaders, "0" * 15, ConstantTimeGap(*CTG_TUNED_GAINS), hdv)).platoons
     idm = evaluate(simulate(leaders, "1" * 15, None, hdv)).platoons
     ok = ~(cav.collided.to_numpy() | idm.collided.to_numpy())
     te = (100 * (cav.mean_speed_mps - idm.mean_speed_mps) / idm.mean_speed_mps)[ok].mean()

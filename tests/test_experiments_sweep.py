@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mixedplatoon.controllers.linear import ConstantTimeGap
+from mixedplatoon.controllers.registry import CTG_TUNED_GAINS
 from mixedplatoon.data import heldout_leaders, leader_profiles
 from mixedplatoon.experiments import orders, penetration
 from mixedplatoon.experiments import sweep as S
@@ -59,7 +60,7 @@ def test_penetration_numbers_recomputable(tmp_path):
     leaders = leader_profiles(heldout_leaders(50.0)[:2])
     hdv = idm_preset("calibrated")
     topo = make_topology(15, 0.6, "random", seed=3)
-    cav = evaluate(simulate(leaders, topo, ConstantTimeGap(), hdv)).platoons
+    cav = evaluate(simulate(leaders, topo, ConstantTimeGap(*CTG_TUNED_GAINS), hdv)).platoons
     ref = evaluate(simulate(leaders, "1" * 15, None, hdv)).platoons
     te = 100 * (cav.mean_speed_mps - ref.mean_speed_mps) / ref.mean_speed_mps
     ee = 100 * (ref.fuel_ml_per_s - cav.fuel_ml_per_s) / ref.fuel_ml_per_s
@@ -69,7 +70,7 @@ def test_penetration_numbers_recomputable(tmp_path):
     assert row["energy_efficiency_pct"]["mean"] == pytest.approx(ee.mean(), rel=1e-9)
     zero = next(r for r in res["table"] if r["penetration"] == 0.0)
     assert zero["travel_efficiency_pct"]["mean"] == pytest.approx(0.0, abs=1e-12)
-    dr = evaluate(simulate(leaders, topo, ConstantTimeGap(), hdv)).platoons
+    dr = evaluate(simulate(leaders, topo, ConstantTimeGap(*CTG_TUNED_GAINS), hdv)).platoons
     assert row["last_dampening_ratio"]["mean"] == pytest.approx(
         dr.last_dampening_ratio.mean(), rel=1e-9)
 
@@ -78,8 +79,8 @@ def test_orders_cav_first_vs_hdv_first_recomputable(tmp_path):
     res = orders.run(tmp_path, controllers="ctg", max_leaders=2, seeds=[0], rates=(0.47,))
     leaders = leader_profiles(heldout_leaders(50.0)[:2])
     hdv = idm_preset("calibrated")
-    cf = evaluate(simulate(leaders, "0" * 7 + "1" * 8, ConstantTimeGap(), hdv)).platoons
-    hf = evaluate(simulate(leaders, "1" * 8 + "0" * 7, ConstantTimeGap(), hdv)).platoons
+    cf = evaluate(simulate(leaders, "0" * 7 + "1" * 8, ConstantTimeGap(*CTG_TUNED_GAINS), hdv)).platoons
+    hf = evaluate(simulate(leaders, "1" * 8 + "0" * 7, ConstantTimeGap(*CTG_TUNED_GAINS), hdv)).platoons
     head = res["cav_first_vs_hdv_first"]["ctg@0.47"]
     tr = 100 * (cf.mean_speed_mps - hf.mean_speed_mps) / hf.mean_speed_mps
     en = 100 * (hf.fuel_ml_per_s - cf.fuel_ml_per_s) / hf.fuel_ml_per_s

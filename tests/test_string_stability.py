@@ -120,11 +120,14 @@ def test_verdicts():
     cfg = SweepConfig(f_min_hz=0.02, f_max_hz=0.2, n_frequencies=5, n_followers=2,
                       warmup_s=100.0, ramp_s=40.0, window_s=100.0)
     # the linear Milanes gap law by object (the registry's "acc" is SUMO's hybrid ACC)
-    table = summary_table(run_sweeps({"acc": MilanesACC, "ctg": "ctg", "ctg-ff": "ctg-ff"}, cfg))
+    table = summary_table(run_sweeps({"acc": MilanesACC, "ctg": "ctg-probe", "ctg-ff": "ctg-ff",
+                                      "ctg-tuned": "ctg"}, cfg))
     worst = table.groupby("controller")["max_link_gain"].max()
     assert worst["acc"] > 1.3 and worst["ctg"] > 1.01 and worst["ctg-ff"] <= 1.0
     stable = table.groupby("controller")["platoon_string_stable"].all()
     assert not stable["acc"] and not stable["ctg"] and stable["ctg-ff"]
+    # the tuned ctg (0.15 dd + 1.0 dv): k_s tau^2 + 2 k_v tau = 2.15 >= 2, string stable
+    assert stable["ctg-tuned"]
     # the analytic peak (dense grid) agrees: ctg and acc amplify, ctg-ff does not
     assert linear_law(MilanesACC()).peak()[0] > 1.7
     assert linear_law(ConstantTimeGap(feedforward_gain=0.4)).peak()[0] <= 1.0
@@ -233,12 +236,13 @@ def test_write_outputs(tmp_path):
 
 
 def test_cli(tmp_path):
-    args = ["--controllers", "ctg,ctg-ff", "--followers", "2", "--n-freq", "3", "--f-min",
+    args = ["--controllers", "ctg-probe,ctg,ctg-ff", "--followers", "2", "--n-freq", "3", "--f-min",
             "0.02", "--f-max", "0.2", "--warmup", "60", "--with-safety", "--out", str(tmp_path),
             "--no-figures"]
     r = CliRunner().invoke(command, args)
     assert r.exit_code == 0, r.output
-    assert "ctg: NOT string stable" in r.output and "ctg-ff: string stable" in r.output
+    assert "ctg-probe: NOT string stable" in r.output and "ctg-ff: string stable" in r.output
+    assert "ctg: string stable" in r.output  # the tuned gains 0.15 / 1.0
     assert "safe-ctg" in r.output
     table = __import__("pandas").read_csv(tmp_path / "summary.csv")
     a = table.set_index(["controller", "vehicle"])["max_link_gain"]

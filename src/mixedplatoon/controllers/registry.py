@@ -15,6 +15,10 @@ from mixedplatoon.controllers.mpc import make_mpc
 from mixedplatoon.physics.rollout import Controller
 
 CTG_FF_GAIN = 0.4  # feed-forward gain of `ctg-ff` on the predecessor's acceleration (SPEC 6)
+# (k_s, k_v) of `ctg`, tuned on the training split (mixedplatoon.baselines, docs/evaluate.md):
+# the SPEC 6 probe's 0.2 / 0.6 collides behind 3 of the 129 training leaders. For `ctg-ff` the
+# tuning kept 0.2 / 0.6 / 0.4 (the best grid point was 0.07 % better on the objective).
+CTG_TUNED_GAINS = (0.15, 1.0)
 
 CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
     "acc": (make_acc, "ACC of Milanes & Shladover 2014 as in SUMO's MSCFModel_ACC (t_hw 1.0 s)"),
@@ -24,7 +28,14 @@ CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
     "cacc": (make_cacc, "CACC of Milanes & Shladover 2014 as in SUMO's MSCFModel_CACC (0.6 s)"),
     "cacc-paper": (lambda **kw: make_cacc(spacing="paper", **kw),
                    "the same CACC on the paper's spacing policy (tau* 1 s)"),
-    "ctg": (ConstantTimeGap, "constant time gap, a = 0.2 dd + 0.6 dv (tau* = 1 s)"),
+    "ctg": (
+        lambda **kw: ConstantTimeGap(**{"spacing_gain": CTG_TUNED_GAINS[0],
+                                        "speed_gain": CTG_TUNED_GAINS[1], **kw}),
+        "constant time gap, a = 0.15 dd + 1.0 dv (tau* = 1 s), gains tuned on the training "
+        "split (python -m mixedplatoon.baselines tune)",
+    ),
+    "ctg-probe": (lambda **kw: ConstantTimeGap(**{"name": "ctg-probe", **kw}),
+                  "constant time gap with the SPEC 6 probe gains, a = 0.2 dd + 0.6 dv"),
     "ctg-ff": (
         lambda **kw: ConstantTimeGap(**{"feedforward_gain": CTG_FF_GAIN, "name": "ctg-ff", **kw}),
         "ctg + 0.4 x predecessor acceleration (CACC on the same spacing policy)",

@@ -568,6 +568,7 @@ def write_outputs(results: Sequence[SweepResult], out_dir, config: SweepConfig,
 
 # ------------------------------------------------------------------------- report experiment
 REPORT_CONTROLLERS = ("rl", "ctg", "ctg-ff", "acc", "cacc", "mpc", "idm")
+TITLE = "String stability in the frequency domain (head-to-tail gain per vehicle)"
 
 
 def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5, engine="internal",
@@ -584,7 +585,10 @@ def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5, e
     from mixedplatoon.experiments import common
 
     t0 = time.perf_counter()
-    wanted = [c for c in (controllers or REPORT_CONTROLLERS) if c != "field"]
+    if isinstance(controllers, str):
+        controllers = controllers.split(",")
+    wanted = [c.strip().lower() for c in (controllers or REPORT_CONTROLLERS)
+              if c.strip() and c.strip().lower() != "field"]
     cav_names = [c for c in wanted if not c.startswith("idm")]
     if quick:
         cav_names = [c for c in cav_names if c != "mpc"]  # the QP sweep takes minutes
@@ -614,7 +618,7 @@ def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5, e
                 beats.append(f"{name}: max head-to-tail gain at vehicle {followers} "
                              f"{row['max_gain']:.3f} < rl {rl['max_gain']:.3f}")
     result = {
-        "title": "String stability in the frequency domain (head-to-tail gain per vehicle)",
+        "title": TITLE,
         "table": rows,
         "table_columns": ["controller", "vehicle", "max_gain", "f_max_gain_hz", "max_link_gain",
                           "f_max_link_hz", "platoon_string_stable"],

@@ -1,0 +1,330 @@
+"""Tuned linear baselines: grid search of the `ctg` / `ctg-ff` gains on the TRAINING split.
+
+The linear constant-time-gap law (controllers.linear.ConstantTimeGap, SPEC 6) is
+
+    a_i = k_s dd_i + k_v dv_i (+ k_a a_{i-1})      (ctg; ctg-ff with k_a > 0)
+
+``tune()`` evaluates every gain triple of a grid on a pure-CAV platoon of 5 CAVs behind every
+training leader (>= 30 s; the held-out split is never used for tuning) and picks the one with
+the lowest objective
+
+    J = RC / RC_def + E / E_def + DR5 / DR5_def
+
+where RC is the running cost (control efficiency + comfort, ft units, mean over the 5 CAVs and
+the leaders), E the fuel (ml/s, same mean), DR5 the dampening ratio at CAV 5 (platoon leader
+reference, mean over leaders), each divided by the value of the registry's default gains
+(ctg 0.2 / 0.6; ctg-ff 0.2 / 0.6 / 0.4), so the default scores J = 3. Constraints: no training
+leader collides, and the time gap g / v is >= 0.6 s in >= 99 % of the CAV steps (pooled).
+
+Robustness constraint (on by default): the same gains, re-run with a first-order actuator lag
+of 0.5 s and a 2-step (0.2 s) V2X delay (ROBUST_OPTIONS), must also be collision-free with a
+mean DR at CAV 5 <= 1. Without it the ideal-actuator objective keeps improving with ever
+stiffer gains (J 2.07 at k_s 1.5 / k_v 2, 2.02 at 6 / 4), and those gains oscillate and collide
+once the actuator lags (42 of 129 training leaders collide at 6 / 4 with lag 0.5 s + 0.2 s).
+
+All gains of a chunk run in ONE batched simulation: the leaders are tiled once per gain triple
+and ``GainGrid`` applies per-platoon gains (the same formula as ConstantTimeGap; a test checks
+they agree). Redo it with ``python -m mixedplatoon.baselines tune [--out FILE]``.
+
+``write_linear_module`` writes the same law as a module file (card + safetensors, one linear
+layer on the paper / v2 observation): a module whose evaluation must equal `ctg` / `ctg-ff`,
+used to check the module pipeline end to end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from mixedplatoon.physics.rollout import LeaderProfiles, Observation
+
+DEFAULT_GAINS = {"ctg": (0.2, 0.6, 0.0), "ctg-ff": (0.2, 0.6, 0.4)}
+GRID_KS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 1.5)
+GRID_KV = (0.2, 0.4, 0.6, 0.8, 1.0, 1.5, 2.0, 3.0)
+GRID_KA = (0.2, 0.4, 0.6, 0.8)
+N_CAVS = 5
+MAX_SHARE_BELOW = 0.01  # time gap >= 0.6 s in >= 99 % of CAV steps
+CHUNK_PLATOONS = 1200  # platoons per batched simulation (memory ~ 4 x T x 6 x B x 8 bytes)
+
+
+class TuningError(ValueError):
+    """Tuning settings that cannot be used."""
+
+
+@dataclass
+class GainGrid:
+    """ConstantTimeGap with per-platoon gains: arrays (B,) of k_s, k_v, k_a."""
+
+    spacing_gain: np.ndarray
+    speed_gain: np.ndarray
+    feedforward_gain: np.ndarray
+    name: str = "ctg-grid"
+
+    def reset(self, n_platoons: int, topology) -> None:
+        if len(self.spacing_gain) != n_platoons:
+            raise TuningError(f"{len(self.spacing_gain)} gain rows for {n_platoons} platoons")
+        self._ks = np.asarray(self.spacing_gain, float)[:, None]
+        self._kv = np.asarray(self.speed_gain, float)[:, None]
+        self._ka = np.asarray(self.feedforward_gain, float)[:, None]
+
+    def __call__(self, obs: Observation) -> np.ndarray:
+        a = np.zeros_like(obs.speed)
+        a[:, 1:] = self._ks * obs.dd[:, 1:] + self._kv * obs.dv[:, 1:] \
+            + self._ka * obs.accel[:, :-1]
+        return a
+
+
+def tile_leaders(lp: LeaderProfiles, n: int) -> LeaderProfiles:
+    """The leaders repeated n times (gain-major: platoon j * B + b is leader b, gain row j)."""
+    ids = tuple(f"{j}|{i}" for j in range(n) for i in (lp.ids or range(lp.n_platoons)))
+    return LeaderProfiles(np.tile(lp.position_m, (n, 1)), np.tile(lp.speed_mps, (n, 1)),
+                          np.tile(lp.accel_mps2, (n, 1)), np.tile(lp.length_m, n),
+                          np.tile(lp.n_samples, n), ids, lp.dt_s)
+
+
+ROBUST_LAG_S = 0.5
+ROBUST_DELAY_STEPS = 2
+MAX_ROBUST_DR = 1.0
+
+
+def robust_options():
+    from mixedplatoon.physics.rollout import SimulationOptions
+
+    return SimulationOptions(actuator_lag_s=ROBUST_LAG_S, v2x_delay_steps=ROBUST_DELAY_STEPS)
+
+
+def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
+                n_cavs: int = N_CAVS, hdv=None, options=None) -> list[dict]:
+    """Metrics of each gain triple over all leaders of ``lp`` (one batched run per chunk)."""
+    from mixedplatoon.metrics import evaluate
+    from mixedplatoon.physics.idm import idm_preset
+    from mixedplatoon.physics.rollout import simulate
+
+    hdv = hdv if hdv is not None else idm_preset("calibrated")
+    nb = lp.n_platoons
+    per_chunk = max(1, CHUNK_PLATOONS // nb)
+    out = []
+    for start in range(0, len(gains), per_chunk):
+        chunk = list(gains[start:start + per_chunk])
+        g = np.repeat(np.asarray(chunk, float), nb, axis=0)
+        ctrl = GainGrid(g[:, 0], g[:, 1], g[:, 2])
+        m = evaluate(simulate(tile_leaders(lp, len(chunk)), "0" * n_cavs, ctrl, hdv, options))
+        plat, veh = m.platoons, m.vehicles
+        for j, gain in enumerate(chunk):
+            rows = slice(j * nb, (j + 1) * nb)
+            p = plat.iloc[rows]
+            ok = ~p["collided"].to_numpy(bool)
+            v = veh[(veh["platoon"] >= j * nb) & (veh["platoon"] < (j + 1) * nb)
+                    & (veh["role"] == "cav")]
+            vok = ~v["collided"].to_numpy(bool)
+            steps = v["valid_steps"].to_numpy(float)[vok]
+            share = v["share_time_gap_below_0_6"].to_numpy(float)[vok]
+            pooled = float((share * steps).sum() / steps.sum()) if steps.sum() else float("nan")
+            out.append({
+                "k_s": gain[0], "k_v": gain[1], "k_a": gain[2],
+                "n_leaders": int(nb), "n_collided": int((~ok).sum()),
+                "running_cost": float(p["running_cost"].to_numpy(float)[ok].mean()),
+                "fuel_ml_per_s": float(p["fuel_ml_per_s"].to_numpy(float)[ok].mean()),
+                "dr_last": float(p["last_dampening_ratio"].to_numpy(float)[ok].mean()),
+                "min_time_gap_s": float(p["min_time_gap_s"].to_numpy(float)[ok].min()),
+                "share_below_0_6": pooled,
+            })
+    return out
+
+
+def objective(row: dict, ref: dict) -> float:
+    """J = RC / RC_def + E / E_def + DR5 / DR5_def; inf when a constraint fails (including the
+    robustness run's, when the row carries one under ``robust``)."""
+    if row["n_collided"] > 0 or not row["share_below_0_6"] <= MAX_SHARE_BELOW:
+        return float("inf")
+    rob = row.get("robust")
+    if rob is not None and (rob["n_collided"] > 0 or not rob["dr_last"] <= MAX_ROBUST_DR):
+        return float("inf")
+    return (row["running_cost"] / ref["running_cost"] + row["fuel_ml_per_s"]
+            / ref["fuel_ml_per_s"] + row["dr_last"] / ref["dr_last"])
+
+
+def grid(name: str, ks=GRID_KS, kv=GRID_KV, ka=GRID_KA) -> list[tuple[float, float, float]]:
+    if name == "ctg":
+        return [(s, v, 0.0) for s, v in itertools.product(ks, kv)]
+    if name == "ctg-ff":
+        return [(s, v, a) for s, v, a in itertools.product(ks, kv, ka)]
+    raise TuningError(f"unknown linear baseline {name!r}: use ctg or ctg-ff")
+
+
+def training_profiles(max_leaders: int | None = None) -> LeaderProfiles:
+    """The training split's leaders (>= 30 s): the only data tuning may see."""
+    from mixedplatoon.data import leader_profiles, training_leaders
+
+    plats = training_leaders(30.0)
+    return leader_profiles(plats[:max_leaders] if max_leaders else plats)
+
+
+def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
+         grids: dict | None = None, heldout_check: bool = True, robust: bool = True) -> dict:
+    """Grid-search each linear baseline's gains on ``leaders`` (default: the training split).
+
+    Returns per name: the default's row, the best row (with J), and the whole grid; with
+    ``heldout_check`` also both gains' metrics on the held-out split (reported, never used to
+    choose)."""
+    lp = leaders if leaders is not None else training_profiles()
+    result = {"objective": "J = RC/RC_def + E/E_def + DR5/DR5_def; constraints: 0 collisions, "
+                           "time gap >= 0.6 s in >= 99 % of CAV steps"
+                           + (f"; with lag {ROBUST_LAG_S} s + delay {ROBUST_DELAY_STEPS} steps: "
+                              f"0 collisions, DR5 <= {MAX_ROBUST_DR:g}" if robust else ""),
+              "n_cavs": N_CAVS, "n_leaders": lp.n_platoons, "split": "train", "baselines": {}}
+    for name in names:
+        t0 = time.perf_counter()
+        default = DEFAULT_GAINS[name]
+        cand = (grids or {}).get(name) or grid(name)
+        rows = score_gains(lp, [default, *cand])
+        if robust:
+            for r, rr in zip(rows, score_gains(lp, [default, *cand], options=robust_options()),
+                             strict=True):
+                r["robust"] = {key: rr[key] for key in ("n_collided", "running_cost",
+                                                        "fuel_ml_per_s", "dr_last",
+                                                        "min_time_gap_s")}
+        ref = rows[0]
+        for r in rows:
+            r["J"] = objective(r, ref)
+        best = min(rows[1:], key=lambda r: r["J"])
+        if not np.isfinite(best["J"]) or best["J"] >= ref["J"]:
+            best = ref
+        entry = {"default": ref, "tuned": best, "grid": rows[1:],
+                 "wall_s": round(time.perf_counter() - t0, 2)}
+        if heldout_check:
+            from mixedplatoon.data import heldout_leaders, leader_profiles
+
+            hp = leader_profiles(heldout_leaders(30.0))
+            d, b = score_gains(hp, [default, (best["k_s"], best["k_v"], best["k_a"])])
+            entry["heldout"] = {"default": d, "tuned": b,
+                                "note": "reported only; the gains were chosen on train"}
+        result["baselines"][name] = entry
+    return result
+
+
+def _rob(row: dict, key: str, spec: str) -> str:
+    rob = row.get("robust")
+    return "-" if rob is None else format(rob[key], spec)
+
+
+def format_tuning(result: dict) -> str:
+    lines = [f"objective: {result['objective']}",
+             f"{result['n_leaders']} training leaders, {result['n_cavs']} CAVs"]
+    head = (f"{'baseline':<8} {'gains':<6} {'k_s':>5} {'k_v':>5} {'k_a':>5} {'split':<8} "
+            f"{'J':>6} {'running':>8} {'fuel':>6} {'DR5':>6} {'tg_min':>6} {'<0.6s%':>7} "
+            f"{'coll':>4} {'lagDR5':>6} {'lagcol':>6}")
+    lines.append(head)
+    for name, e in result["baselines"].items():
+        for split, pair in (("train", e), ("heldout", e.get("heldout"))):
+            if pair is None:
+                continue
+            for which in ("default", "tuned"):
+                r = pair[which]
+                j = r.get("J")
+                lines.append(
+                    f"{name:<8} {which:<6} {r['k_s']:>5.2f} {r['k_v']:>5.2f} {r['k_a']:>5.2f} "
+                    f"{split:<8} {'-' if j is None else format(j, '6.3f'):>6} "
+                    f"{r['running_cost']:>8.3f} {r['fuel_ml_per_s']:>6.3f} "
+                    f"{r['dr_last']:>6.3f} {r['min_time_gap_s']:>6.2f} "
+                    f"{100 * r['share_below_0_6']:>7.2f} {r['n_collided']:>4} "
+                    f"{_rob(r, 'dr_last', '6.3f'):>6} {_rob(r, 'n_collided', 'd'):>6}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ module file
+def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: float = 0.6,
+                        feedforward_gain: float = 0.0, hidden: int = 0, seed: int = 0
+                        ) -> Path:
+    """The ctg (/ ctg-ff) law as a module file M_k: one linear layer on the observation.
+
+    feedforward_gain > 0 needs the predecessor's acceleration, so the card uses obs variant
+    'v2' (leader acceleration + each CAV's latest acceleration). ``hidden`` > 0 prepends a
+    random tanh layer (weights ~ N(0, 0.3), seeded) for export tests; the law then no longer
+    holds. Returns the base path (without suffix)."""
+    import torch
+    from safetensors.torch import save
+
+    from mixedplatoon.controllers.rl import check_module_size
+    from mixedplatoon.env.observation import (
+        ACCEL_SCALE_MPS2,
+        DD_SCALE_M,
+        DV_SCALE_MPS,
+        observation_size,
+    )
+    from mixedplatoon.runner import atomic_write_bytes, atomic_write_text
+    from mixedplatoon.train.export import FORMAT
+    from mixedplatoon.units import ACCEL_MAX_MPS2
+
+    k = check_module_size(k)
+    variant = "v2" if feedforward_gain else "paper"
+    n = observation_size(k, variant)
+    w = np.zeros((k, n), np.float32)
+    for i in range(k):
+        w[i, 4 * i + 2] = speed_gain * DV_SCALE_MPS
+        w[i, 4 * i + 3] = spacing_gain * DD_SCALE_M
+        if feedforward_gain:
+            col = 4 * k if i == 0 else 4 * k + 1 + (i - 1)  # leader accel / CAV i-1's accel
+            w[i, col] = feedforward_gain * ACCEL_SCALE_MPS2
+    tensors = {}
+    if hidden:
+        rng = np.random.default_rng(seed)
+        tensors["actor.0.weight"] = torch.from_numpy(rng.normal(0, 0.3, (hidden, n))
+                                                     .astype(np.float32))
+        tensors["actor.0.bias"] = torch.from_numpy(rng.normal(0, 0.1, hidden).astype(np.float32))
+        w = rng.normal(0, 0.3, (k, hidden)).astype(np.float32)
+    tensors["action.weight"] = torch.from_numpy(w)
+    tensors["action.bias"] = torch.zeros(k)
+    tensors["obs_mean"] = torch.zeros(n, dtype=torch.float64)
+    tensors["obs_var"] = torch.ones(n, dtype=torch.float64)
+    card = {"format": FORMAT, "activation": "tanh", "n_layers": 1 if hidden else 0,
+            "obs_dim": n, "action_dim": k, "action_low": [-ACCEL_MAX_MPS2] * k,
+            "action_high": [ACCEL_MAX_MPS2] * k, "obs_normalized": False, "clip_obs": None,
+            "obs_epsilon": None, "obs_variant": variant, "module_k": k,
+            "model_name": f"M_{k} (linear ctg{'-ff' if feedforward_gain else ''} reference)",
+            "reference_law": {"k_s": spacing_gain, "k_v": speed_gain, "k_a": feedforward_gain,
+                              "hidden": hidden}}
+    base = Path(path)
+    base = base.with_suffix("") if base.suffix in (".safetensors", ".json") else base
+    atomic_write_bytes(base.with_suffix(".safetensors"), save(tensors))
+    atomic_write_text(base.with_suffix(".json"), json.dumps(card, indent=2) + "\n")
+    return base
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m mixedplatoon.baselines",
+                                 description="Tune the ctg / ctg-ff gains on the training split.")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("tune", help="grid search (training split only)")
+    t.add_argument("--baseline", action="append", choices=("ctg", "ctg-ff"))
+    t.add_argument("--out", type=Path, default=None, help="write the full result as JSON")
+    t.add_argument("--max-leaders", type=int, default=None, help="first N training leaders")
+    t.add_argument("--no-heldout-check", action="store_true")
+    t.add_argument("--no-robust", action="store_true",
+                   help="drop the lag 0.5 s + delay 0.2 s robustness constraint")
+    args = ap.parse_args(argv)
+    result = tune(tuple(args.baseline or ("ctg", "ctg-ff")),
+                  training_profiles(args.max_leaders), heldout_check=not args.no_heldout_check,
+                  robust=not args.no_robust)
+    print(format_tuning(result))
+    for name, e in result["baselines"].items():
+        b = e["tuned"]
+        print(f"{name}: tuned k_s={b['k_s']:g} k_v={b['k_v']:g} k_a={b['k_a']:g} "
+              f"({e['wall_s']} s)")
+    if args.out:
+        from mixedplatoon.runner import atomic_write_json
+
+        atomic_write_json(args.out, result)
+        print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

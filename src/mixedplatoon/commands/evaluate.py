@@ -1,0 +1,80 @@
+"""`mixedplatoon evaluate`: a module M_k (any strategy) behind many leaders, with baselines.
+
+Writes DIR/metrics.json (+ DIR/baseline_<name>.json) and prints the comparison table and the
+targets check. See docs/evaluate.md and mixedplatoon.evaluation.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command("evaluate")
+@click.option("--module", "module_k", required=True,
+              help="Module size k = 1..5: k CAVs behind every leader.")
+@click.option("--strategy", default="cooperative", show_default=True,
+              help="cooperative (one M_k), non-cooperative (k x M_1) or a partition like "
+                   "2-2-1 that sums to k.")
+@click.option("--leaders", "leaders_spec", default="heldout", show_default=True,
+              help="heldout, train, a shipped pair/chain id, or a trajectory file/directory in "
+                   "any supported format (`mixedplatoon data formats`).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="Output directory (created).")
+@click.option("--energy-weight", default=2.5, show_default=True, type=float,
+              help="2.5: modules M_k; 0: modules M_k^0.")
+@click.option("--preset", default="default", show_default=True,
+              help="Shipped module set: default or paper.")
+@click.option("--module-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Use this module (<name>.safetensors + <name>.json) for the subsystems of its "
+                   "size instead of the shipped one.")
+@click.option("--modules-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Directory with M<k>[_0].safetensors/.json instead of the shipped modules.")
+@click.option("--baseline", "baselines", multiple=True,
+              type=click.Choice(["field", "idm", "ctg", "ctg-ff"], case_sensitive=False),
+              help="Baseline(s) on the same leaders (repeatable). ctg always runs (a target).")
+@click.option("--engine", default="internal", show_default=True,
+              type=click.Choice(["internal", "sumo"], case_sensitive=False))
+@click.option("--min-duration", "min_duration_s", default=30.0, show_default=True,
+              type=click.FloatRange(min=0.0), help="Leaders shorter than this are left out (s).")
+def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, module_file,
+            modules_dir, baselines, engine, min_duration_s):
+    """Evaluate M_k on a pure-CAV subsystem behind every leader of a set."""
+    from mixedplatoon.controllers.rl import ModuleError
+    from mixedplatoon.evaluation import (
+        EvaluationError,
+        evaluate_module,
+        format_comparison,
+        format_targets,
+        parse_module_size,
+        write_result,
+    )
+
+    try:
+        k = parse_module_size(module_k)
+    except ModuleError as exc:
+        raise click.BadParameter(str(exc), param_hint="--module") from exc
+    try:
+        result = evaluate_module(
+            k, strategy, leaders_spec, [b.lower() for b in baselines], energy_weight, preset,
+            module_file, modules_dir, engine.lower(), min_duration_s or None)
+    except ModuleError as exc:
+        raise click.ClickException(f"module: {exc}") from exc
+    except EvaluationError as exc:
+        raise click.ClickException(str(exc)) from exc
+    path = write_result(out_dir, result)
+    m = result["module"]
+    click.echo(f"M_{k} ({m['strategy']}: {'-'.join(map(str, m['sizes']))}), F = "
+               f"{m['energy_weight']:g}, preset {m['preset']}, {result['n_leaders']} leaders "
+               f"({result['leaders']}), engine {result['engine']}")
+    click.echo(format_comparison(result))
+    click.echo("")
+    click.echo("targets (issue 3 item 5):")
+    click.echo(format_targets(result["targets"]))
+    for note in result["notes"]:
+        click.echo(f"note: {note}")
+    if result["n_collided"]:
+        click.echo(f"collided ({result['n_collided']}, not averaged): "
+                   + ", ".join(result["collided"][:10]))
+    click.echo(f"wrote {path}")

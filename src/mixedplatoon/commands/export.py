@@ -1,0 +1,232 @@
+"""`mixedplatoon export --module K --format onnx --out FILE`: a module's actor as ONNX.
+
+The ONNX graph is built from the module's safetensors weights (train.export.load_policy -> torch
+MLP) wrapped with its observation normalisation ((obs - mean) / sqrt(var + eps), clipped to
++-clip_obs, as the card says) and the output clip to the card's action bounds:
+
+- input ``obs`` float32 (B, obs_dim): the raw `env.observation.module_observation` vector;
+- output ``action`` float32 (B, k): the policy output, exactly ``NumpyPolicy.act`` /
+  ``ExportedPolicy.act`` (deterministic mean).
+- For a card with ``action_variant: residual-ctgff`` the policy output is a residual u. When the
+  observation variant is 'v2' (it holds the module leader's and every CAV's latest
+  acceleration), the prior a_prior = k_s dd + k_v dv + k_a a_pred is a fixed linear map of the
+  observation, and a second output ``command`` = a_prior + u gives the accelerations that
+  controllers.rl.ModuleController commands (before the vehicle's own bounds), including the
+  card's safety guard (controllers.safety.safe_acceleration_bound from gap, speed and the
+  predecessor's speed v + dv, floored at a_min), computed in float64 inside the graph. With the
+  'paper' observation the prior needs a_pred from outside: only ``action`` is exported and the
+  model's metadata says ``prior: outside``.
+
+The model card is stored as JSON in the ONNX metadata (``mixedplatoon_card``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+import numpy as np
+
+ONNX_OPSET = 17
+
+
+class ExportFormatError(ValueError):
+    """A module that cannot be exported in the asked format."""
+
+
+def prior_matrix(card: dict) -> np.ndarray | None:
+    """(k, obs_dim) matrix P with a_prior = obs @ P.T for a residual-ctgff card on the 'v2'
+    observation; None when the card has no prior or the observation lacks a_pred."""
+    from mixedplatoon.env.action import ActionSpec
+    from mixedplatoon.env.observation import ACCEL_SCALE_MPS2, DD_SCALE_M, DV_SCALE_MPS
+
+    spec = ActionSpec.from_card(card)
+    if not spec.residual or card.get("obs_variant", "paper") != "v2":
+        return None
+    k, n = int(card["action_dim"]), int(card["obs_dim"])
+    p = np.zeros((k, n), np.float64)
+    for i in range(k):
+        p[i, 4 * i + 2] = spec.speed_gain * DV_SCALE_MPS
+        p[i, 4 * i + 3] = spec.spacing_gain * DD_SCALE_M
+        col = 4 * k if i == 0 else 4 * k + 1 + (i - 1)  # leader accel / CAV i-1's accel
+        p[i, col] = spec.feedforward_gain * ACCEL_SCALE_MPS2
+    return p
+
+
+def _torch_guard(obs64, k: int, margin_m: float):
+    """controllers.safety.safe_acceleration_bound, floored at a_min, in torch float64 from the
+    v2 observation: v = 30 o[4i], g = 30 o[4i+1], v_pred = v + 5 o[4i+2] (the same formulas,
+    re-written with ONNX-exportable ops; -inf -> a_min)."""
+    import torch
+
+    from mixedplatoon.env.observation import DV_SCALE_MPS, GAP_SCALE_M, SPEED_SCALE_MPS
+    from mixedplatoon.units import ACCEL_MIN_MPS2, DT_S
+
+    b, h = -ACCEL_MIN_MPS2, DT_S
+    iv = torch.tensor([4 * i for i in range(k)])
+    v = torch.clamp(obs64[:, iv] * SPEED_SCALE_MPS, min=0.0)
+    g = obs64[:, iv + 1] * GAP_SCALE_M
+    vp = torch.clamp(v + obs64[:, iv + 2] * DV_SCALE_MPS, min=0.0)
+    vp_next = torch.clamp(vp - b * h, min=0.0)
+    r = g + 0.5 * h * (vp + vp_next) - 0.5 * h * v - margin_m
+    u_gap = 2.0 * r / h
+    nb = torch.floor(vp_next / (b * h))  # braking_distance(vp_next)
+    d_bp = h * (0.5 * vp_next + nb * vp_next - 0.5 * b * h * nb * (nb + 1.0))
+    c = r + d_bp  # _inverse_reach(c)
+    unit = b * h * h
+    cc = torch.clamp(c, min=0.0) / unit
+    n = torch.floor((torch.sqrt(8.0 * cc + 1.0) - 1.0) / 2.0)
+    n = torch.where((n + 1.0) * (n + 2.0) / 2.0 <= cc, n + 1.0, n)
+    n = torch.where(n * (n + 1.0) / 2.0 > cc, torch.clamp(n - 1.0, min=0.0), n)
+    u_stop = c / (h * (n + 1.0)) + 0.5 * b * h * n
+    u = torch.minimum(u_gap, u_stop)
+    u = torch.where(c < 0.0, torch.full_like(u, -1.0), u)
+    cap = torch.clamp((u - v) / h, min=ACCEL_MIN_MPS2)
+    return torch.where(u < 0.0, torch.full_like(cap, ACCEL_MIN_MPS2), cap)
+
+
+def torch_actor(path, include_prior: bool = True):
+    """torch.nn.Module: raw obs -> (action[, command]) of the module at ``path``."""
+    import torch
+
+    from mixedplatoon.env.action import ActionSpec
+    from mixedplatoon.train.export import load_policy
+
+    torch.set_num_threads(1)
+    pol = load_policy(path)
+    card = pol.card
+    prior = prior_matrix(card) if include_prior else None
+    spec = ActionSpec.from_card(card)
+    k = int(card["action_dim"])
+
+    class Actor(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.net = pol.net
+            normalized = bool(card["obs_normalized"])
+            eps = float(card.get("obs_epsilon") or 0.0)
+            self.normalized = normalized
+            self.clip = float(card["clip_obs"]) if normalized else 0.0
+            self.register_buffer("mean", torch.as_tensor(pol.obs_mean, dtype=torch.float32))
+            self.register_buffer("std", torch.as_tensor(np.sqrt(pol.obs_var + eps),
+                                                        dtype=torch.float32))
+            self.register_buffer("low", torch.as_tensor(pol.low, dtype=torch.float32))
+            self.register_buffer("high", torch.as_tensor(pol.high, dtype=torch.float32))
+            self.has_prior = prior is not None
+            self.guard = self.has_prior and spec.safety_guard
+            lo, hi = spec.bounds()
+            self.res_lo, self.res_hi = float(lo), float(hi)
+            if self.has_prior:
+                self.register_buffer("prior", torch.as_tensor(prior.T, dtype=torch.float64))
+
+        def forward(self, obs):
+            x = obs
+            if self.normalized:
+                x = torch.clamp((obs - self.mean) / self.std, -self.clip, self.clip)
+            u = torch.minimum(torch.maximum(self.net(x), self.low), self.high)
+            if not self.has_prior:
+                return u
+            obs64 = obs.double()
+            cmd = obs64 @ self.prior + torch.clamp(u.double(), self.res_lo, self.res_hi)
+            if self.guard:
+                cmd = torch.minimum(cmd, _torch_guard(obs64, k, spec.guard_margin_m))
+            return u, cmd.float()
+
+    return Actor().eval(), pol
+
+
+def export_onnx(module_path, out, opset: int = ONNX_OPSET, include_prior: bool = True) -> dict:
+    """Write ``out`` (.onnx) for the module at ``module_path``; returns a description.
+    ``include_prior=False`` exports the policy output ``action`` only (prior outside)."""
+    import onnx
+    import torch
+
+    actor, pol = torch_actor(module_path, include_prior)
+    card = pol.card
+    n = int(card["obs_dim"])
+    outputs = ["action", "command"] if actor.has_prior else ["action"]
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.tmp")
+    dummy = torch.zeros(1, n, dtype=torch.float32)
+    import warnings
+
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)  # the legacy exporter: no onnxscript
+        warnings.filterwarnings("ignore", message="torch.tensor results are registered")
+        torch.onnx.export(actor, (dummy,), str(tmp), input_names=["obs"], output_names=outputs,
+                          dynamic_axes={"obs": {0: "batch"}, **{o: {0: "batch"} for o in outputs}},
+                          opset_version=opset, dynamo=False)
+    model = onnx.load(str(tmp))
+    variant = card.get("action_variant", "direct")
+    meta = {"mixedplatoon_card": json.dumps(card, sort_keys=True),
+            "action_variant": variant,
+            "prior": ("included: output 'command'"
+                      + (" (with the safety guard)" if actor.guard else "") if actor.has_prior else
+                      ("outside: add k_s dd + k_v dv + k_a a_pred to 'action'"
+                       if variant != "direct" else "none"))}
+    for key, value in meta.items():
+        entry = model.metadata_props.add()
+        entry.key, entry.value = key, value
+    onnx.checker.check_model(model)
+    onnx.save(model, str(tmp))
+    tmp.replace(out)
+    return {"path": str(out), "obs_dim": n, "k": int(card["action_dim"]), "outputs": outputs,
+            "action_variant": variant, "prior": meta["prior"], "opset": opset}
+
+
+@click.command("export")
+@click.option("--module", "module_k", default=None, help="Module size k = 1..5 (shipped module).")
+@click.option("--energy-weight", default=2.5, show_default=True, type=float,
+              help="2.5: M_k; 0: M_k^0.")
+@click.option("--preset", default="default", show_default=True, help="Shipped module set.")
+@click.option("--module-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Export this module (<name>.safetensors + .json) instead of a shipped one.")
+@click.option("--format", "fmt", default="onnx", show_default=True,
+              type=click.Choice(["onnx"], case_sensitive=False))
+@click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--prior/--no-prior", "include_prior", default=True, show_default=True,
+              help="For residual modules on the v2 observation: add the 'command' output "
+                   "(ctg-ff prior + residual, with the card's safety guard).")
+@click.option("--check/--no-check", default=True, show_default=True,
+              help="Compare onnxruntime with the numpy policy on 1000 random observations.")
+def command(module_k, energy_weight, preset, module_file, fmt, out_file, include_prior,
+            check):
+    """Export a module's actor (with its observation normalisation) for deployment."""
+    from mixedplatoon.controllers.rl import ModuleError, load_numpy_policy, module_path
+    from mixedplatoon.evaluation import parse_module_size
+
+    if module_file is None and module_k is None:
+        raise click.UsageError("give --module K (shipped module) or --module-file PATH")
+    try:
+        k = parse_module_size(module_k) if module_k is not None else None
+        path = module_file if module_file is not None else module_path(k, energy_weight, preset)
+        ref = load_numpy_policy(path, expect_k=k)  # clear errors: missing, corrupt, other k
+    except ModuleError as exc:
+        raise click.ClickException(f"module: {exc}") from exc
+    info = export_onnx(path, out_file, include_prior=include_prior)
+    click.echo(f"wrote {info['path']}: M_{info['k']}, obs_dim {info['obs_dim']}, outputs "
+               f"{', '.join(info['outputs'])}, action variant {info['action_variant']} "
+               f"(prior: {info['prior']}), opset {info['opset']}")
+    if check:
+        err = max_abs_difference(out_file, ref)
+        click.echo(f"check: max |onnxruntime - NumpyPolicy.act| = {err:.3g} m/s^2 over 1000 "
+                   "random observations")
+        if not err <= 1e-5:
+            raise click.ClickException(f"ONNX model differs from the module by {err:.3g}")
+
+
+def random_observations(n_obs: int, obs_dim: int, seed: int = 0) -> np.ndarray:
+    """Random observation vectors around typical values (the policy's input scale is O(1))."""
+    rng = np.random.default_rng(seed)
+    return rng.normal(0.0, 1.5, (n_obs, obs_dim)).astype(np.float32)
+
+
+def max_abs_difference(onnx_file, policy, n_obs: int = 1000, seed: int = 0) -> float:
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(onnx_file), providers=["CPUExecutionProvider"])
+    x = random_observations(n_obs, int(policy.card["obs_dim"]), seed)
+    got = sess.run(["action"], {"obs": x})[0]
+    return float(np.max(np.abs(got - policy.act(x))))
