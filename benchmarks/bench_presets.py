@@ -2,6 +2,12 @@
 scored by the SPEC 8 indexes on the TRAINING leaders (whole trajectories; no held-out data).
 
     /work/venv/bin/python benchmarks/bench_presets.py RUN_DIR [RUN_DIR ...]
+    /work/venv/bin/python benchmarks/bench_presets.py --ship RUN_DIR [RUN_DIR ...]
+
+``--ship``: each RUN_DIR named ``<preset>-M<k>`` or ``<preset>-M<k>_0`` is copied into
+``mixedplatoon/resources/modules/<preset>/`` (module, card, ``.episodes.csv``) and the card gets
+``training_split_metrics`` (mixedplatoon.metrics.evaluate: the module, its prior alone for a
+residual module, the registry's ctg and ctg-ff) — how the shipped modules were made.
 
 Each RUN_DIR is a `mixedplatoon train` output (module.safetensors + module.json). Indexes per
 run, averaged over the CAVs of the module and over leaders that did not collide; the dampening
@@ -69,7 +75,7 @@ def main(run_dirs):
         rows.append((label, score(roll, k)))
     for k in sorted(ks):
         for name, ctl in (("ctg", ConstantTimeGap()),
-                          ("ctg-ff 0.5", ConstantTimeGap(feedforward_gain=0.5, name="ctg-ff"))):
+                          ("ctg-ff", ConstantTimeGap(feedforward_gain=0.4, name="ctg-ff"))):
             rows.append((f"{name} k={k}", score(simulate(leaders, "0" * k, ctl, IDMParams()), k)))
     keys = list(rows[0][1])
     print(f"{leaders.n_platoons} training leaders >= 30 s, whole trajectories\n")
@@ -80,5 +86,99 @@ def main(run_dirs):
                                           else str(s[key]) for key in keys) + " |")
 
 
+class _Module:
+    """The module (or, with zero=True, its action prior alone) on CAVs 1..k behind vehicle 0."""
+
+    name = "rl"
+
+    def __init__(self, policy, k, zero=False):
+        self.policy, self.k, self.zero = policy, k, zero
+        self.sub = Subsystem(0, tuple(range(1, k + 1)))
+
+    def reset(self, n_platoons, topology):
+        return None
+
+    def __call__(self, obs):
+        from mixedplatoon.env.action import command_from_platoon
+        from mixedplatoon.env.observation import observation_from_platoon
+
+        a = np.zeros_like(obs.speed)
+        x = observation_from_platoon(obs, self.sub, self.policy.obs_variant)
+        u = np.zeros((x.shape[0], self.k)) if self.zero else self.policy.act(x)
+        a[:, 1:self.k + 1] = command_from_platoon(u, obs, self.sub, self.policy.action)
+        return a
+
+
+def _num(x, digits=4):
+    x = float(x)
+    return round(x, digits) if np.isfinite(x) else None
+
+
+def evaluate_indexes(leaders, controller, k):
+    """SPEC 8 indexes (metrics.evaluate) of k CAVs behind the leaders; non-colliding runs."""
+    from mixedplatoon.metrics import evaluate
+    from mixedplatoon.physics.idm import idm_preset
+
+    roll = simulate(leaders, "0" * k, controller, idm_preset())
+    df = evaluate(roll).vehicles
+    ok = ~df.collided
+    last = df[(df["index"] == k) & ok]
+    cav = df[(df.role == "cav") & ok]
+    lead = df[(df["index"] == 0) & ok]
+    steps = cav.valid_steps.sum()
+    share = (cav.share_time_gap_below_0_6 * cav.valid_steps).sum() / steps if steps else np.nan
+    fl, fz = lead.fuel_ml_per_s.mean(), last.fuel_ml_per_s.mean()
+    return {"collided": int((roll.collision_step >= 0).sum()),
+            "dampening_ratio_last": _num(last.dampening_ratio.mean()),
+            "control_cost": _num(cav.control_efficiency_cost.mean()),
+            "comfort_cost": _num(cav.comfort_cost.mean()),
+            "running_cost": _num(cav.running_cost.mean()),
+            "fuel_ml_s": _num(cav.fuel_ml_per_s.mean()), "fuel_leader_ml_s": _num(fl),
+            "fuel_last_ml_s": _num(fz), "fuel_drop_leader_to_last_pct": _num(100 * (fl - fz) / fl),
+            "min_time_gap_s": _num(cav.min_time_gap_s.min()),
+            "share_time_gap_below_0_6": _num(share, 6)}
+
+
+def ship(run_dirs):
+    import json
+    import shutil
+
+    from mixedplatoon.controllers.registry import make_controller
+    from mixedplatoon.controllers.rl import load_numpy_policy, modules_root
+    from mixedplatoon.runner import atomic_write_text
+
+    pl = training_leaders(min_duration_s=30.0)
+    leaders = leader_profiles(pl)
+    baselines = {}
+    for d in map(Path, run_dirs):
+        preset, name = d.name.split("-", 1)
+        pol = load_numpy_policy(d / "module")
+        k = pol.k
+        card = json.loads((d / "module.json").read_text())
+        if k not in baselines:
+            baselines[k] = {n: evaluate_indexes(leaders, make_controller(n), k)
+                            for n in ("ctg", "ctg-ff")}
+        m = {"module": evaluate_indexes(leaders, _Module(pol, k), k), **baselines[k]}
+        if pol.action.residual:
+            m["prior_alone"] = evaluate_indexes(leaders, _Module(pol, k, zero=True), k)
+        card["training_split_metrics"] = m
+        card["metrics_note"] = (
+            f"SPEC 8 indexes over the whole trajectories of the {len(pl)} TRAINING leaders >= 30 s "
+            "(mixedplatoon.data.training_leaders), topology '0'*k, vehicle 0 = module leader; "
+            "costs in ft units averaged over CAVs; dampening ratio of CAV k; no held-out data used")
+        card["data_split"] = {"split": "training",
+                              "training_leaders_used": card.get("training_leaders"),
+                              "training_leaders_scored": len(pl)}
+        out = modules_root() / preset
+        out.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(d / "module.safetensors", out / f"{name}.safetensors")
+        atomic_write_text(out / f"{name}.json", json.dumps(card, indent=2, sort_keys=True) + "\n")
+        shutil.copyfile(d / "episodes.csv", out / f"{name}.episodes.csv")
+        print(f"{preset} {name}: " + " ".join(f"{a}={b}" for a, b in m["module"].items()))
+
+
 if __name__ == "__main__":
-    main(sys.argv[1:])
+    if sys.argv[1:2] == ["--ship"]:
+        ship(sys.argv[2:])
+    else:
+        main(sys.argv[1:])

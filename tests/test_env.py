@@ -74,6 +74,40 @@ def test_original_reward_paper_and_v2_by_hand():
     assert r[2] == pytest.approx(0.104, abs=2e-3)
 
 
+def test_v3_reward_by_hand():
+    from mixedplatoon.env.reward import module_reward
+
+    v, a = 15.0, 2 * FT
+    l_hand = 1.0 + 0.5 * 4 + 0.5 * 4  # dd 1 ft, dv 2 ft/s, a 2 ft/s^2
+    excess = fuel_by_hand(v, a) - fuel_by_hand(v, 0.0)
+    cfg = RewardConfig("v3", energy_weight=2.5)
+    gap = 0.7 * v  # time gap 0.7 s: inside the barrier (0.8 s), above g_t (no G)
+    r = module_reward(np.array([[FT]]), np.array([[2 * FT]]), np.array([[gap]]),
+                      np.array([[v]]), np.array([[v]]), np.array([[a]]), np.zeros((1, 1)),
+                      np.zeros((1, 1)), np.array([False]), cfg)
+    hand = (math.exp(-(l_hand + 2.5 * excess)) - 0.05 * l_hand - 0.5 * a * a
+            - 0.05 * 2.5 * excess - 1.0 * ((0.8 - 0.7) / 0.2) ** 2)
+    assert r[0, 0] == pytest.approx(hand, rel=1e-9)
+    far = module_reward(np.array([[FT]]), np.array([[2 * FT]]), np.array([[2 * v]]),
+                        np.array([[v]]), np.array([[v]]), np.array([[a]]), np.zeros((1, 1)),
+                        np.zeros((1, 1)), np.array([False]), cfg)
+    assert far[0, 0] == pytest.approx(hand + 0.25, rel=1e-9)  # no barrier at 2 s
+    with pytest.raises(RewardError, match="barrier_time_gap_s"):
+        RewardConfig("v3", barrier_time_gap_s=0.5)
+
+
+def test_residual_action_env_applies_ctgff_prior():
+    env = ModuleEnv(k=2, leaders=constant_leader(15.0), episode_steps=50, obs_variant="v2",
+                    reward_variant="v3", action_variant="residual-ctgff")
+    assert env.action_space.low.tolist() == [-2.0, -2.0]
+    env.reset(seed=0)
+    core = env.core
+    core.x[0, 1] -= 1.0  # CAV 1 one metre further back: dd_1 = +1 m, dd_2 = -1 m, dv = 0
+    _, _, _, _, info = env.step(np.array([0.5, 0.0], dtype=np.float32))
+    # prior: 0.2 dd + 0.6 dv + 0.4 a_pred (0): +0.2 for CAV 1 (+ residual 0.5), -0.2 for CAV 2
+    np.testing.assert_allclose(info["accel"], [0.2 + 0.5, -0.2], atol=1e-12)
+
+
 def test_dampening_ratio_guard_and_values():
     ratio, ok = dampening_ratio(np.array([0.0, 4.0, 1.0, 2.0]), np.array([0.0, 1.0, 0.0, 2.0]))
     assert ratio[0] == 1.0 and not ok[0]  # 0/0: ratio 1, check skipped

@@ -5,12 +5,11 @@ import json
 
 import numpy as np
 import pytest
-
-from mixedplatoon.controllers.registry import CTG_TUNED_GAINS
 from click.testing import CliRunner
 
 from mixedplatoon.baselines import write_linear_module
 from mixedplatoon.commands.evaluate import command
+from mixedplatoon.controllers.registry import CTG_TUNED_GAINS
 from mixedplatoon.controllers.rl import ModuleError
 from mixedplatoon.data import heldout_leaders
 from mixedplatoon.evaluation import (

@@ -11,8 +11,12 @@ import pandas as pd
 import pytest
 
 from mixedplatoon.controllers.linear import ConstantTimeGap
-from mixedplatoon.controllers.registry import CTG_TUNED_GAINS
-from mixedplatoon.controllers.registry import CONTROLLERS, UnknownControllerError, register
+from mixedplatoon.controllers.registry import (
+    CONTROLLERS,
+    CTG_TUNED_GAINS,
+    UnknownControllerError,
+    register,
+)
 from mixedplatoon.data import chains, heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments.field import field_rollout

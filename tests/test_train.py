@@ -59,6 +59,8 @@ def test_resume_after_interruption_equals_uninterrupted(tmp_path):
     assert _rows(full / "episodes.csv") == _rows(cut / "episodes.csv")
     card = json.loads((cut / "module.json").read_text())
     assert card["timesteps"] == BUDGET and card["module_k"] == 2
+    assert card["action_variant"] == "residual-ctgff" and card["reward_variant"] == "v3"
+    assert card["action_gains"]["spacing_gain"] == TINY.residual_gains[2][0]
     assert (cut / "training_curve.png").stat().st_size > 0
 
 
@@ -100,7 +102,9 @@ def test_presets_and_moving_average():
     assert PAPER.budget(1) == 400 * 218 and PAPER.budget(4) == 230 * 218
     assert PAPER.learning_rate == 1e-5 and PAPER.batch_size == 512 and PAPER.n_envs == 4
     assert PAPER.clip_range == 0.2 and PAPER.gamma == 0.99 and PAPER.reward_variant == "paper"
-    assert get_preset("default").reward_variant == "v2"
+    assert PAPER.action_variant == "direct" and PAPER.obs_variant == "paper"
+    assert get_preset("default").reward_variant == "v3"
+    assert get_preset("default").action_variant == "residual-ctgff"
     with pytest.raises(PresetError, match="unknown preset"):
         get_preset("fast")
     with pytest.raises(PresetError, match="unknown preset fields"):
@@ -139,3 +143,20 @@ def test_episode_budget_stops_at_the_episode_count(tmp_path):
                        plot=False)
     assert 10 <= res.episodes < 10 + p.n_envs
     assert res.timesteps <= (10 + p.n_envs) * 40
+
+
+def test_policy_warmup_freezes_the_actor(tmp_path):
+    import torch
+
+    torch.set_num_threads(1)
+    warm = TINY.override(policy_warmup_updates=10)
+    init = make_model(build_venv(1, 2.5, warm, LEADERS), warm, seed=3).policy
+    train_module(1, tmp_path / "w", warm, leaders=LEADERS, timesteps=256, seed=3,
+                 progress=False, plot=False)
+    w = _weights(tmp_path / "w")
+    np.testing.assert_array_equal(w["actor.0.weight"],
+                                  init.mlp_extractor.policy_net[0].weight.detach().numpy())
+    np.testing.assert_array_equal(w["action.weight"], init.action_net.weight.detach().numpy())
+    train_module(1, tmp_path / "n", TINY, leaders=LEADERS, timesteps=256, seed=3,
+                 progress=False, plot=False)
+    assert not np.array_equal(_weights(tmp_path / "n")["action.weight"], w["action.weight"])

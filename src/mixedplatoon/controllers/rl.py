@@ -7,6 +7,10 @@ The policy forward pass runs in numpy (the exported MLP's weights), which is wha
 control decision take microseconds; `train.export.ExportedPolicy.act` (torch) gives the same
 actions and is the reference in the tests.
 
+The card's action variant (env.action) is applied the same way as in training: for
+'residual-ctgff' the policy output is a residual added to the ctg-ff prior computed by
+env.action.command_from_platoon from the same subsystem state.
+
 Shipped modules live in ``mixedplatoon/resources/modules/<preset>/M<k>`` (energy weight 2.5)
 and ``M<k>_0`` (energy weight 0), each a ``.safetensors`` + ``.json`` model card.
 """
@@ -20,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mixedplatoon.env.action import ActionError, ActionSpec, command_from_platoon
 from mixedplatoon.env.observation import observation_from_platoon
 from mixedplatoon.physics.rollout import Observation
 from mixedplatoon.topology import decompose
@@ -71,6 +76,7 @@ class NumpyPolicy:
     low: np.ndarray
     high: np.ndarray
     path: str = ""
+    action: ActionSpec = ActionSpec()
 
     @property
     def k(self) -> int:
@@ -133,13 +139,17 @@ def load_numpy_policy(path: str | Path, expect_k: int | None = None) -> NumpyPol
         raise ModuleError(f"{st}: missing tensor {exc}") from exc
     if layers[0][0].shape[0] != card["obs_dim"] or layers[-1][0].shape[1] != k:
         raise ModuleError(f"{st}: weight shapes do not match the card's obs_dim/action_dim")
+    try:
+        action = ActionSpec.from_card(card)
+    except ActionError as exc:
+        raise ModuleError(f"{js}: {exc}") from exc
     normalized = bool(card.get("obs_normalized"))
     std = np.sqrt(var + (card.get("obs_epsilon") or 0.0)).astype(np.float32)
     return NumpyPolicy(
         card=card, weights=layers, activation=card["activation"], obs_mean=mean, obs_std=std,
         clip_obs=float(card["clip_obs"]) if normalized else None,
         low=np.asarray(card["action_low"], np.float32),
-        high=np.asarray(card["action_high"], np.float32), path=str(base),
+        high=np.asarray(card["action_high"], np.float32), path=str(base), action=action,
     )
 
 
@@ -182,6 +192,6 @@ class ModuleController:
         a = np.zeros_like(obs.speed)
         for sub, policy in zip(self.subsystems, self.policies, strict=True):
             x = observation_from_platoon(obs, sub, policy.obs_variant)
-            a[:, list(sub.cavs)] = policy.act(x)
+            a[:, list(sub.cavs)] = command_from_platoon(policy.act(x), obs, sub, policy.action)
         return a
 

@@ -6,6 +6,7 @@ energy_weight, reward_variant, obs_variant, episode_steps, leaders, ...), with
 vectorization_mode="vector_entry_point")`` giving the natively batched ModuleVectorEnv.
 """
 
+from mixedplatoon.env.action import ACTION_VARIANTS, ActionSpec
 from mixedplatoon.env.observation import (
     OBS_VARIANTS,
     module_observation,
@@ -16,8 +17,9 @@ from mixedplatoon.env.reward import REWARD_VARIANTS, RewardConfig
 
 ENV_ID = "mixedplatoon/Module-v0"
 
-__all__ = ["ENV_ID", "OBS_VARIANTS", "REWARD_VARIANTS", "RewardConfig", "module_observation",
-           "observation_from_platoon", "observation_size", "register_envs"]
+__all__ = ["ACTION_VARIANTS", "ENV_ID", "OBS_VARIANTS", "REWARD_VARIANTS", "ActionSpec",
+           "RewardConfig", "module_observation", "observation_from_platoon", "observation_size",
+           "register_envs"]
 
 
 def register_envs() -> None:

@@ -2,8 +2,9 @@
 
 Subsystem = the module leader (a recorded trajectory replayed exactly, physics.rollout style)
 followed by k CAVs moved by physics.kinematics.bound_acceleration + ballistic_step (SPEC 4).
-Both the single gymnasium environment (B = 1) and the vector environments wrap this class,
-so their semantics are identical by construction.
+The policy output becomes accelerations through env.action.module_command (action variant
+'direct' or 'residual-ctgff'). Both the single gymnasium environment (B = 1) and the vector
+environments wrap this class, so their semantics are identical by construction.
 
 Episodes (SPEC 6): sub-environment b, episode e draws its leader and a start sample from a
 counter-based hash of (seed_b, e) (SplitMix64), so episode contents do not depend on how many
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mixedplatoon.env.action import ActionSpec, module_command
 from mixedplatoon.env.leaders import LeaderError, LeaderPool
 from mixedplatoon.env.observation import check_variant, module_observation, observation_size
 from mixedplatoon.env.reward import RewardConfig, module_reward
@@ -50,7 +52,7 @@ class ModuleCore:
 
     def __init__(self, k: int, leaders, num_envs: int = 1, reward: RewardConfig | None = None,
                  obs_variant: str = "paper", episode_steps: int | None = PAPER_EPISODE_STEPS,
-                 guided_leaders=None, guided_episodes: int = 0):
+                 guided_leaders=None, guided_episodes: int = 0, action: ActionSpec | None = None):
         if not 1 <= int(k) <= MAX_MODULE_SIZE:
             raise ValueError(f"module size k must be in 1..{MAX_MODULE_SIZE}, got {k}")
         if num_envs < 1:
@@ -60,6 +62,7 @@ class ModuleCore:
         self.k = int(k)
         self.num_envs = int(num_envs)
         self.reward_cfg = reward or RewardConfig()
+        self.action_spec = action or ActionSpec()
         self.obs_variant = check_variant(obs_variant)
         self.obs_size = observation_size(self.k, obs_variant)
         self.episode_steps = episode_steps
@@ -212,11 +215,17 @@ class ModuleCore:
         obs is the observation reached (before any reset); info holds per-row arrays: the
         effective accelerations, collision flags, the episode return and length so far.
         """
-        cmd = np.asarray(actions, dtype=float).reshape(self.num_envs, self.k)
-        if not np.all(np.isfinite(cmd)):
-            raise ValueError(f"actions must be finite, got {cmd[~np.isfinite(cmd)][:3]}")
+        out = np.asarray(actions, dtype=float).reshape(self.num_envs, self.k)
+        if not np.all(np.isfinite(out)):
+            raise ValueError(f"actions must be finite, got {out[~np.isfinite(out)][:3]}")
         if np.any(self.finished):
             raise RuntimeError("step() on a finished episode: call reset() first")
+        if self.action_spec.residual:
+            gap0, dv0, dd0 = self.relative_state()
+            cmd = module_command(out, dd0, dv0, self.a[:, :-1], self.action_spec, gap=gap0,
+                                 speed=self.v[:, 1:], pred_speed=self.v[:, :-1])
+        else:
+            cmd = out
         cfg = self.reward_cfg
         pool = self.pool
         v_prev = self.v[:, 1:].copy()

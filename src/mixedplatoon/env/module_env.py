@@ -11,16 +11,17 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from mixedplatoon.env.action import ActionSpec
 from mixedplatoon.env.core import PAPER_EPISODE_STEPS, ModuleCore
 from mixedplatoon.env.reward import RewardConfig
-from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, ENERGY_WEIGHT_F
+from mixedplatoon.units import ENERGY_WEIGHT_F
 
 
 def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY_WEIGHT_F,
               reward_variant: str = "paper", obs_variant: str = "paper",
               episode_steps: int | None = PAPER_EPISODE_STEPS, stability_check: str = "window",
               guided_leaders=None, guided_episodes: int = 0, reward: RewardConfig | None = None,
-              exponent_scale: float = 1.0):
+              exponent_scale: float = 1.0, action=None):
     """Build the shared core; ``leaders=None`` loads the training split (never held-out data)."""
     if leaders is None:
         from mixedplatoon.env.leaders import training_pool
@@ -31,12 +32,13 @@ def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY
                                  exponent_scale=float(exponent_scale))
     return ModuleCore(k, leaders, num_envs=num_envs, reward=cfg, obs_variant=obs_variant,
                       episode_steps=episode_steps, guided_leaders=guided_leaders,
-                      guided_episodes=guided_episodes)
+                      guided_episodes=guided_episodes, action=action)
 
 
 def spaces_for(core: ModuleCore):
     obs = gym.spaces.Box(-np.inf, np.inf, shape=(core.obs_size,), dtype=np.float32)
-    act = gym.spaces.Box(ACCEL_MIN_MPS2, ACCEL_MAX_MPS2, shape=(core.k,), dtype=np.float32)
+    lo, hi = core.action_spec.bounds()
+    act = gym.spaces.Box(lo, hi, shape=(core.k,), dtype=np.float32)
     return obs, act
 
 
@@ -46,7 +48,8 @@ class ModuleEnv(gym.Env):
     kwargs: k (1..5), energy_weight (F: 2.5 for M_k, 0 for M_k^0), reward_variant ('paper',
     'v2'), obs_variant ('paper', 'v2'), episode_steps (218; None = whole leader), leaders
     (LeaderProfiles / LeaderPool / FieldPlatoon list; None = the training split),
-    stability_check ('window' | 'trailing'), guided_leaders + guided_episodes (guided start).
+    stability_check ('window' | 'trailing'), guided_leaders + guided_episodes (guided start),
+    action_variant ('direct' | 'residual-ctgff', env.action; default gains).
     """
 
     metadata = {"render_modes": []}
@@ -55,9 +58,10 @@ class ModuleEnv(gym.Env):
                  reward_variant: str = "paper", obs_variant: str = "paper",
                  episode_steps: int | None = PAPER_EPISODE_STEPS,
                  stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
-                 render_mode=None):
+                 render_mode=None, action_variant: str = "direct"):
         self.core = make_core(k, 1, leaders, energy_weight, reward_variant, obs_variant,
-                              episode_steps, stability_check, guided_leaders, guided_episodes)
+                              episode_steps, stability_check, guided_leaders, guided_episodes,
+                              action=ActionSpec(variant=action_variant))
         self.observation_space, self.action_space = spaces_for(self.core)
         self.k = self.core.k
         self.render_mode = render_mode

@@ -6,6 +6,14 @@ the paper defines it (SPEC 2). Variants are selected by name:
 
 ``paper``  r_o = exp(-(C l + F e(v, a)))                    (eq. 17, as written)
 ``v2``     r_o = exp(-(C l + F (e(v, a) - e(v, 0))))         (excess fuel over cruising)
+``v3``     the project default: v2's r_o, plus terms that do not saturate and grade what the
+           evaluation indexes (SPEC 8) measure, and a smooth time-gap barrier:
+           r = r_o - w_l l - w_a a^2 - w_e F (e(v, a) - e(v, 0))
+               - w_b max(0, (g_b - g/v) / (g_b - g_t))^2  (v > 0)   + S, G, D as in the paper
+           with l the same ft-unit running cost (incl. comfort), a in m/s^2 (dampening: the
+           module leader's a_0 is not controllable, so penalising a_i^2 every step is the
+           per-step form of the dampening ratio ||a_i|| / ||a_0||), e in ml/s, and defaults
+           w_l = 0.05, w_a = 0.5, w_e = 0.05, g_b = 0.8 s, w_b = 1.
 
 ``RewardConfig.exponent_scale`` s (default 1 = the paper) divides the exponent of either:
 r_o = exp(-(C l + F e) / s), a flatter reward that still grades spacing errors of metres.
@@ -24,7 +32,7 @@ import numpy as np
 from mixedplatoon import units
 from mixedplatoon.fuel import vt_micro
 
-REWARD_VARIANTS = ("paper", "v2")
+REWARD_VARIANTS = ("paper", "v2", "v3")
 STABILITY_CHECKS = ("window", "trailing")
 
 
@@ -54,6 +62,12 @@ class RewardConfig:
     speed_limit_mps: float = units.FREE_FLOW_SPEED_MPS  # v_f
     stability_check: str = "window"
     exponent_scale: float = 1.0  # r_o = exp(-(C l + F e) / scale); 1 = the paper
+    # variant 'v3' only (ignored by 'paper' and 'v2'):
+    linear_cost_weight: float = 0.05  # w_l on l (ft units)
+    accel_weight: float = 0.5  # w_a on a^2 (m/s^2)^2
+    linear_fuel_weight: float = 0.05  # w_e on F x excess fuel (ml/s)
+    barrier_time_gap_s: float = 0.8  # g_b
+    barrier_weight: float = 1.0  # w_b
 
     def __post_init__(self):
         if self.variant not in REWARD_VARIANTS:
@@ -69,6 +83,9 @@ class RewardConfig:
             raise RewardError(f"window_steps (n_d) must be >= 1, got {self.window_steps}")
         if not self.exponent_scale > 0:
             raise RewardError(f"exponent_scale must be > 0, got {self.exponent_scale}")
+        if not self.barrier_time_gap_s > self.safe_time_gap_s:
+            raise RewardError(f"barrier_time_gap_s ({self.barrier_time_gap_s}) must exceed "
+                              f"safe_time_gap_s ({self.safe_time_gap_s})")
         if self.energy_weight < 0 or self.cost_weight < 0:
             raise RewardError(
                 f"energy weight F ({self.energy_weight}) and cost weight C ({self.cost_weight}) "
@@ -90,7 +107,7 @@ def energy_term(speed_mps, accel_mps2, variant: str = "paper"):
     e = vt_micro(speed_mps, accel_mps2)
     if variant == "paper":
         return e
-    if variant == "v2":
+    if variant in ("v2", "v3"):
         return e - vt_micro(speed_mps, np.zeros_like(np.asarray(accel_mps2, dtype=float)))
     raise RewardError(
         f"unknown reward variant {variant!r}: use one of {', '.join(REWARD_VARIANTS)}"
@@ -153,4 +170,24 @@ def module_reward(dd_m, dv_mps, gap_m, speed_next_mps, speed_mps, accel_mps2, sq
     r_p = safety_penalties(gap_m, speed_next_mps, cfg) + stability_penalty(
         sq_sum_cav, sq_sum_leader, check_now, cfg
     )
+    if cfg.variant == "v3":
+        r_p = r_p + v3_terms(dd_m, dv_mps, gap_m, speed_next_mps, speed_mps, accel_mps2, cfg)
     return r_o + r_p
+
+
+def v3_terms(dd_m, dv_mps, gap_m, speed_next_mps, speed_mps, accel_mps2, cfg: RewardConfig):
+    """The extra, non-saturating terms of variant 'v3' (see the module docstring)."""
+    cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
+                           cfg.comfort_weight)
+    a = np.asarray(accel_mps2, dtype=float)
+    out = -cfg.linear_cost_weight * cost - cfg.accel_weight * a * a
+    if cfg.energy_weight:
+        out = out - cfg.linear_fuel_weight * cfg.energy_weight * energy_term(
+            speed_mps, accel_mps2, "v3")
+    v = np.asarray(speed_next_mps, dtype=float)
+    gap = np.asarray(gap_m, dtype=float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        tg = np.where(v > 0.0, gap / np.where(v > 0.0, v, 1.0), np.inf)
+    depth = np.clip((cfg.barrier_time_gap_s - tg)
+                    / (cfg.barrier_time_gap_s - cfg.safe_time_gap_s), 0.0, None)
+    return out - cfg.barrier_weight * depth * depth

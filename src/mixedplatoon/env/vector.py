@@ -15,6 +15,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
+from mixedplatoon.env.action import ActionSpec
 from mixedplatoon.env.core import PAPER_EPISODE_STEPS, ModuleCore
 from mixedplatoon.env.module_env import make_core, spaces_for
 from mixedplatoon.units import ENERGY_WEIGHT_F
@@ -40,10 +41,11 @@ class ModuleVectorEnv(VectorEnv):
                  leaders=None, reward_variant: str = "paper", obs_variant: str = "paper",
                  episode_steps: int | None = PAPER_EPISODE_STEPS,
                  stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
-                 core: ModuleCore | None = None, **_):
+                 core: ModuleCore | None = None, action_variant: str = "direct", **_):
         self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
                                       obs_variant, episode_steps, stability_check,
-                                      guided_leaders, guided_episodes)
+                                      guided_leaders, guided_episodes,
+                                      action=ActionSpec(variant=action_variant))
         self.num_envs = self.core.num_envs
         self.single_observation_space, self.single_action_space = spaces_for(self.core)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
@@ -89,10 +91,12 @@ if _SB3VecEnv is not None:
                      reward_variant: str = "paper", obs_variant: str = "paper",
                      episode_steps: int | None = PAPER_EPISODE_STEPS,
                      stability_check: str = "window", guided_leaders=None,
-                     guided_episodes: int = 0, core: ModuleCore | None = None):
+                     guided_episodes: int = 0, core: ModuleCore | None = None,
+                     action_variant: str = "direct"):
             self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
                                           obs_variant, episode_steps, stability_check,
-                                          guided_leaders, guided_episodes)
+                                          guided_leaders, guided_episodes,
+                                          action=ActionSpec(variant=action_variant))
             obs_space, act_space = spaces_for(self.core)
             self.render_mode = None
             super().__init__(self.core.num_envs, obs_space, act_space)

@@ -114,6 +114,13 @@ class ExportedPolicy:
     def obs_variant(self) -> str:
         return str(self.card.get("obs_variant", "paper"))
 
+    @property
+    def action(self):
+        """The action law of the card (env.action.ActionSpec; 'direct' when none recorded)."""
+        from mixedplatoon.env.action import ActionSpec
+
+        return ActionSpec.from_card(self.card)
+
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if not self.card["obs_normalized"]:
             return obs

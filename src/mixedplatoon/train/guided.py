@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mixedplatoon.env.action import command_from_platoon
 from mixedplatoon.env.leaders import LeaderPool
 from mixedplatoon.env.observation import observation_from_platoon
 from mixedplatoon.physics.idm import IDMParams
@@ -32,7 +33,8 @@ class PolicyController:
         x = observation_from_platoon(obs, self.subsystem, self.obs_variant)
         acts = self.policy.act(x, deterministic=not self.stochastic, rng=self.rng)
         out = np.zeros_like(obs.speed)
-        out[:, list(self.subsystem.cavs)] = acts
+        out[:, list(self.subsystem.cavs)] = command_from_platoon(acts, obs, self.subsystem,
+                                                                 self.policy.action)
         return out
 
 

@@ -6,10 +6,13 @@ parallel workers (= 4 sub-environments of the batched VecEnv, stepped by one pro
 latest global policy; one global learner, SB3 PPO), 400 episodes of 218 steps for M_1 and
 230 for M_2..M_5, guided start for k >= 2 (first 80 episodes behind an under-trained M_1).
 
-``default``: the project's own. Reward variant ``v2`` (excess fuel, SPEC 6) and observation
-variant ``v2`` (+ module leader's acceleration + previous action), 64 sub-environments, lr 3e-4,
-bigger batches, reward normalisation, smaller initial action noise. A starting point taken from
-the SPEC 6 probe, not a tuned optimum (see docs/training.md).
+``default``: the project's own. Reward variant ``v3`` (excess fuel + non-saturating cost,
+dampening and time-gap barrier terms, env.reward), observation variant ``v2`` (+ module
+leader's acceleration + previous action), action variant ``residual-ctgff`` (env.action: a
+ctg-ff prior with per-k gains chosen on the training split, a residual bounded by 0.5 m/s^2,
+the braking-distance safety guard), 64 sub-environments, lr 1e-5, target KL 0.02, bigger
+batches, reward normalisation, 400 000 steps. See docs/training.md for how it was chosen and
+what the residual adds (little).
 """
 
 from __future__ import annotations
@@ -31,6 +34,11 @@ class TrainPreset:
     obs_variant: str = "paper"
     stability_check: str = "window"
     reward_exponent_scale: float = 1.0  # RewardConfig.exponent_scale (1 = the paper's reward)
+    action_variant: str = "direct"  # env.action: 'direct' (paper) or 'residual-ctgff'
+    # (k_s, k_v, k_a) of the prior: one triple for every k, or a dict {k: triple}
+    residual_gains: tuple[float, float, float] | dict = (0.2, 0.6, 0.4)
+    residual_bound: float = 2.0  # u_max, m/s^2
+    safety_guard: bool = True  # env.action safety guard (residual variants only)
     n_envs: int = 4  # the paper's parallel workers = sub-environments of the batched VecEnv
     episode_steps: int = 218
     episodes: dict[int, int] | None = None  # per module size; budget = episodes * episode_steps
@@ -45,6 +53,8 @@ class TrainPreset:
     ent_coef: float = 0.0
     vf_coef: float = 0.5
     max_grad_norm: float = 0.5
+    target_kl: float | None = None  # SB3 early stop of an update's epochs (None = off)
+    policy_warmup_updates: int = 0  # first N updates train the critic only (actor frozen)
     net_arch: tuple[int, ...] = (64, 64)
     activation: str = "tanh"
     log_std_init: float = 0.0
@@ -64,6 +74,14 @@ class TrainPreset:
             raise PresetError(f"preset {self.name}: give episodes or timesteps")
         return int(self.timesteps)
 
+    def action_spec(self, k: int):
+        from mixedplatoon.env.action import ActionSpec
+
+        g = self.residual_gains
+        ks, kv, ka = g[int(k)] if isinstance(g, dict) else g
+        return ActionSpec(self.action_variant, ks, kv, ka, self.residual_bound,
+                          self.safety_guard)
+
     def override(self, **changes) -> TrainPreset:
         changes = {k: v for k, v in changes.items() if v is not None}
         names = {f.name for f in dataclasses.fields(self)}
@@ -75,6 +93,9 @@ class TrainPreset:
     def to_dict(self) -> dict:
         d = dataclasses.asdict(self)
         d["net_arch"] = list(self.net_arch)
+        g = self.residual_gains
+        d["residual_gains"] = ({str(k): list(v) for k, v in g.items()} if isinstance(g, dict)
+                               else list(g))
         if self.episodes is not None:
             d["episodes"] = {str(k): v for k, v in self.episodes.items()}
         return d
@@ -90,20 +111,26 @@ PAPER = TrainPreset(
 
 DEFAULT = TrainPreset(
     name="default",
-    reward_variant="v2",
+    reward_variant="v3",
+    action_variant="residual-ctgff",
     obs_variant="v2",
     n_envs=64,
     episode_steps=300,
-    timesteps=3_000_000,
-    learning_rate=3e-4,
+    timesteps=400_000,
+    residual_gains={1: (0.3, 0.75, 0.3), 2: (0.3, 0.75, 0.3), 3: (0.3, 0.75, 0.3),
+                    4: (0.3, 0.6, 0.4), 5: (0.15, 0.6, 0.4)},  # chosen on the training split
+    residual_bound=0.5,
+    learning_rate=1e-5,
+    target_kl=0.02,
     n_steps=64,  # 64 x 64 = 4096 transitions per rollout
     batch_size=1024,
     n_epochs=5,
-    log_std_init=-1.0,
+    log_std_init=-1.5,
     norm_reward=True,
     guided_start=False,
-    notes="project default: SPEC 6 variant V2 (excess-fuel reward, leader accel + previous "
-    "action in the observation)",
+    notes="project default: reward v3 (excess fuel + non-saturating cost, dampening and "
+    "time-gap barrier terms), observation v2 (leader accel + previous action), action "
+    "residual-ctgff (ctg-ff prior + bounded residual)",
 )
 
 PRESETS = {"paper": PAPER, "default": DEFAULT}

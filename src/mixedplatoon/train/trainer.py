@@ -19,6 +19,7 @@ Run directory layout (``out``):
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import os
@@ -76,7 +77,7 @@ def build_venv(k: int, energy_weight: float, preset: TrainPreset, leaders,
     core = make_core(k, preset.n_envs, leaders, energy_weight, preset.reward_variant,
                      preset.obs_variant, preset.episode_steps, preset.stability_check,
                      guided_leaders, guided_episodes_per_env,
-                     exponent_scale=preset.reward_exponent_scale)
+                     exponent_scale=preset.reward_exponent_scale, action=preset.action_spec(k))
     venv = ModuleVecEnv(core=core)
     if preset.norm_obs or preset.norm_reward:
         venv = VecNormalize(venv, norm_obs=preset.norm_obs, norm_reward=preset.norm_reward,
@@ -95,6 +96,7 @@ def make_model(venv, preset: TrainPreset, seed: int):
         batch_size=preset.batch_size, n_epochs=preset.n_epochs, gamma=preset.gamma,
         gae_lambda=preset.gae_lambda, clip_range=preset.clip_range, ent_coef=preset.ent_coef,
         vf_coef=preset.vf_coef, max_grad_norm=preset.max_grad_norm, seed=seed, device="cpu",
+        target_kl=preset.target_kl,
         policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "activation_fn": act,
                        "log_std_init": preset.log_std_init},
         verbose=0,
@@ -246,6 +248,12 @@ def _callback(run):
                 run["save"](it)
             if stop:
                 raise TrainingInterrupted(f"stopped after {it} updates (test hook)")
+            if run["warmup"]:  # critic warm-up: the actor is frozen for the first updates
+                pol = self.model.policy
+                frozen = it < run["warmup"]
+                for prm in (*pol.mlp_extractor.policy_net.parameters(),
+                            *pol.action_net.parameters(), pol.log_std):
+                    prm.requires_grad_(not frozen)
             run["iteration"] = it + 1
 
         def _on_step(self) -> bool:
@@ -339,7 +347,7 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
     t_start = time.perf_counter()
     run = {"iteration": meta0["iteration"], "start_iteration": meta0["iteration"],
            "checkpoint_every": every, "stop_after": stop_after_updates, "log": log,
-           "max_episodes": max_episodes}
+           "max_episodes": max_episodes, "warmup": int(p.policy_warmup_updates)}
 
     def save(iteration):
         log.flush()
@@ -371,7 +379,9 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
                 "episodes": int(rewards.size), "wall_time_s": round(wall, 2),
                 "final_reward": final, "episode_steps": p.episode_steps,
                 "model_name": f"M_{k}" + ("^0" if energy_weight == 0 else ""),
-                "guided_start": guided is not None, "n_envs": p.n_envs}
+                "guided_start": guided is not None, "n_envs": p.n_envs,
+                "reward_config": dataclasses.asdict(_core(venv).reward_cfg),
+                "training_leaders": int(pool.size), **p.action_spec(k).to_card()}
         module_path = save_module(model, out / "module", card, _vecnorm(venv))[0]
     if plot and rewards.size:
         from mixedplatoon.train.plot import plot_training_curves
