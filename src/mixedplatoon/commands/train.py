@@ -6,11 +6,20 @@ import click
 
 
 @click.command(name="train")
-@click.option("--module", "-k", "k", type=click.IntRange(1, 5), required=True,
+@click.option("--module", "-k", "k", type=click.IntRange(1, 5), default=None,
               help="Module size k: M_k drives k CAVs behind one leader.")
+@click.option("--modules", "modules", default=None,
+              help="Several module sizes, e.g. 1-5 or 1,3: one training each (scale-out).")
+@click.option("--seeds", "seeds", default=None,
+              help="Several seeds, e.g. 0-9: one training each (scale-out).")
+@click.option("--workers", type=click.IntRange(1), default=1, show_default=True,
+              help="Scale-out: local processes running trainings at once.")
+@click.option("--ray-address", default=None,
+              help="Scale-out: run the trainings as Ray tasks on this cluster ('auto', "
+                   "'ray://host:port', or 'local' to start one here); needs the `ray` extra.")
 @click.option("--energy-weight", "-F", type=float, default=2.5, show_default=True,
               help="F in the reward: 2.5 for models M_k, 0 for M_k^0.")
-@click.option("--preset", type=click.Choice(["default", "paper"]), default="default",
+@click.option("--preset", default="default",
               show_default=True, help="'paper' = Table 1 exactly; 'default' = project's own.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
               help="Run directory (checkpoints, episodes.csv, module.safetensors, plot).")
@@ -30,13 +39,44 @@ import click
 @click.option("--checkpoint-every", type=click.IntRange(1), default=None,
               help="Checkpoint every N PPO updates (default: about every 40k steps).")
 @click.option("--progress/--no-progress", default=True, show_default=True)
-def command(k, energy_weight, preset, out_dir, timesteps, seed, resume, n_envs, guided,
-            guide_policy, leader_src, checkpoint_every, progress):
-    """Train M_k with distributed PPO (SB3 over the batched module environment)."""
-    from mixedplatoon.train.presets import get_preset
+def command(k, modules, seeds, workers, ray_address, energy_weight, preset, out_dir, timesteps,
+            seed, resume, n_envs, guided, guide_policy, leader_src, checkpoint_every, progress):
+    """Train M_k with distributed PPO (SB3 over the batched module environment).
+
+    One training with --module K; a grid of trainings with --modules 1-5 and/or --seeds 0-9
+    (process pool with --workers, or Ray tasks with --ray-address), resumable: rerunning the
+    same command skips finished trainings and continues unfinished ones from their checkpoints.
+    """
+    from mixedplatoon.runner import parse_range
+    from mixedplatoon.train.presets import PresetError, get_preset
     from mixedplatoon.train.trainer import ResumeError, train_module
 
-    p = get_preset(preset).override(n_envs=n_envs, guided_start=guided)
+    try:
+        p = get_preset(preset).override(n_envs=n_envs, guided_start=guided)
+    except PresetError as exc:
+        raise click.BadParameter(str(exc), param_hint="--preset") from exc
+    if modules is not None or seeds is not None:
+        try:
+            ks = parse_range(modules) if modules is not None else [k] if k else []
+            ss = parse_range(seeds) if seeds is not None else [seed]
+        except ValueError as exc:
+            raise click.BadParameter(str(exc)) from exc
+        bad = [x for x in ks if not 1 <= x <= 5]
+        if not ks or bad:
+            raise click.BadParameter(f"module sizes must be 1..5, got {bad or 'none'}",
+                                     param_hint="--modules")
+        from mixedplatoon.train.scaleout import train_grid
+
+        rows = train_grid(ks, ss, out_dir, energy_weight=energy_weight, preset=preset,
+                          timesteps=timesteps, n_envs=n_envs, leaders=leader_src,
+                          workers=workers, ray_address=ray_address, progress=progress)
+        for r in rows:
+            click.echo(f"M_{r['k']} seed {r['seed']}: {r['timesteps']} steps, final mean "
+                       f"episode reward {r['final_reward']:.3f}, {r['wall_time_s']:.1f} s -> "
+                       f"{r['module_path']}")
+        return
+    if k is None:
+        raise click.UsageError("give --module K (one training) or --modules/--seeds (a grid)")
     leaders = None
     if leader_src == "synthetic":
         from mixedplatoon.env.leaders import synthetic_profiles
