@@ -34,6 +34,7 @@ import numpy as np  # noqa: E402
 from mixedplatoon.controllers.linear import ConstantTimeGap  # noqa: E402
 from mixedplatoon.controllers.milanes import SumoACC, SumoCACC  # noqa: E402
 from mixedplatoon.controllers.mpc import MPCController  # noqa: E402
+from mixedplatoon.controllers.rl import ModuleController  # noqa: E402
 from mixedplatoon.physics.idm import TREIBER2000  # noqa: E402
 from mixedplatoon.physics.rollout import (  # noqa: E402
     LeaderProfiles,
@@ -60,6 +61,9 @@ BENCHMARKS: dict[str, Bench] = {
     "ctg-ff": Bench(lambda: ConstantTimeGap(feedforward_gain=0.4, name="ctg-ff"), sizes=(5,)),
     "mpc H=50 h=0.1": Bench(lambda: MPCController(horizon=50, step_s=0.1)),
     "mpc H=25 h=0.2": Bench(lambda: MPCController(horizon=25, step_s=0.2)),
+    # the shipped RL modules (M_1 and M_5, F = 2.5), full decision: observation, policy,
+    # residual prior and safety cap
+    "rl (shipped M_k)": Bench(lambda: ModuleController(energy_weight=2.5)),
 }
 
 

@@ -282,3 +282,23 @@ def test_missing_libsumo_gives_a_clear_error(monkeypatch):
         sumo_engine.simulate_sumo(LeaderProfiles.from_speeds([np.full(5, 10.0)]), "1", None,
                                   TREIBER2000)
     assert not sumo_engine.sumo_available()
+
+
+@pytest.mark.sumo
+def test_mixed_platoon_with_shipped_m5_same_indexes_as_internal(simulate_sumo):
+    """The shipped M_5 (and an M_1 behind an HDV) in SUMO vs internally, on held-out leaders:
+    same trajectories, hence the same per-vehicle indexes (SPEC 8)."""
+    from mixedplatoon.controllers.rl import ModuleController
+    from mixedplatoon.data import heldout_leaders, leader_profiles
+    from mixedplatoon.metrics import evaluate
+
+    leaders = leader_profiles(heldout_leaders(30.0)[:2])
+    topo = "0000010"
+    hdv = idm_preset("calibrated")
+    ro = simulate_sumo(leaders, topo, ModuleController(), hdv)
+    ri = simulate(leaders, topo, ModuleController(), hdv)
+    _assert_same(ro, ri)
+    mo, mi = evaluate(ro).vehicles, evaluate(ri).vehicles
+    for key in ("dampening_ratio", "running_cost", "fuel_ml_per_s", "min_time_gap_s"):
+        np.testing.assert_allclose(mo[key].to_numpy(float), mi[key].to_numpy(float),
+                                   rtol=1e-9, atol=1e-9)
