@@ -21,7 +21,6 @@ targets of issue 3 item 5 are checked in ``targets`` (pass / fail / n/a with the
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
@@ -37,6 +36,7 @@ from mixedplatoon.controllers.rl import (
 )
 from mixedplatoon.data.model import DataError, FieldPlatoon, VehicleTrack, leader_profiles
 from mixedplatoon.metrics import EXTRA_VEHICLE_KEYS, VEHICLE_KEYS, RunMetrics, evaluate, roles
+from mixedplatoon.metrics import reduction_pct as reduction
 from mixedplatoon.topology import TopologyError, strategy_partition
 from mixedplatoon.units import SAFE_TIME_GAP_S
 
@@ -240,16 +240,6 @@ def field_platoons(leaders: Sequence[FieldPlatoon], k: int) -> tuple[list, list[
         else:
             missing.append(p.id)
     return found, missing
-
-
-def reduction(value, reference) -> float | None:
-    """100 (reference - value) / reference (% reduction of a cost vs a reference)."""
-    if value is None or reference is None:
-        return None
-    value, reference = float(value), float(reference)
-    if not (math.isfinite(value) and math.isfinite(reference)) or reference == 0:
-        return None
-    return 100.0 * (reference - value) / reference
 
 
 def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = "heldout",

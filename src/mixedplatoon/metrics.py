@@ -340,3 +340,14 @@ def improvement_ratios(run: RunMetrics, reference: RunMetrics) -> dict:
         "n_compared": int(keep.sum()),
         "excluded_collided": [str(x) for x in a.loc[bad, "leader_id"]],
     }
+
+
+def reduction_pct(value, reference) -> float | None:
+    """100 (reference - value) / reference: % reduction of a cost against a reference (None
+    where either is missing or not finite, or the reference is 0)."""
+    if value is None or reference is None:
+        return None
+    value, reference = float(value), float(reference)
+    if not (math.isfinite(value) and math.isfinite(reference)) or reference == 0:
+        return None
+    return 100.0 * (reference - value) / reference

@@ -25,7 +25,10 @@ from mixedplatoon.controllers.registry import (
     controller_names,
     make_controller,
 )
-from mixedplatoon.metrics import RunMetrics
+from mixedplatoon.metrics import (
+    RunMetrics,
+    reduction_pct,  # noqa: F401  (re-exported)
+)
 from mixedplatoon.physics.idm import IDMParams, idm_preset
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
 from mixedplatoon.runner import atomic_write_json, atomic_write_text
@@ -174,16 +177,6 @@ def fnum(x) -> float | None:
         return None
     x = float(x)
     return x if math.isfinite(x) else None
-
-
-def reduction_pct(value, reference) -> float | None:
-    """100 (reference - value) / reference: % reduction of a cost against a reference."""
-    if value is None or reference is None:
-        return None
-    value, reference = float(value), float(reference)
-    if not (math.isfinite(value) and math.isfinite(reference)) or reference == 0:
-        return None
-    return 100.0 * (reference - value) / reference
 
 
 def t_interval(values, level: float = 0.95) -> dict:
