@@ -79,8 +79,9 @@ def test_orders_cav_first_vs_hdv_first_recomputable(tmp_path):
     res = orders.run(tmp_path, controllers="ctg", max_leaders=2, seeds=[0], rates=(0.47,))
     leaders = leader_profiles(heldout_leaders(50.0)[:2])
     hdv = idm_preset("calibrated")
-    cf = evaluate(simulate(leaders, "0" * 7 + "1" * 8, ConstantTimeGap(*CTG_TUNED_GAINS), hdv)).platoons
-    hf = evaluate(simulate(leaders, "1" * 8 + "0" * 7, ConstantTimeGap(*CTG_TUNED_GAINS), hdv)).platoons
+    ctg = ConstantTimeGap(*CTG_TUNED_GAINS)
+    cf = evaluate(simulate(leaders, "0" * 7 + "1" * 8, ctg, hdv)).platoons
+    hf = evaluate(simulate(leaders, "1" * 8 + "0" * 7, ctg, hdv)).platoons
     head = res["cav_first_vs_hdv_first"]["ctg@0.47"]
     tr = 100 * (cf.mean_speed_mps - hf.mean_speed_mps) / hf.mean_speed_mps
     en = 100 * (hf.fuel_ml_per_s - cf.fuel_ml_per_s) / hf.fuel_ml_per_s

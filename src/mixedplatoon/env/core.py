@@ -12,6 +12,17 @@ sub-environments run beside it. Followers start in equilibrium (v_i = v_leader(0
 d_i = v_i tau* + l_i, accel 0). An episode ends on collision (some gap <= 0: terminated) or at
 the end of its segment (``episode_steps`` transitions, or the leader's end when None:
 truncated).
+
+Domain randomisation (option ``randomization``, env.randomization; off by default): per
+episode and sub-environment a condition (actuator lag, V2X delay, speed / position noise,
+packet loss) is drawn from the same hash, and the CAVs observe and act through it with the
+semantics of physics.rollout.CavChannel: noise on every position and speed they observe
+(speeds floored at 0), the observation delayed by whole steps, the last message held when a
+packet is lost (never at the episode's first step), and the exact first-order lag on the
+command before the simulator's bounds. The policy's observation and the residual prior see
+that message; reward, collisions and the leader use the true state. Noise and loss come from
+a numpy Generator seeded per episode and drawn in CavChannel's order at reset, so
+``simulate`` with ``episode_options(row)`` reproduces the episode.
 """
 
 from __future__ import annotations
@@ -21,6 +32,7 @@ import numpy as np
 from mixedplatoon.env.action import ActionSpec, module_command
 from mixedplatoon.env.leaders import LeaderError, LeaderPool
 from mixedplatoon.env.observation import check_variant, module_observation, observation_size
+from mixedplatoon.env.randomization import DomainRandomization, get_randomization
 from mixedplatoon.env.reward import RewardConfig, module_reward
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
 from mixedplatoon.units import (
@@ -52,7 +64,8 @@ class ModuleCore:
 
     def __init__(self, k: int, leaders, num_envs: int = 1, reward: RewardConfig | None = None,
                  obs_variant: str = "paper", episode_steps: int | None = PAPER_EPISODE_STEPS,
-                 guided_leaders=None, guided_episodes: int = 0, action: ActionSpec | None = None):
+                 guided_leaders=None, guided_episodes: int = 0, action: ActionSpec | None = None,
+                 randomization: DomainRandomization | str | None = None):
         if not 1 <= int(k) <= MAX_MODULE_SIZE:
             raise ValueError(f"module size k must be in 1..{MAX_MODULE_SIZE}, got {k}")
         if num_envs < 1:
@@ -77,6 +90,8 @@ class ModuleCore:
         else:
             self.n_guided = 0
             self.pool = main
+        dr = get_randomization(randomization)
+        self.randomization = dr if dr is not None and dr.active else None
         self._alloc()
 
     @staticmethod
@@ -116,15 +131,43 @@ class ModuleCore:
         self.ep_return = np.zeros(b)
         self.ep_collided = np.zeros(b, bool)
         self.finished = np.zeros(b, bool)
+        if self.randomization is not None:
+            dr = self.randomization
+            n_t = (self.episode_steps if self.episode_steps is not None
+                   else int(self.pool.n_samples.max()) - 1) + 1
+            m = dr.max_delay + 1
+            self.dr_lag = np.zeros(b)
+            self.dr_alpha = np.ones((b, 1))
+            self.dr_delay = np.zeros(b, np.int64)
+            self.dr_speed_std = np.zeros(b)
+            self.dr_pos_std = np.zeros(b)
+            self.dr_loss = np.zeros(b)
+            self.dr_seed = np.zeros(b, np.int64)
+            self.noise_x = np.zeros((b, n_t, k + 1))
+            self.noise_v = np.zeros((b, n_t, k + 1))
+            self.loss_u = np.ones((b, n_t))
+            self.hist_x = np.zeros((b, m, k + 1))
+            self.hist_v = np.zeros((b, m, k + 1))
+            self.hist_a = np.zeros((b, m, k + 1))
+            self.seen_x = np.zeros((b, k + 1))
+            self.seen_v = np.zeros((b, k + 1))
+            self.seen_a = np.zeros((b, k + 1))
+            self.actual = np.zeros((b, k))
 
     # -- state that must survive a checkpoint -------------------------------------------------
     _STATE = ("seeds", "episode", "leader", "offset", "t", "horizon", "x", "v", "a", "lengths",
               "sq_cav", "sq_lead", "window_count", "ep_return", "ep_collided", "finished")
 
+    _DR_STATE = ("dr_lag", "dr_alpha", "dr_delay", "dr_speed_std", "dr_pos_std", "dr_loss",
+                 "dr_seed", "noise_x", "noise_v", "loss_u", "hist_x", "hist_v", "hist_a",
+                 "seen_x", "seen_v", "seen_a", "actual")
+
     def get_state(self) -> dict[str, np.ndarray]:
         names = list(self._STATE)
         if self.reward_cfg.stability_check == "trailing":
             names += ["ring_cav", "ring_lead"]
+        if self.randomization is not None:
+            names += list(self._DR_STATE)
         return {n: getattr(self, n).copy() for n in names}
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
@@ -193,19 +236,98 @@ class ModuleCore:
         self.ep_return[rows] = 0.0
         self.ep_collided[rows] = False
         self.finished[rows] = False
+        if self.randomization is not None:
+            self._draw_conditions(rows, splitmix64(h2))
+            self._receive(rows)
+
+    # -- domain randomisation ---------------------------------------------------------------------
+    def _draw_conditions(self, rows: np.ndarray, h: np.ndarray) -> None:
+        """Draw each row's condition and its whole episode of noise / loss (CavChannel order)."""
+        d = self.randomization.draw(h)
+        lag = d["lag_s"]
+        self.dr_lag[rows] = lag
+        with np.errstate(divide="ignore"):
+            self.dr_alpha[rows, 0] = np.where(lag > 0, 1.0 - np.exp(-DT_S / np.where(
+                lag > 0, lag, 1.0)), 1.0)
+        self.dr_delay[rows] = d["delay_steps"]
+        self.dr_speed_std[rows] = d["speed_noise_std"]
+        self.dr_pos_std[rows] = d["position_noise_std"]
+        self.dr_loss[rows] = d["packet_loss"]
+        self.dr_seed[rows] = d["seed"]
+        self.actual[rows] = 0.0
+        n_t, v = self.noise_x.shape[1], self.k + 1
+        for i, r in enumerate(rows):  # per episode, at reset only
+            sp, sv, p = float(d["position_noise_std"][i]), float(d["speed_noise_std"][i]), \
+                float(d["packet_loss"][i])
+            noisy, lossy = sp > 0 or sv > 0, p > 0
+            nx, nv, u = self.noise_x[r], self.noise_v[r], self.loss_u[r]
+            nx[:] = 0.0
+            nv[:] = 0.0
+            u[:] = 1.0
+            if not (noisy or lossy):
+                continue
+            rng = np.random.default_rng(int(d["seed"][i]))
+            if noisy and lossy:
+                for t in range(n_t):
+                    nx[t] = rng.normal(0.0, sp, v)
+                    nv[t] = rng.normal(0.0, sv, v)
+                    if t > 0:
+                        u[t] = rng.random()
+            elif noisy:
+                z = rng.standard_normal((n_t, 2, v))
+                nx[:] = 0.0 + sp * z[:, 0]
+                nv[:] = 0.0 + sv * z[:, 1]
+            else:
+                u[1:] = rng.random(n_t - 1)
+
+    def _receive(self, rows: np.ndarray) -> None:
+        """The message the CAVs of ``rows`` hold at their current step (noise, delay, loss)."""
+        t = self.t[rows]
+        m = self.hist_x.shape[1]
+        slot = t % m
+        self.hist_x[rows, slot] = self.x[rows] + self.noise_x[rows, t]
+        self.hist_v[rows, slot] = np.maximum(0.0, self.v[rows] + self.noise_v[rows, t])
+        self.hist_a[rows, slot] = self.a[rows]
+        msg = np.maximum(t - self.dr_delay[rows], 0) % m
+        arrived = (t == 0) | (self.loss_u[rows, t] >= self.dr_loss[rows])
+        r = rows[arrived]
+        self.seen_x[r] = self.hist_x[r, msg[arrived]]
+        self.seen_v[r] = self.hist_v[r, msg[arrived]]
+        self.seen_a[r] = self.hist_a[r, msg[arrived]]
+
+    def episode_options(self, row: int = 0):
+        """The current episode's condition of sub-environment ``row`` as SimulationOptions."""
+        from mixedplatoon.physics.rollout import SimulationOptions
+
+        if self.randomization is None:
+            return SimulationOptions()
+        return SimulationOptions(
+            actuator_lag_s=float(self.dr_lag[row]), v2x_delay_steps=int(self.dr_delay[row]),
+            packet_loss_prob=float(self.dr_loss[row]),
+            speed_noise_std_mps=float(self.dr_speed_std[row]),
+            position_noise_std_m=float(self.dr_pos_std[row]), seed=int(self.dr_seed[row]))
 
     # -- observation ----------------------------------------------------------------------------
-    def relative_state(self):
+    def relative_state(self, x=None, v=None):
         """(gap, dv, dd) of the k CAVs, each (B, k), from the current state (SPEC 4)."""
-        spacing = self.x[:, :-1] - self.x[:, 1:]
+        x = self.x if x is None else x
+        v = self.v if v is None else v
+        spacing = x[:, :-1] - x[:, 1:]
         gap = spacing - self.lengths
-        dv = self.v[:, :-1] - self.v[:, 1:]
-        dd = spacing - (self.v[:, 1:] * TIME_GAP_S + STANDSTILL_SPACING_M)
+        dv = v[:, :-1] - v[:, 1:]
+        dd = spacing - (v[:, 1:] * TIME_GAP_S + STANDSTILL_SPACING_M)
         return gap, dv, dd
 
+    def seen_state(self):
+        """(x, v, a) that the CAVs observe: the true state, or the randomised message."""
+        if self.randomization is None:
+            return self.x, self.v, self.a
+        return self.seen_x, self.seen_v, self.seen_a
+
     def observe(self) -> np.ndarray:
-        gap, dv, dd = self.relative_state()
-        return module_observation(self.v[:, 1:], gap, dv, dd, self.a[:, 0], self.a[:, 1:],
+        x, v, a = self.seen_state()
+        gap, dv, dd = self.relative_state(x, v)
+        return module_observation(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:],
                                   self.obs_variant)
 
     # -- one transition for all B subsystems ----------------------------------------------------
@@ -220,12 +342,17 @@ class ModuleCore:
             raise ValueError(f"actions must be finite, got {out[~np.isfinite(out)][:3]}")
         if np.any(self.finished):
             raise RuntimeError("step() on a finished episode: call reset() first")
+        sx, sv, sa = self.seen_state()
         if self.action_spec.residual:
-            gap0, dv0, dd0 = self.relative_state()
-            cmd = module_command(out, dd0, dv0, self.a[:, :-1], self.action_spec, gap=gap0,
-                                 speed=self.v[:, 1:], pred_speed=self.v[:, :-1])
+            gap0, dv0, dd0 = self.relative_state(sx, sv)
+            cmd = module_command(out, dd0, dv0, sa[:, :-1], self.action_spec, gap=gap0,
+                                 speed=sv[:, 1:], pred_speed=sv[:, :-1])
         else:
             cmd = out
+        if self.randomization is not None:
+            lagged = self.actual + self.dr_alpha * (cmd - self.actual)
+            self.actual[...] = np.where(self.dr_lag[:, None] > 0, lagged, cmd)
+            cmd = self.actual.copy()
         cfg = self.reward_cfg
         pool = self.pool
         v_prev = self.v[:, 1:].copy()
@@ -270,6 +397,8 @@ class ModuleCore:
         self.ep_return += reward
         self.ep_collided |= collided
         self.finished |= terminated | truncated
+        if self.randomization is not None:
+            self._receive(np.arange(self.num_envs))
         info = {"accel": a_eff, "collision": collided, "episode_return": self.ep_return.copy(),
                 "episode_length": self.t.copy(), "reward_per_cav": per_cav}
         return self.observe(), reward, terminated, truncated, info

@@ -21,7 +21,7 @@ def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY
               reward_variant: str = "paper", obs_variant: str = "paper",
               episode_steps: int | None = PAPER_EPISODE_STEPS, stability_check: str = "window",
               guided_leaders=None, guided_episodes: int = 0, reward: RewardConfig | None = None,
-              exponent_scale: float = 1.0, action=None):
+              exponent_scale: float = 1.0, action=None, randomization=None):
     """Build the shared core; ``leaders=None`` loads the training split (never held-out data)."""
     if leaders is None:
         from mixedplatoon.env.leaders import training_pool
@@ -32,7 +32,8 @@ def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY
                                  exponent_scale=float(exponent_scale))
     return ModuleCore(k, leaders, num_envs=num_envs, reward=cfg, obs_variant=obs_variant,
                       episode_steps=episode_steps, guided_leaders=guided_leaders,
-                      guided_episodes=guided_episodes, action=action)
+                      guided_episodes=guided_episodes, action=action,
+                      randomization=randomization)
 
 
 def spaces_for(core: ModuleCore):
@@ -49,7 +50,8 @@ class ModuleEnv(gym.Env):
     'v2'), obs_variant ('paper', 'v2'), episode_steps (218; None = whole leader), leaders
     (LeaderProfiles / LeaderPool / FieldPlatoon list; None = the training split),
     stability_check ('window' | 'trailing'), guided_leaders + guided_episodes (guided start),
-    action_variant ('direct' | 'residual-ctgff', env.action; default gains).
+    action_variant ('direct' | 'residual-ctgff', env.action; default gains), randomization
+    (env.randomization: None = off, a DomainRandomization or a name such as 'robustness').
     """
 
     metadata = {"render_modes": []}
@@ -58,10 +60,11 @@ class ModuleEnv(gym.Env):
                  reward_variant: str = "paper", obs_variant: str = "paper",
                  episode_steps: int | None = PAPER_EPISODE_STEPS,
                  stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
-                 render_mode=None, action_variant: str = "direct"):
+                 render_mode=None, action_variant: str = "direct", randomization=None):
         self.core = make_core(k, 1, leaders, energy_weight, reward_variant, obs_variant,
                               episode_steps, stability_check, guided_leaders, guided_episodes,
-                              action=ActionSpec(variant=action_variant))
+                              action=ActionSpec(variant=action_variant),
+                              randomization=randomization)
         self.observation_space, self.action_space = spaces_for(self.core)
         self.k = self.core.k
         self.render_mode = render_mode

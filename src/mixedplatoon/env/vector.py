@@ -41,11 +41,13 @@ class ModuleVectorEnv(VectorEnv):
                  leaders=None, reward_variant: str = "paper", obs_variant: str = "paper",
                  episode_steps: int | None = PAPER_EPISODE_STEPS,
                  stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
-                 core: ModuleCore | None = None, action_variant: str = "direct", **_):
+                 core: ModuleCore | None = None, action_variant: str = "direct",
+                 randomization=None, **_):
         self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
                                       obs_variant, episode_steps, stability_check,
                                       guided_leaders, guided_episodes,
-                                      action=ActionSpec(variant=action_variant))
+                                      action=ActionSpec(variant=action_variant),
+                                      randomization=randomization)
         self.num_envs = self.core.num_envs
         self.single_observation_space, self.single_action_space = spaces_for(self.core)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
@@ -92,11 +94,12 @@ if _SB3VecEnv is not None:
                      episode_steps: int | None = PAPER_EPISODE_STEPS,
                      stability_check: str = "window", guided_leaders=None,
                      guided_episodes: int = 0, core: ModuleCore | None = None,
-                     action_variant: str = "direct"):
+                     action_variant: str = "direct", randomization=None):
             self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
                                           obs_variant, episode_steps, stability_check,
                                           guided_leaders, guided_episodes,
-                                          action=ActionSpec(variant=action_variant))
+                                          action=ActionSpec(variant=action_variant),
+                                          randomization=randomization)
             obs_space, act_space = spaces_for(self.core)
             self.render_mode = None
             super().__init__(self.core.num_envs, obs_space, act_space)

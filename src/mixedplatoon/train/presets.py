@@ -63,6 +63,8 @@ class TrainPreset:
     guided_start: bool = False  # only applies to k >= 2
     guided_episodes: int = 80
     guide_timesteps: int = 20_000  # budget of the under-trained M_1 when none is given
+    # env.randomization: a name in NAMED (e.g. 'robustness') or None (off)
+    randomization: str | None = None
     notes: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -133,7 +135,16 @@ DEFAULT = TrainPreset(
     "residual-ctgff (ctg-ff prior + bounded residual)",
 )
 
-PRESETS = {"paper": PAPER, "default": DEFAULT}
+DEFAULT_DR = dataclasses.replace(
+    DEFAULT,
+    name="default-dr",
+    randomization="robustness",
+    notes=DEFAULT.notes + "; domain randomisation 'robustness' (env.randomization: per episode "
+    "one of actuator lag 0-0.5 s, V2X delay 0-5 steps, speed noise 0-0.3 m/s, position noise "
+    "0-0.5 m, packet loss 0-50 %; 20 % nominal episodes)",
+)
+
+PRESETS = {"paper": PAPER, "default": DEFAULT, "default-dr": DEFAULT_DR}
 
 
 def get_preset(name: str) -> TrainPreset:

@@ -77,7 +77,8 @@ def build_venv(k: int, energy_weight: float, preset: TrainPreset, leaders,
     core = make_core(k, preset.n_envs, leaders, energy_weight, preset.reward_variant,
                      preset.obs_variant, preset.episode_steps, preset.stability_check,
                      guided_leaders, guided_episodes_per_env,
-                     exponent_scale=preset.reward_exponent_scale, action=preset.action_spec(k))
+                     exponent_scale=preset.reward_exponent_scale, action=preset.action_spec(k),
+                     randomization=preset.randomization)
     venv = ModuleVecEnv(core=core)
     if preset.norm_obs or preset.norm_reward:
         venv = VecNormalize(venv, norm_obs=preset.norm_obs, norm_reward=preset.norm_reward,
