@@ -10,12 +10,12 @@ is unpickled: weights come from safetensors, settings from JSON.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from mixedplatoon.runner import atomic_write_bytes
 
 FORMAT = "mixedplatoon-module-v1"
 _ACTIVATIONS = ("tanh", "relu")
@@ -32,16 +32,7 @@ def _paths(path) -> tuple[Path, Path]:
 
 
 def _atomic_write_bytes(target: Path, data: bytes) -> None:
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, target)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_bytes(target, data)
 
 
 def save_module(model, path, card: dict, vec_normalize=None) -> tuple[Path, Path]:

@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mixedplatoon.runner import atomic_write_text
 from mixedplatoon.train.presets import TrainPreset, get_preset
 
 CSV_FIELDS = ("episode", "timesteps", "env", "reward", "length", "collision", "wall_s")
@@ -115,12 +116,7 @@ def _core(venv):
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
 
 
 def save_checkpoint(out_dir: Path, model, venv, meta: dict, keep: int = 2) -> Path:
