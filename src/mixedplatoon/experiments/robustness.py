@@ -31,6 +31,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mixedplatoon.experiments.common import _clean
+from mixedplatoon.experiments.common import fnum as _num
 from mixedplatoon.physics.idm import IDM_PRESETS, IDMParams, idm_preset
 from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions
 from mixedplatoon.runner import CellStore, atomic_write_json, atomic_write_text, run_tasks
@@ -321,13 +323,6 @@ def make_controller(label: str):
 
 
 # ------------------------------------------------------------------------------ one cell
-def _num(x):
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
 def cell_metrics(rollout, safety_report=None) -> dict:
     """The robustness indexes of one batched rollout (see the module doc), plus platoon rows."""
     from mixedplatoon.metrics import evaluate
@@ -573,18 +568,6 @@ def run(out_dir, *, quick: bool = False, controllers=None, conditions=None, safe
     result["wall_s"] = round(time.perf_counter() - t0, 2)
     atomic_write_json(out / "metrics.json", _clean(result))
     return result
-
-
-def _clean(obj):
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, (float, np.floating)):
-        return _num(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
 
 
 # ------------------------------------------------------------------------------ figures
