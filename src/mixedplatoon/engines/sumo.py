@@ -51,6 +51,7 @@ from mixedplatoon.physics.rollout import (
     _observe,
     _params_for,
     _Workspace,
+    finish_rollout,
     initial_spacings,
 )
 from mixedplatoon.units import VEHICLE_LENGTH_M
@@ -437,19 +438,7 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
         accel[:] = new_accel
         accel[:, 0] = leaders.accel_mps2[:, t + 1]
 
-    if not record:
-        rec_x[:, 0], rec_v[:, 0], rec_a[:, 0] = position, speed, accel
-        rec_g[:, 0] = _observe(position, speed, accel, lengths).gap
-    return Rollout(
-        time_s=np.arange(horizon) * dt if record else np.array([horizon * dt]),
-        position=rec_x,
-        speed=rec_v,
-        accel=rec_a,
-        gap=rec_g,
-        leader_length_m=leaders.length_m,
-        n_samples=leaders.n_samples,
-        collision_step=collision,
-        topology=topo,
-        leader_ids=leaders.ids,
-        extras={"engine": "sumo", "car_follow_model": model, "leader_moves": moves},
-    )
+    final_gap = None if record else _observe(position, speed, accel, lengths).gap
+    return finish_rollout((rec_x, rec_v, rec_a, rec_g), (position, speed, accel, final_gap),
+                          leaders, collision, topo, record, dt,
+                          {"engine": "sumo", "car_follow_model": model, "leader_moves": moves})

@@ -335,6 +335,29 @@ class CavChannel:
         return cmd
 
 
+def finish_rollout(recorded, final_state, leaders: LeaderProfiles, collision, topo,
+                   record: bool, dt: float, extras: dict | None = None) -> Rollout:
+    """The Rollout of an engine's loop: the recorded (x, v, a, gap) arrays, or with
+    ``record=False`` only the final (x, v, a, gap) state in them (shared by every engine)."""
+    rec_x, rec_v, rec_a, rec_g = recorded
+    horizon = leaders.speed_mps.shape[1]
+    if not record:
+        rec_x[:, 0], rec_v[:, 0], rec_a[:, 0], rec_g[:, 0] = final_state
+    return Rollout(
+        time_s=np.arange(horizon) * dt if record else np.array([horizon * dt]),
+        position=rec_x,
+        speed=rec_v,
+        accel=rec_a,
+        gap=rec_g,
+        leader_length_m=leaders.length_m,
+        n_samples=leaders.n_samples,
+        collision_step=collision,
+        topology=topo,
+        leader_ids=leaders.ids,
+        extras=extras or {},
+    )
+
+
 def simulate(
     leaders: LeaderProfiles,
     topology: Sequence[int] | str,
@@ -441,18 +464,6 @@ def simulate(
         speed[:, 0] = leaders.speed_mps[:, t + 1]
         accel[:, 0] = leaders.accel_mps2[:, t + 1]
 
-    if not record:
-        rec_x[:, 0], rec_v[:, 0], rec_a[:, 0] = position, speed, accel
-        rec_g[:, 0] = ws.observe(position, speed, accel, horizon - 1).gap
-    return Rollout(
-        time_s=np.arange(horizon) * dt if record else np.array([horizon * dt]),
-        position=rec_x,
-        speed=rec_v,
-        accel=rec_a,
-        gap=rec_g,
-        leader_length_m=leaders.length_m,
-        n_samples=leaders.n_samples,
-        collision_step=collision,
-        topology=topo,
-        leader_ids=leaders.ids,
-    )
+    final_gap = None if record else ws.observe(position, speed, accel, horizon - 1).gap
+    return finish_rollout((rec_x, rec_v, rec_a, rec_g), (position, speed, accel, final_gap),
+                          leaders, collision, topo, record, dt)
