@@ -53,6 +53,7 @@ from mixedplatoon.physics.rollout import (
     _Workspace,
     finish_rollout,
     initial_spacings,
+    mark_collisions,
 )
 from mixedplatoon.units import VEHICLE_LENGTH_M
 
@@ -406,8 +407,7 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
     for t in range(horizon):
         obs = ws.observe(position, speed, accel, t)
         gap_now = obs.gap
-        hit = (collision < 0) & np.any(gap_now[:, 1:] <= 0.0, axis=1) & (t <= last_valid)
-        collision[hit] = t
+        mark_collisions(collision, gap_now, t, last_valid)
         if record:
             rec_x[:, t], rec_v[:, t], rec_g[:, t] = position, speed, gap_now
         if t == horizon - 1 or (opts.stop_on_collision and np.all(collision >= 0)):

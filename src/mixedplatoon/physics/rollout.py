@@ -335,6 +335,15 @@ class CavChannel:
         return cmd
 
 
+def mark_collisions(collision: np.ndarray, gap: np.ndarray, t: int, last_valid) -> None:
+    """Record sample t in ``collision`` (B,) for platoons whose first follower gap <= 0 is now,
+    within their valid samples (shared by every engine)."""
+    hit = np.min(gap[:, 1:], axis=1) <= 0.0
+    if hit.any():
+        hit &= (collision < 0) & (t <= last_valid)
+        collision[hit] = t
+
+
 def finish_rollout(recorded, final_state, leaders: LeaderProfiles, collision, topo,
                    record: bool, dt: float, extras: dict | None = None) -> Rollout:
     """The Rollout of an engine's loop: the recorded (x, v, a, gap) arrays, or with
@@ -420,10 +429,7 @@ def simulate(
     for t in range(horizon):
         obs = ws.observe(position, speed, accel, t)
         gap_now = obs.gap
-        hit = np.min(gap_now[:, 1:], axis=1) <= 0.0
-        if hit.any():
-            hit &= (collision < 0) & (t <= last_valid)
-            collision[hit] = t
+        mark_collisions(collision, gap_now, t, last_valid)
         if record:
             rec_x[:, t], rec_v[:, t], rec_g[:, t] = position, speed, gap_now
         if t == horizon - 1 or (opts.stop_on_collision and np.all(collision >= 0)):
