@@ -99,10 +99,19 @@ def test_export_round_trip_gives_identical_actions(tmp_path):
 
 
 def test_presets_and_moving_average():
-    assert PAPER.budget(1) == 400 * 218 and PAPER.budget(4) == 230 * 218
-    assert PAPER.learning_rate == 1e-5 and PAPER.batch_size == 512 and PAPER.n_envs == 4
+    t1 = get_preset("paper-table1")  # Table 1 as printed
+    assert t1.budget(1) == 400 * 218 and t1.budget(4) == 230 * 218
+    assert t1.learning_rate == 1e-5 and t1.batch_size == 512 and t1.n_envs == 4
+    assert t1.action_variant == "direct" and t1.obs_variant == "paper"
+    # the paper preset keeps the paper's reward, state and Table-1 constants ...
     assert PAPER.clip_range == 0.2 and PAPER.gamma == 0.99 and PAPER.reward_variant == "paper"
-    assert PAPER.action_variant == "direct" and PAPER.obs_variant == "paper"
+    assert PAPER.obs_variant == "paper" and PAPER.gae_lambda == t1.gae_lambda
+    # ... and changes only what its card lists as deviations
+    assert PAPER.learning_rate == 3e-4 and PAPER.norm_obs and PAPER.log_std_init == -1.0
+    assert PAPER.action_spec(1).variant == "direct"
+    assert PAPER.action_spec(2).variant == PAPER.action_spec(5).variant == "direct-capped"
+    assert set(PAPER.extra["deviations"]) >= {
+        "learning_rate", "norm_obs", "log_std_init", "budget", "safety_cap_from_k"}
     assert get_preset("default").reward_variant == "v3"
     assert get_preset("default").action_variant == "residual-ctgff"
     with pytest.raises(PresetError, match="unknown preset"):

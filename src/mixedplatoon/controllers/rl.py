@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from mixedplatoon.env.action import ActionError, ActionSpec, command_from_platoon
+from mixedplatoon.env.history import HistorySpec, LeaderHistory
 from mixedplatoon.env.observation import observation_from_platoon
 from mixedplatoon.physics.rollout import Observation
 from mixedplatoon.topology import decompose
@@ -182,16 +183,34 @@ class ModuleController:
         self.name = "rl" if self.energy_weight > 0 else "rl0"
         self.subsystems = []
         self.policies: list[NumpyPolicy] = []
+        self.histories: list[LeaderHistory | None] = []  # env.history buffers per subsystem
 
     def reset(self, n_platoons: int, topology) -> None:
         self.subsystems = decompose(topology, strategy=self.strategy)
         self.policies = [load_module(s.size, self.energy_weight, self.preset, self.modules_dir)
                          for s in self.subsystems]
 
+    def _history_block(self, i: int, obs: Observation, sub, policy) -> np.ndarray | None:
+        spec = HistorySpec.from_card(policy.card.get("history"))
+        if spec is None:
+            return None
+        v, acc = obs.speed[:, sub.leader], obs.accel[:, sub.leader]
+        if obs.step == 0 or len(self.histories) != len(self.subsystems):
+            self.histories = [None] * len(self.subsystems)  # a new run: no past yet
+        if self.histories[i] is None:
+            self.histories[i] = LeaderHistory(spec, v.shape[0])
+            self.histories[i].reset(np.arange(v.shape[0]), v, acc)
+        else:
+            self.histories[i].push(v, acc)
+        return self.histories[i].block()
+
     def __call__(self, obs: Observation) -> np.ndarray:
         a = np.zeros_like(obs.speed)
-        for sub, policy in zip(self.subsystems, self.policies, strict=True):
+        for i, (sub, policy) in enumerate(zip(self.subsystems, self.policies, strict=True)):
             x = observation_from_platoon(obs, sub, policy.obs_variant)
+            hist = self._history_block(i, obs, sub, policy)
+            if hist is not None:
+                x = np.concatenate([x, hist], axis=1)
             a[:, list(sub.cavs)] = command_from_platoon(policy.act(x), obs, sub, policy.action)
         return a
 

@@ -5,6 +5,8 @@ training environment (env.core.ModuleCore) and the evaluation adapter (controlle
 it, so training and evaluation apply the same law. Variants, selected by name:
 
 ``direct``          the policy output is the acceleration (paper eq. 6), Box[a_min, a_max]^k.
+``direct-capped``   ``direct`` (no classical law), then capped by the braking-distance safety
+                    bound of controllers.safety only (the ``scratch`` preset).
 ``residual-ctgff``  a_i = a_prior,i + u_i with the ctg-ff law on the modules' own spacing
                     policy (tau* = 1 s, l_i = 6.4008 m), computed from the same subsystem state:
                     a_prior,i = k_s dd_i + k_v dv_i + k_a a_pred,i, where a_pred,i is the latest
@@ -28,7 +30,7 @@ import numpy as np
 
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2
 
-ACTION_VARIANTS = ("direct", "residual-ctgff")
+ACTION_VARIANTS = ("direct", "direct-capped", "residual-ctgff")
 
 
 class ActionError(ValueError):
@@ -55,6 +57,12 @@ class ActionSpec:
 
     @property
     def residual(self) -> bool:
+        """A classical prior inside the action (the policy output is a residual on it)."""
+        return self.variant.startswith("residual")
+
+    @property
+    def uses_state(self) -> bool:
+        """The command depends on the subsystem state (prior or safety cap), not only u."""
         return self.variant != "direct"
 
     def bounds(self) -> tuple[float, float]:
@@ -64,8 +72,11 @@ class ActionSpec:
         return ACCEL_MIN_MPS2, ACCEL_MAX_MPS2
 
     def to_card(self) -> dict:
-        if not self.residual:
+        if self.variant == "direct":
             return {"action_variant": self.variant}
+        if not self.residual:
+            return {"action_variant": self.variant, "action_gains": {
+                "safety_guard": self.safety_guard, "guard_margin_m": self.guard_margin_m}}
         return {"action_variant": self.variant, "action_gains": {
             "spacing_gain": self.spacing_gain, "speed_gain": self.speed_gain,
             "feedforward_gain": self.feedforward_gain, "residual_bound": self.residual_bound,
@@ -100,10 +111,12 @@ def module_command(output, dd, dv, pred_accel, spec: ActionSpec, gap=None, speed
     ``guard_margin_m``); the total is capped there (never below a_min).
     """
     u = np.asarray(output, dtype=float)
-    if not spec.residual:
+    if not spec.uses_state:
         return u
     lo, hi = spec.bounds()
-    cmd = ctgff_prior(dd, dv, pred_accel, spec) + np.clip(u, lo, hi)
+    cmd = np.clip(u, lo, hi)
+    if spec.residual:
+        cmd = ctgff_prior(dd, dv, pred_accel, spec) + cmd
     if spec.safety_guard:
         if gap is None or speed is None or pred_speed is None:
             raise ActionError("the safety guard needs gap, speed and pred_speed")
@@ -116,7 +129,7 @@ def module_command(output, dd, dv, pred_accel, spec: ActionSpec, gap=None, speed
 
 def command_from_platoon(output, obs, subsystem, spec: ActionSpec) -> np.ndarray:
     """``module_command`` on a physics.rollout.Observation and a topology.Subsystem."""
-    if not spec.residual:
+    if not spec.uses_state:
         return np.asarray(output, dtype=float)
     cols = list(subsystem.cavs)
     preds = [subsystem.leader, *cols[:-1]]

@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from mixedplatoon.env.action import ActionSpec, module_command
+from mixedplatoon.env.history import HistorySpec, LeaderHistory
 from mixedplatoon.env.leaders import LeaderError, LeaderPool
 from mixedplatoon.env.observation import check_variant, module_observation, observation_size
 from mixedplatoon.env.randomization import DomainRandomization, get_randomization
@@ -65,7 +66,8 @@ class ModuleCore:
     def __init__(self, k: int, leaders, num_envs: int = 1, reward: RewardConfig | None = None,
                  obs_variant: str = "paper", episode_steps: int | None = PAPER_EPISODE_STEPS,
                  guided_leaders=None, guided_episodes: int = 0, action: ActionSpec | None = None,
-                 randomization: DomainRandomization | str | None = None):
+                 randomization: DomainRandomization | str | None = None,
+                 history: HistorySpec | None = None):
         if not 1 <= int(k) <= MAX_MODULE_SIZE:
             raise ValueError(f"module size k must be in 1..{MAX_MODULE_SIZE}, got {k}")
         if num_envs < 1:
@@ -78,6 +80,9 @@ class ModuleCore:
         self.action_spec = action or ActionSpec()
         self.obs_variant = check_variant(obs_variant)
         self.obs_size = observation_size(self.k, obs_variant)
+        self.history_spec = history  # env.history: the module leader's past in the observation
+        if history is not None:
+            self.obs_size += history.size
         self.episode_steps = episode_steps
         need = 2 if episode_steps is None else episode_steps + 1
         main = self._usable(LeaderPool.coerce(leaders), need, "leaders")
@@ -131,6 +136,8 @@ class ModuleCore:
         self.ep_return = np.zeros(b)
         self.ep_collided = np.zeros(b, bool)
         self.finished = np.zeros(b, bool)
+        self.history = (LeaderHistory(self.history_spec, b) if self.history_spec is not None
+                        else None)
         if self.randomization is not None:
             dr = self.randomization
             n_t = (self.episode_steps if self.episode_steps is not None
@@ -168,10 +175,17 @@ class ModuleCore:
             names += ["ring_cav", "ring_lead"]
         if self.randomization is not None:
             names += list(self._DR_STATE)
-        return {n: getattr(self, n).copy() for n in names}
+        state = {n: getattr(self, n).copy() for n in names}
+        if self.history is not None:
+            state.update(self.history.get_state())
+        return state
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
+        if self.history is not None:
+            self.history.set_state(state)
         for name, value in state.items():
+            if name.startswith("lhist_"):
+                continue
             cur = getattr(self, name)
             if cur.shape != np.shape(value):
                 raise ValueError(f"core state {name}: shape {np.shape(value)} != {cur.shape}")
@@ -239,6 +253,9 @@ class ModuleCore:
         if self.randomization is not None:
             self._draw_conditions(rows, splitmix64(h2))
             self._receive(rows)
+        if self.history is not None:
+            _, sv, sa = self.seen_state()
+            self.history.reset(rows, sv[rows, 0], sa[rows, 0])
 
     # -- domain randomisation ---------------------------------------------------------------------
     def _draw_conditions(self, rows: np.ndarray, h: np.ndarray) -> None:
@@ -327,8 +344,10 @@ class ModuleCore:
     def observe(self) -> np.ndarray:
         x, v, a = self.seen_state()
         gap, dv, dd = self.relative_state(x, v)
-        return module_observation(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:],
-                                  self.obs_variant)
+        obs = module_observation(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:], self.obs_variant)
+        if self.history is None:
+            return obs
+        return np.concatenate([obs, self.history.block()], axis=1)
 
     # -- one transition for all B subsystems ----------------------------------------------------
     def step(self, actions):
@@ -343,7 +362,7 @@ class ModuleCore:
         if np.any(self.finished):
             raise RuntimeError("step() on a finished episode: call reset() first")
         sx, sv, sa = self.seen_state()
-        if self.action_spec.residual:
+        if self.action_spec.uses_state:
             gap0, dv0, dd0 = self.relative_state(sx, sv)
             cmd = module_command(out, dd0, dv0, sa[:, :-1], self.action_spec, gap=gap0,
                                  speed=sv[:, 1:], pred_speed=sv[:, :-1])
@@ -399,6 +418,9 @@ class ModuleCore:
         self.finished |= terminated | truncated
         if self.randomization is not None:
             self._receive(np.arange(self.num_envs))
+        if self.history is not None:
+            _, sv, sa = self.seen_state()
+            self.history.push(sv[:, 0], sa[:, 0])
         info = {"accel": a_eff, "collision": collided, "episode_return": self.ep_return.copy(),
                 "episode_length": self.t.copy(), "reward_per_cav": per_cav}
         return self.observe(), reward, terminated, truncated, info

@@ -21,7 +21,7 @@ def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY
               reward_variant: str = "paper", obs_variant: str = "paper",
               episode_steps: int | None = PAPER_EPISODE_STEPS, stability_check: str = "window",
               guided_leaders=None, guided_episodes: int = 0, reward: RewardConfig | None = None,
-              exponent_scale: float = 1.0, action=None, randomization=None):
+              exponent_scale: float = 1.0, action=None, randomization=None, history=None):
     """Build the shared core; ``leaders=None`` loads the training split (never held-out data)."""
     if leaders is None:
         from mixedplatoon.env.leaders import training_pool
@@ -33,7 +33,7 @@ def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY
     return ModuleCore(k, leaders, num_envs=num_envs, reward=cfg, obs_variant=obs_variant,
                       episode_steps=episode_steps, guided_leaders=guided_leaders,
                       guided_episodes=guided_episodes, action=action,
-                      randomization=randomization)
+                      randomization=randomization, history=history)
 
 
 def spaces_for(core: ModuleCore):

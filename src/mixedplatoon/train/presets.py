@@ -18,6 +18,7 @@ what the residual adds (little).
 from __future__ import annotations
 
 import dataclasses
+import json
 from dataclasses import dataclass, field
 
 PAPER_EPISODES = {1: 400, 2: 230, 3: 230, 4: 230, 5: 230}
@@ -39,6 +40,8 @@ class TrainPreset:
     residual_gains: tuple[float, float, float] | dict = (0.2, 0.6, 0.4)
     residual_bound: float = 2.0  # u_max, m/s^2
     safety_guard: bool = True  # env.action safety guard (residual variants only)
+    # 'direct' becomes 'direct-capped' (safety cap on the policy's acceleration) for k >= this
+    safety_cap_from_k: int | None = None
     n_envs: int = 4  # the paper's parallel workers = sub-environments of the batched VecEnv
     episode_steps: int = 218
     episodes: dict[int, int] | None = None  # per module size; budget = episodes * episode_steps
@@ -65,8 +68,15 @@ class TrainPreset:
     guide_timesteps: int = 20_000  # budget of the under-trained M_1 when none is given
     # env.randomization: a name in NAMED (e.g. 'robustness') or None (off)
     randomization: str | None = None
+    # env.history: the module leader's speed and acceleration over the last history_s seconds
+    # (samples every history_sample_s) appended to the observation; None = off
+    history_s: float | None = None
+    history_sample_s: float = 0.5
     notes: str = ""
     extra: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.history_spec()  # a bad history setting fails here, named (env.history)
 
     def budget(self, k: int) -> int:
         """Total environment steps of a run for module size k."""
@@ -81,8 +91,18 @@ class TrainPreset:
 
         g = self.residual_gains
         ks, kv, ka = g[int(k)] if isinstance(g, dict) else g
-        return ActionSpec(self.action_variant, ks, kv, ka, self.residual_bound,
-                          self.safety_guard)
+        variant = self.action_variant
+        if variant == "direct" and self.safety_cap_from_k is not None \
+                and int(k) >= self.safety_cap_from_k:
+            variant = "direct-capped"
+        return ActionSpec(variant, ks, kv, ka, self.residual_bound, self.safety_guard)
+
+    def history_spec(self):
+        if self.history_s is None:
+            return None
+        from mixedplatoon.env.history import HistorySpec
+
+        return HistorySpec(self.history_s, self.history_sample_s)
 
     def override(self, **changes) -> TrainPreset:
         changes = {k: v for k, v in changes.items() if v is not None}
@@ -100,15 +120,50 @@ class TrainPreset:
                                else list(g))
         if self.episodes is not None:
             d["episodes"] = {str(k): v for k, v in self.episodes.items()}
-        return d
+        return json.loads(json.dumps(d))  # as config.json holds it (str keys, lists)
 
+
+PAPER_TABLE1 = TrainPreset(
+    name="paper-table1",
+    episodes=PAPER_EPISODES,
+    guided_start=True,
+    notes="Shi et al. Table 1 + Sec. 3.3 as printed; GAE lambda 0.95 (SPEC 3); network size "
+    "not given by the paper: 64x64 tanh. Does not learn (collides), see docs/training.md",
+)
+
+# The paper's reward (eq. 15-19), state, action and Table-1 constants (clip, gamma, lambda,
+# F, C, S, G, D, n_d) with the smallest optimisation changes that learn; each one is listed in
+# PAPER_DEVIATIONS (copied to the cards) and ablated in docs/training.md.
+PAPER_DEVIATIONS = {
+    "learning_rate": "3e-4 instead of 1e-5: at 1e-5 the 64x64 policy barely moves",
+    "n_envs/n_steps/batch_size/n_epochs": "64 workers x 64 steps, minibatch 1024, 5 epochs "
+    "instead of 4 x 512, 512, 10 (the same number of gradient steps per sample, 16x the "
+    "workers; the paper's DPPO worker count is not tied to a value)",
+    "norm_obs": "running observation normalisation (exported with the policy)",
+    "log_std_init": "-1 (std 0.37 m/s^2) instead of SB3's 0 (1 m/s^2): the paper is silent",
+    "safety_cap_from_k": "for M_2..M_5 the policy's acceleration (eq. 6) is capped by the "
+    "braking-distance safety bound (controllers.safety, action 'direct-capped'); without it "
+    "M_5 collides behind most training leaders. M_1 keeps eq. 6 as printed: with the cap its "
+    "training did not learn (the paper's reward is then better served by enduring penalties)",
+    "budget": "1.5 M steps (about 6,900 episodes of 218 steps) instead of 400 / 230 episodes",
+}
 
 PAPER = TrainPreset(
     name="paper",
-    episodes=PAPER_EPISODES,
+    safety_cap_from_k=2,
+    timesteps=1_500_000,
+    learning_rate=3e-4,
+    n_envs=64,
+    n_steps=64,
+    batch_size=1024,
+    n_epochs=5,
+    norm_obs=True,
+    log_std_init=-1.0,
     guided_start=True,
-    notes="Shi et al. Table 1 + Sec. 3.3; GAE lambda 0.95 (SPEC 3); network size not given "
-    "by the paper: 64x64 tanh",
+    notes="Shi et al. reward, state, action and Table 1 constants; deviations (lr, workers x "
+    "steps, minibatch, epochs, observation normalisation, initial std, budget) in "
+    "extra['deviations'] and docs/training.md",
+    extra={"deviations": PAPER_DEVIATIONS},
 )
 
 DEFAULT = TrainPreset(
@@ -144,7 +199,39 @@ DEFAULT_DR = dataclasses.replace(
     "0-0.5 m, packet loss 0-50 %; 20 % nominal episodes)",
 )
 
-PRESETS = {"paper": PAPER, "default": DEFAULT, "default-dr": DEFAULT_DR}
+# From-scratch modules (issue 11 item 3): the policy outputs the acceleration ('direct'), only
+# the braking-distance safety cap may clip it; no classical law at run time. PPO starts from a
+# behaviour-cloned copy of the ctg-ff law with the `default` preset's training-split gains
+# (train.warmstart), the critic is trained first with the actor frozen, then PPO fine-tunes
+# with the v3 reward at a small learning rate.
+SCRATCH = dataclasses.replace(
+    DEFAULT,
+    name="scratch",
+    action_variant="direct-capped",
+    log_std_init=-2.0,
+    policy_warmup_updates=10,
+    extra={"bc": {"gains": DEFAULT.residual_gains, "steps": 300, "noise_std": 0.3,
+                  "epochs": 30, "batch_size": 1024, "lr": 1e-3}},
+    notes="from scratch: action direct-capped (policy acceleration, safety cap only), "
+    "behaviour-cloning warm start from ctg-ff (teacher not used at run time), reward v3, "
+    "observation v2",
+)
+
+# Learned anticipation (issue 11 item 4): the `default` preset (residual on the tuned ctg-ff
+# prior) with the module leader's speed and acceleration over the last 5 s (every 0.5 s) in
+# the observation (env.history), so the residual can predict the leader.
+ANTICIPATION = dataclasses.replace(
+    DEFAULT,
+    name="anticipation",
+    history_s=5.0,
+    history_sample_s=0.5,
+    notes=DEFAULT.notes + "; + the module leader's speed and acceleration over the last 5 s "
+    "(every 0.5 s) in the observation (env.history)",
+)
+
+PRESETS = {"paper": PAPER, "paper-table1": PAPER_TABLE1, "default": DEFAULT,
+           "default-dr": DEFAULT_DR, "scratch": SCRATCH,
+           "anticipation": ANTICIPATION}
 
 
 def get_preset(name: str) -> TrainPreset:

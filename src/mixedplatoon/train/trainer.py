@@ -79,7 +79,7 @@ def build_venv(k: int, energy_weight: float, preset: TrainPreset, leaders,
                      preset.obs_variant, preset.episode_steps, preset.stability_check,
                      guided_leaders, guided_episodes_per_env,
                      exponent_scale=preset.reward_exponent_scale, action=preset.action_spec(k),
-                     randomization=preset.randomization)
+                     randomization=preset.randomization, history=preset.history_spec())
     venv = ModuleVecEnv(core=core)
     if preset.norm_obs or preset.norm_reward:
         venv = VecNormalize(venv, norm_obs=preset.norm_obs, norm_reward=preset.norm_reward,
@@ -327,6 +327,11 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
     every = checkpoint_every or max(1, 40_000 // (p.n_steps * p.n_envs))
     if ckpt is None:
         model = make_model(venv, p, seed)
+        if p.extra.get("bc"):  # behaviour-cloning warm start (train.warmstart)
+            from mixedplatoon.train.warmstart import warm_start
+
+            _atomic_text(out / "warm_start.json",
+                         json.dumps(warm_start(model, venv, k, p.extra["bc"], seed)))
         meta0 = {"iteration": 0, "csv_rows": 0, "wall_s": 0.0}
     else:
         model, meta0 = _restore(ckpt, venv, p, seed)
@@ -379,6 +384,12 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
                 "guided_start": guided is not None, "n_envs": p.n_envs,
                 "reward_config": dataclasses.asdict(_core(venv).reward_cfg),
                 "training_leaders": int(pool.size), **p.action_spec(k).to_card()}
+        if p.history_spec() is not None:
+            card["history"] = p.history_spec().to_card()
+        if (out / "warm_start.json").exists():
+            card["warm_start"] = json.loads((out / "warm_start.json").read_text())
+        if p.extra.get("deviations"):
+            card["deviations_from_paper"] = p.extra["deviations"]
         module_path = save_module(model, out / "module", card, _vecnorm(venv))[0]
     if plot and rewards.size:
         from mixedplatoon.train.plot import plot_training_curves
