@@ -71,8 +71,9 @@ def test_different_seeds_differ_and_no_checkpoint_to_resume(tmp_path):
                  progress=False, plot=False)
     wa, wb = _weights(tmp_path / "a"), _weights(tmp_path / "b")
     assert not np.array_equal(wa["action.weight"], wb["action.weight"])
-    with pytest.raises(ResumeError, match="no complete checkpoint"):
+    with pytest.raises(ResumeError, match="does not exist"):
         train_module(1, tmp_path / "c", TINY, leaders=LEADERS, resume=True, progress=False)
+    assert not (tmp_path / "c").exists()  # --resume never creates the folder
 
 
 def test_export_round_trip_gives_identical_actions(tmp_path):

@@ -71,8 +71,8 @@ def command(k, modules, seeds, workers, ray_address, energy_weight, preset, out_
                           timesteps=timesteps, n_envs=n_envs, leaders=leader_src,
                           workers=workers, ray_address=ray_address, progress=progress)
         for r in rows:
-            click.echo(f"M_{r['k']} seed {r['seed']}: {r['timesteps']} steps, final mean "
-                       f"episode reward {r['final_reward']:.3f}, {r['wall_time_s']:.1f} s -> "
+            click.echo(f"M_{r['k']} seed {r['seed']}: {r['timesteps']} steps, "
+                       f"{_reward_text(r['final_reward'])}, {r['wall_time_s']:.1f} s -> "
                        f"{r['module_path']}")
         return
     if k is None:
@@ -87,9 +87,17 @@ def command(k, modules, seeds, workers, ray_address, energy_weight, preset, out_
                            seed=seed, resume=resume, progress=progress,
                            guide_policy=guide_policy, checkpoint_every=checkpoint_every)
     except ResumeError as exc:
-        raise click.ClickException(str(exc)) from exc
+        err = click.ClickException(str(exc))
+        err.exit_code = 2  # bad input: one line, no usage banner
+        raise err from exc
     click.echo(
         f"M_{k} (F={energy_weight:g}, preset {p.name}, seed {seed}): {res.timesteps} steps, "
-        f"{res.episodes} episodes, final mean episode reward {res.final_reward:.3f}, "
+        f"{res.episodes} episodes, {_reward_text(res.final_reward)}, "
         f"{res.wall_time_s:.1f} s; module -> {res.module_path}"
     )
+
+
+def _reward_text(final_reward: float | None) -> str:
+    if final_reward is None:
+        return "no finished episode (no final reward)"
+    return f"final mean episode reward {final_reward:.3f}"

@@ -20,7 +20,7 @@ def train_task(k: int, seed: int, energy_weight: float, preset: str, out_root: s
     import torch
 
     from mixedplatoon.train.presets import get_preset
-    from mixedplatoon.train.trainer import latest_checkpoint, train_module
+    from mixedplatoon.train.trainer import train_module
 
     torch.set_num_threads(1)
     p = get_preset(preset).override(n_envs=n_envs)
@@ -31,7 +31,7 @@ def train_task(k: int, seed: int, energy_weight: float, preset: str, out_root: s
         lead = synthetic_profiles(32, max(400, p.episode_steps + 1), seed=seed)
     out = Path(out_root) / run_dir_name(k, energy_weight, seed)
     res = train_module(k, out, p, energy_weight, leaders=lead, timesteps=timesteps, seed=seed,
-                       resume=latest_checkpoint(out) is not None, progress=False)
+                       resume=(out / "config.json").exists(), progress=False)
     return {"k": k, "seed": seed, "energy_weight": energy_weight, "preset": p.name,
             "run_dir": str(out), "timesteps": res.timesteps, "episodes": res.episodes,
             "final_reward": res.final_reward, "wall_time_s": res.wall_time_s,

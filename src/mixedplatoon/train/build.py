@@ -1,0 +1,64 @@
+"""Building a training run: the batched SB3 VecEnv of a preset and the PPO learner on it."""
+
+from __future__ import annotations
+
+from mixedplatoon.train.presets import TrainPreset
+
+
+def torch_single_thread():
+    """torch, limited to one thread (one training = one core; many run side by side)."""
+    import torch
+
+    torch.set_num_threads(1)
+    return torch
+
+
+def build_venv(k: int, energy_weight: float, preset: TrainPreset, leaders,
+               guided_leaders=None, guided_episodes_per_env: int = 0):
+    """The batched SB3 VecEnv for a preset (VecNormalize on top when the preset asks)."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    from mixedplatoon.env.module_env import make_core
+    from mixedplatoon.env.vector import ModuleVecEnv
+
+    core = make_core(k, preset.n_envs, leaders, energy_weight, preset.reward_variant,
+                     preset.obs_variant, preset.episode_steps, preset.stability_check,
+                     guided_leaders, guided_episodes_per_env,
+                     exponent_scale=preset.reward_exponent_scale, action=preset.action_spec(k),
+                     randomization=preset.randomization)
+    venv = ModuleVecEnv(core=core)
+    if preset.norm_obs or preset.norm_reward:
+        venv = VecNormalize(venv, norm_obs=preset.norm_obs, norm_reward=preset.norm_reward,
+                            gamma=preset.gamma)
+    return venv
+
+
+def make_model(venv, preset: TrainPreset, seed: int):
+    """A fresh SB3 PPO with the preset's hyper-parameters (Table 1 for 'paper')."""
+    torch = torch_single_thread()
+    from stable_baselines3 import PPO
+
+    act = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[preset.activation]
+    arch = list(preset.net_arch)
+    return PPO(
+        "MlpPolicy", venv, learning_rate=preset.learning_rate, n_steps=preset.n_steps,
+        batch_size=preset.batch_size, n_epochs=preset.n_epochs, gamma=preset.gamma,
+        gae_lambda=preset.gae_lambda, clip_range=preset.clip_range, ent_coef=preset.ent_coef,
+        vf_coef=preset.vf_coef, max_grad_norm=preset.max_grad_norm, seed=seed, device="cpu",
+        target_kl=preset.target_kl,
+        policy_kwargs={"net_arch": {"pi": arch, "vf": arch}, "activation_fn": act,
+                       "log_std_init": preset.log_std_init},
+        verbose=0,
+    )
+
+
+def vecnorm(venv):
+    """The VecNormalize wrapper of ``venv``, or None."""
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    return venv if isinstance(venv, VecNormalize) else None
+
+
+def core_of(venv):
+    """The batched env core (env.core.ModuleCore) under the VecEnv wrappers."""
+    return (venv.venv if vecnorm(venv) is not None else venv).core
