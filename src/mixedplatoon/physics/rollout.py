@@ -13,6 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
+from mixedplatoon.physics.hdv.base import per_follower
+from mixedplatoon.physics.hdv.registry import equilibrium_gap, make_stepper
 from mixedplatoon.physics.idm import (
     MIN_GAP_EPS_M,
     IDMParams,
@@ -180,10 +182,12 @@ def initial_spacings(
     spacing = np.empty((b, n))
     is_cav = np.array([t == 0 for t in topology])
     cav_spacing = speed0_mps * TIME_GAP_S + STANDSTILL_SPACING_M
-    hdv_gap = np.broadcast_to(
-        idm_equilibrium_gap(speed0_mps[:, None], _params_for(hdv, b, n + 1, slice(1, None))),
-        (b, n),
-    )
+    if isinstance(hdv, IDMParams):
+        hdv_gap = idm_equilibrium_gap(speed0_mps[:, None],
+                                      _params_for(hdv, b, n + 1, slice(1, None)))
+    else:
+        hdv_gap = equilibrium_gap(type(hdv)(**per_follower(hdv, b, n)), speed0_mps[:, None])
+    hdv_gap = np.broadcast_to(hdv_gap, (b, n))
     pred_length = np.concatenate(
         [leader_length_m[:, None], np.full((b, n - 1), VEHICLE_LENGTH_M)], 1
     )
@@ -371,14 +375,15 @@ def simulate(
     leaders: LeaderProfiles,
     topology: Sequence[int] | str,
     cav_controller: Controller | None,
-    hdv_params: IDMParams,
+    hdv_params,
     options: SimulationOptions | None = None,
     record: bool = True,
 ) -> Rollout:
     """Run B platoons behind their leaders over the leaders' common horizon.
 
-    HDVs follow IDM with ``hdv_params`` (floats, or arrays per follower / per (platoon,
-    vehicle)); CAVs follow ``cav_controller``, which receives an Observation whose arrays are
+    HDVs follow the car-following model of ``hdv_params`` (IDMParams or a physics.hdv
+    parameter set; floats, or arrays per follower / per (platoon, vehicle)); CAVs follow
+    ``cav_controller``, which receives an Observation whose arrays are
     only valid during the call (copy what you keep). Followers start in equilibrium at the
     leader's initial speed (SPEC 4). With ``record=False`` only the final state and collisions
     are kept (for throughput benchmarks).
@@ -400,8 +405,12 @@ def simulate(
     lengths[:, 0] = np.nan
     lengths[:, 1] = leaders.length_m
     lengths[:, 2:] = VEHICLE_LENGTH_M
-    scalar_idm = all(np.ndim(getattr(hdv_params, f)) == 0 for f in hdv_params.__dict__)
-    hdv = hdv_params if scalar_idm else _params_for(hdv_params, b, v_count, slice(1, None))
+    # IDM keeps its in-place kernel; the other HDV models (physics.hdv) are batched steppers
+    idm_hdv = isinstance(hdv_params, IDMParams)
+    scalar_idm = idm_hdv and all(np.ndim(getattr(hdv_params, f)) == 0 for f in hdv_params.__dict__)
+    hdv = hdv_params if scalar_idm or not idm_hdv else _params_for(hdv_params, b, v_count,
+                                                                   slice(1, None))
+    hdv_step = None if idm_hdv else make_stepper(hdv_params, b, n_f, dt, (opts.seed, 0x48))
 
     # Initial equilibrium.
     v0 = leaders.speed_mps[:, 0]
@@ -438,7 +447,10 @@ def simulate(
             break
         fspeed = speed[:, 1:]
         if not all_cav:
-            _idm_into(cmd, tmp, fspeed, gap_now[:, 1:], obs.dv[:, 1:], hdv, scalar_idm)
+            if hdv_step is None:
+                _idm_into(cmd, tmp, fspeed, gap_now[:, 1:], obs.dv[:, 1:], hdv, scalar_idm)
+            else:
+                cmd[:] = hdv_step(speed, gap_now, obs.dv, accel, t)
         if any_cav:
             cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
             if all_cav:

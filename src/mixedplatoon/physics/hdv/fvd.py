@@ -1,0 +1,80 @@
+"""Full velocity difference model (Jiang, Wu, Zhu 2001), an optimal-velocity family, batched.
+
+Jiang, R., Wu, Q., Zhu, Z. (2001), Full velocity difference model for a car-following theory,
+Phys. Rev. E 64, 017101:
+
+    a = kappa [V(s) - v] + lambda (v_l - v),   V(s) = V1 + V2 tanh(C1 s - C2),
+
+with s the bumper gap (m) (the paper's headway minus the 5 m car length). No reaction delay:
+the relaxation time 1 / kappa is the model's own lag.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mixedplatoon.physics.hdv.base import check_fields, per_follower
+
+NAME = "fvd"
+
+
+@dataclass(frozen=True)
+class FVDParams:
+    """FVD parameters in SI (floats, or arrays per follower)."""
+
+    speed_offset_mps: float | np.ndarray = 6.75  # V1
+    speed_amplitude_mps: float | np.ndarray = 7.91  # V2
+    gap_scale_per_m: float | np.ndarray = 0.13  # C1
+    gap_offset: float | np.ndarray = 1.57  # C2 (dimensionless)
+    sensitivity_per_s: float | np.ndarray = 0.41  # kappa
+    relative_speed_gain_per_s: float | np.ndarray = 0.5  # lambda
+
+    def __post_init__(self):
+        check_fields(self, NAME)
+
+
+JIANG2001 = FVDParams()  # the paper's values (its Fig. 1-4 set)
+
+
+def optimal_speed(gap_m, p: FVDParams):
+    return p.speed_offset_mps + p.speed_amplitude_mps * np.tanh(
+        p.gap_scale_per_m * gap_m - p.gap_offset)
+
+
+def fvd_acceleration(speed_mps: float, gap_m: float, leader_speed_mps: float,
+                     p: FVDParams) -> float:
+    """Scalar reference (floats)."""
+    v_opt = float(p.speed_offset_mps) + float(p.speed_amplitude_mps) * math.tanh(
+        float(p.gap_scale_per_m) * gap_m - float(p.gap_offset))
+    return (float(p.sensitivity_per_s) * (v_opt - speed_mps)
+            + float(p.relative_speed_gain_per_s) * (leader_speed_mps - speed_mps))
+
+
+def equilibrium_gap(speed_mps, p: FVDParams):
+    """Gap with V(s) = v: s = (artanh((v - V1) / V2) + C2) / C1, floored at 0 (if V(0) > v the
+    model cannot hold v at any gap: then it stands closest, at s = 0, which never happens for
+    v > 0 with V(0) <= 0)."""
+    v = np.asarray(speed_mps, dtype=float)
+    x = (v - p.speed_offset_mps) / p.speed_amplitude_mps
+    if np.any(x >= 1.0):
+        raise ValueError(f"no FVD equilibrium at speed {v.max():.2f} m/s >= V1 + V2 = "
+                         f"{np.min(p.speed_offset_mps + p.speed_amplitude_mps):.2f} m/s")
+    return np.maximum((np.arctanh(np.maximum(x, -1 + 1e-12)) + p.gap_offset)
+                      / p.gap_scale_per_m, 0.0)
+
+
+class FVDStepper:
+    """Batched FVD for B platoons x N followers."""
+
+    def __init__(self, p: FVDParams, b: int, n: int, dt_s: float, seed: int = 0):
+        self.c = per_follower(p, b, n)
+
+    def __call__(self, speed, gap, dv, accel, step):
+        c = self.c
+        v = speed[:, 1:]
+        v_opt = c["speed_offset_mps"] + c["speed_amplitude_mps"] * np.tanh(
+            c["gap_scale_per_m"] * gap[:, 1:] - c["gap_offset"])
+        return c["sensitivity_per_s"] * (v_opt - v) + c["relative_speed_gain_per_s"] * dv[:, 1:]

@@ -1,0 +1,178 @@
+"""The HDV car-following models by name, their named parameter sets, and the dispatch the
+simulator uses (stepper, equilibrium gap) from a parameter object's type.
+
+Named sets: every model has ``calibrated`` (the global fit on the training pairs, shipped in
+resources/hdv/<model>.json with its fit statistics and per-driver population; IDM's is
+resources/idm_calibrated.json) and literature sets. A spec string is ``model``,
+``model:preset`` or an IDM preset name alone (``calibrated``, ``treiber2000``: the historic
+``--idm`` names).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, fields
+from functools import cache
+from importlib import resources
+
+import numpy as np
+
+from mixedplatoon.physics.hdv import fvd, gipps, hdm
+from mixedplatoon.physics.hdv import idm as idm_model
+from mixedplatoon.physics.hdv.base import HDVModelError
+from mixedplatoon.physics.idm import IDM_PRESETS, IDMParams, idm_preset
+
+# The default HDV of every experiment (chosen by docs/hdv_models.md's rule; `idm` stays
+# available as `idm:calibrated`).
+DEFAULT_MODEL = "idm"
+DEFAULT_PRESET = "calibrated"
+
+
+@dataclass(frozen=True)
+class HDVModel:
+    name: str
+    params_type: type
+    stepper: type
+    equilibrium_gap: Callable
+    literature: dict
+    title: str
+
+
+MODELS: dict[str, HDVModel] = {
+    "idm": HDVModel("idm", IDMParams, idm_model.IDMStepper, idm_model.equilibrium_gap,
+                    {}, "Intelligent Driver Model (Treiber, Hennecke, Helbing 2000)"),
+    "gipps": HDVModel("gipps", gipps.GippsParams, gipps.GippsStepper, gipps.equilibrium_gap,
+                      {"gipps1981": gipps.GIPPS1981}, "Gipps (1981), reaction time tau"),
+    "hdm": HDVModel("hdm", hdm.HDMParams, hdm.HDMStepper, hdm.equilibrium_gap,
+                    {"illustrative": hdm.ILLUSTRATIVE},
+                    "Human Driver Model on IDM (Treiber, Kesting, Helbing 2006)"),
+    "fvd": HDVModel("fvd", fvd.FVDParams, fvd.FVDStepper, fvd.equilibrium_gap,
+                    {"jiang2001": fvd.JIANG2001},
+                    "Full velocity difference model (Jiang, Wu, Zhu 2001)"),
+}
+MODEL_NAMES = tuple(MODELS)
+
+
+def get_model(name: str) -> HDVModel:
+    key = str(name).strip().lower()
+    if key not in MODELS:
+        raise HDVModelError(f"unknown HDV model {name!r}: use one of {', '.join(MODELS)}")
+    return MODELS[key]
+
+
+def model_of(params) -> HDVModel:
+    for m in MODELS.values():
+        if type(params) is m.params_type:
+            return m
+    raise HDVModelError(f"not an HDV parameter set: {type(params).__name__}")
+
+
+def preset_names(model: str) -> tuple[str, ...]:
+    m = get_model(model)
+    if m.name == "idm":
+        return IDM_PRESETS
+    return ("calibrated", *m.literature)
+
+
+def params_from_dict(model: str, data, where: str = "parameter set"):
+    """A model's parameter set from a JSON-like dict: exactly its fields, finite numbers."""
+    m = get_model(model)
+    if not isinstance(data, dict):
+        raise HDVModelError(f"{where}: {m.name} parameters must be an object of numbers")
+    names = [f.name for f in fields(m.params_type)]
+    missing = [n for n in names if n not in data]
+    unknown = [k for k in data if k not in names]
+    if missing or unknown:
+        raise HDVModelError(f"{where}: {m.name} parameters "
+                            + (f"missing {', '.join(missing)}" if missing else "")
+                            + ("; " if missing and unknown else "")
+                            + (f"unknown {', '.join(unknown)}" if unknown else ""))
+    values = {}
+    for n in names:
+        v = data[n]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            if n == "temporal_anticipation" and isinstance(v, bool):
+                values[n] = v
+                continue
+            raise HDVModelError(f"{where}: {m.name} parameter {n} = {v!r} is not a finite number")
+        values[n] = int(v) if n == "anticipated_vehicles" else float(v)
+    try:
+        return m.params_type(**values)
+    except HDVModelError as exc:
+        raise HDVModelError(f"{where}: {exc}") from None
+    except ValueError as exc:
+        raise HDVModelError(f"{where}: {exc}") from None
+
+
+def resource_name(model: str) -> str:
+    return f"{get_model(model).name}.json"
+
+
+@cache
+def calibrated_file(model: str) -> dict:
+    """The shipped fit of a model (resources/hdv/<model>.json) as a dict."""
+    name = resource_name(model)
+    res = resources.files("mixedplatoon.resources").joinpath("hdv", name)
+    if not res.is_file():
+        raise HDVModelError(f"the calibrated {model} parameters (resources/hdv/{name}) are "
+                            f"missing: run `mixedplatoon calibrate fit --model {model}`")
+    try:
+        return json.loads(res.read_text())
+    except json.JSONDecodeError as exc:
+        raise HDVModelError(f"resources/hdv/{name}: not JSON ({exc})") from None
+
+
+def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET):
+    """A named parameter set of a model (HDVModelError if either is unknown or missing)."""
+    m = get_model(model)
+    key = str(preset).strip().lower().replace("_", "-")
+    if m.name == "idm":
+        if key not in IDM_PRESETS and key not in ("default", "seta-lane2"):
+            raise HDVModelError(f"unknown idm preset {preset!r}: use {', '.join(IDM_PRESETS)}")
+        try:
+            return idm_preset(key)
+        except FileNotFoundError as exc:
+            raise HDVModelError(str(exc)) from None
+    if key in m.literature:
+        return m.literature[key]
+    if key == "calibrated":
+        data = calibrated_file(m.name)
+        return params_from_dict(m.name, data.get("params"), f"resources/hdv/{m.name}.json")
+    raise HDVModelError(f"unknown {m.name} preset {preset!r}: use "
+                        f"{', '.join(preset_names(m.name))}")
+
+
+def resolve_hdv(spec=None):
+    """A parameter object from a parameter object, None (the default HDV), 'model',
+    'model:preset' or an IDM preset name alone."""
+    if spec is None:
+        return hdv_preset(DEFAULT_MODEL, DEFAULT_PRESET)
+    if not isinstance(spec, str):
+        model_of(spec)
+        return spec
+    text = spec.strip()
+    model, _, preset = text.partition(":")
+    if model.lower() in MODELS:
+        return hdv_preset(model, preset or "calibrated")
+    if not preset and text.lower().replace("_", "-") in (*IDM_PRESETS, "default", "seta-lane2"):
+        return hdv_preset("idm", text)
+    raise HDVModelError(f"unknown HDV {spec!r}: use model[:preset] with model one of "
+                        f"{', '.join(MODELS)}, or an IDM preset ({', '.join(IDM_PRESETS)})")
+
+
+def describe(params) -> str:
+    """'model' and the parameter values, one line."""
+    m = model_of(params)
+    vals = ", ".join(f"{f.name}={np.round(np.asarray(getattr(params, f.name), float), 4)}"
+                     for f in fields(params))
+    return f"{m.name}({vals})"
+
+
+def make_stepper(params, b: int, n_followers: int, dt_s: float, seed: int = 0):
+    return model_of(params).stepper(params, b, n_followers, dt_s, seed)
+
+
+def equilibrium_gap(params, speed_mps):
+    return model_of(params).equilibrium_gap(speed_mps, params)
