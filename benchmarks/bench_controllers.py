@@ -137,7 +137,8 @@ def table(rows: list[dict]) -> str:
 
 
 def closed_loop(n_steps: int, names: list[str] | None = None, k: int = 5) -> str:
-    """Indexes (SPEC 8, metrics.evaluate) of each controller driving k CAVs behind the leader."""
+    """Indexes (docs/spec.md §8, metrics.evaluate) of each controller driving k CAVs behind the
+    leader."""
     from mixedplatoon.metrics import evaluate
 
     leaders = LeaderProfiles.from_speeds([leader_speeds(n_steps)])

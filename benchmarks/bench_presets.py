@@ -1,5 +1,6 @@
 """Side by side: modules trained with preset 'paper' vs 'default', and the linear baselines,
-scored by the SPEC 8 indexes on the TRAINING leaders (whole trajectories; no held-out data).
+scored by the docs/spec.md §8 indexes on the TRAINING leaders (whole trajectories; no held-out
+data).
 
     /work/venv/bin/python benchmarks/bench_presets.py RUN_DIR [RUN_DIR ...]
     /work/venv/bin/python benchmarks/bench_presets.py --ship RUN_DIR [RUN_DIR ...]
@@ -115,7 +116,8 @@ def _num(x, digits=4):
 
 
 def evaluate_indexes(leaders, controller, k):
-    """SPEC 8 indexes (metrics.evaluate) of k CAVs behind the leaders; non-colliding runs."""
+    """docs/spec.md §8 indexes (metrics.evaluate) of k CAVs behind the leaders; non-colliding
+    runs."""
     from mixedplatoon.metrics import evaluate
     from mixedplatoon.physics.idm import idm_preset
 
@@ -163,7 +165,8 @@ def ship(run_dirs):
             m["prior_alone"] = evaluate_indexes(leaders, _Module(pol, k, zero=True), k)
         card["training_split_metrics"] = m
         card["metrics_note"] = (
-            f"SPEC 8 indexes over the whole trajectories of the {len(pl)} TRAINING leaders >= 30 s "
+            f"docs/spec.md §8 indexes over the whole trajectories of the {len(pl)} TRAINING "
+            "leaders >= 30 s "
             "(mixedplatoon.data.training_leaders), topology '0'*k, vehicle 0 = module leader; "
             "costs in ft units averaged over CAVs; dampening ratio of CAV k; no held-out data used")
         card["data_split"] = {"split": "training",

@@ -182,7 +182,7 @@ def test_shared_files_rebuild_the_shipped_slice(tmp_path):
 
 @pytest.mark.skipif(not SHARED.exists(), reason="needs the shared NGSIM folder")
 def test_spec_quick_chain_count_on_unfiltered_set_a():
-    """SPEC 9's quick count (58/23/4/1) is reproduced on all 142 pairs when, like the quick
+    """docs/spec.md §9's quick count (58/23/4/1) is reproduced on all 142 pairs when, like the quick
     count, classes are kept and each pair spans its first..last frame (gaps ignored)."""
     import pandas as pd
 

@@ -37,7 +37,7 @@ K_DEC = [[-7.73452, -0.01799, -0.00427, 0.00018829], [0.02804, 0.00772, 0.000837
 
 
 def fuel_by_hand(v_mps, a_mps2):
-    """VT-Micro straight from SPEC 11 (km/h, km/h/s, L/s -> ml/s), scalar loops."""
+    """VT-Micro straight from docs/spec.md §11 (km/h, km/h/s, L/s -> ml/s), scalar loops."""
     v, a = v_mps * 3.6, a_mps2 * 3.6
     k = K_ACC if a_mps2 >= 0 else K_DEC
     return 1000 * math.exp(sum(k[i][j] * v**i * a**j for i in range(4) for j in range(4)))
@@ -67,7 +67,7 @@ def test_original_reward_paper_and_v2_by_hand():
     assert zero_f == pytest.approx(math.exp(-l_hand), rel=1e-12)
     scaled = original_reward(FT, 2 * FT, v, a, RewardConfig("v2", exponent_scale=10.0))
     assert scaled == pytest.approx(math.exp(-(l_hand + 2.5 * excess) / 10.0), rel=1e-9)
-    # SPEC 6's probe: at 8 m/s the paper reward prefers braking to accelerating.
+    # docs/spec.md §6's probe: at 8 m/s the paper reward prefers braking to accelerating.
     r = [float(original_reward(0.0, 0.0, 8.0, a, RewardConfig("paper"))) for a in (0, 0.3, -0.3)]
     assert r[0] == pytest.approx(0.124, abs=2e-3)
     assert r[1] == pytest.approx(0.028, abs=2e-3)

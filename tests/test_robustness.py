@@ -124,7 +124,7 @@ def test_stop_and_go_leader_stops_repeatedly():
 
 # ------------------------------------------------------------------------------ cells
 def test_hard_brake_collides_for_ctg_and_not_with_the_safety_filter():
-    # ctg with the SPEC 6 probe gains 0.2 / 0.6 (ConstantTimeGap's defaults)
+    # ctg with the docs/spec.md §6 probe gains 0.2 / 0.6 (ConstantTimeGap's defaults)
     cond = R.get_condition("hard-brake").to_dict()
     plain = R.run_cell("ctg-probe", cond, "00000")
     safe = R.run_cell("ctg-probe+safety", cond, "00000")

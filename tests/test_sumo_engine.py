@@ -287,7 +287,7 @@ def test_missing_libsumo_gives_a_clear_error(monkeypatch):
 @pytest.mark.sumo
 def test_mixed_platoon_with_shipped_m5_same_indexes_as_internal(simulate_sumo):
     """The shipped M_5 (and an M_1 behind an HDV) in SUMO vs internally, on held-out leaders:
-    same trajectories, hence the same per-vehicle indexes (SPEC 8)."""
+    same trajectories, hence the same per-vehicle indexes (docs/spec.md §8)."""
     from mixedplatoon.controllers.rl import ModuleController
     from mixedplatoon.data import heldout_leaders, leader_profiles
     from mixedplatoon.metrics import evaluate

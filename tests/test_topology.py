@@ -1,4 +1,4 @@
-"""Decomposition of mixed platoons (SPEC 5, paper Fig. 3) and topology construction."""
+"""Decomposition of mixed platoons (docs/spec.md §5, paper Fig. 3) and topology construction."""
 
 import pytest
 from hypothesis import given

@@ -1,6 +1,6 @@
 """Tuned linear baselines: grid search of the `ctg` / `ctg-ff` gains on the TRAINING split.
 
-The linear constant-time-gap law (controllers.linear.ConstantTimeGap, SPEC 6) is
+The linear constant-time-gap law (controllers.linear.ConstantTimeGap, docs/spec.md §6) is
 
     a_i = k_s dd_i + k_v dv_i (+ k_a a_{i-1})      (ctg; ctg-ff with k_a > 0)
 

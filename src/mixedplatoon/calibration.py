@@ -1,4 +1,4 @@
-"""Calibration of ONE pooled IDM parameter set on recorded car-following pairs (SPEC 11).
+"""Calibration of ONE pooled IDM parameter set on recorded car-following pairs (docs/spec.md §11).
 
 Each recorded follower is simulated behind its recorded leader (the leader replayed by speed,
 exactly as the simulator does: data.model.leader_profiles) with the project's IDM

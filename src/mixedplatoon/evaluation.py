@@ -11,12 +11,12 @@ partition such as ``2-2-1`` (must sum to k). Baselines on the *same* leaders:
   directly; otherwise the shipped chains of k + 1 vehicles that start with that leader's pair
   are used (the module is re-run behind the chain's leader, over the chain's common frames).
   Leaders without such a chain are listed; when none has one, the IDM platoon stands in and the
-  output says so (SPEC 9).
+  output says so (docs/spec.md §9).
 
 Every section holds ``vehicles`` (per-vehicle records averaged over the non-collided leaders,
 keys of `mixedplatoon simulate`), ``platoon`` (means over leaders), ``per_leader`` and the
 collided leaders, which are never averaged in silently (metrics.aggregate_platoons). The
-targets of issue 3 item 5 are checked in ``targets`` (pass / fail / n/a with the numbers).
+the targets of the evaluation are checked in ``targets`` (pass / fail / n/a with the numbers).
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ from mixedplatoon.units import SAFE_TIME_GAP_S
 BASELINES = ("field", "idm", "ctg", "ctg-ff")
 DEFAULT_MIN_DURATION_S = 30.0
 
-# Targets of issue 3 item 5 (paper Sec. 4.2; SPEC 10).
+# Targets of the held-out evaluation (paper Sec. 4.2; docs/spec.md §10).
 TARGET_DR_CAV5 = 0.32
 TARGET_FUEL_DECREASE_PCT = 28.0
 TARGET_FIELD_REDUCTIONS_PCT = {"dampening_ratio": 36.3, "comfort_cost": 53.9,
@@ -346,7 +346,7 @@ def _row(name, value, target, passed, unit="", note=""):
 
 
 def check_targets(result: dict) -> list[dict]:
-    """Issue 3 item 5 targets as pass / fail / n/a rows with the numbers."""
+    """The evaluation targets as pass / fail / n/a rows with the numbers."""
     k = result["module"]["k"]
     rows = []
     dr5 = _last(result, "dampening_ratio")

@@ -41,7 +41,8 @@ def _log_rate(k: np.ndarray, v_kmh: np.ndarray, a_kmhs: np.ndarray) -> np.ndarra
 def vt_micro(speed_mps, accel_mps2):
     """Fuel rate in ml/s for speed (m/s) and acceleration (m/s^2), element-wise.
 
-    Speed is clipped to [0, v_f] and acceleration to [a_min, a_max] (SPEC 7) before evaluating.
+    Speed is clipped to [0, v_f] and acceleration to [a_min, a_max] (docs/spec.md §7) before
+    evaluating.
     """
     v = np.clip(np.asarray(speed_mps, dtype=float), 0.0, FREE_FLOW_SPEED_MPS)
     a = np.clip(np.asarray(accel_mps2, dtype=float), ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)

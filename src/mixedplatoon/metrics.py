@@ -1,4 +1,4 @@
-"""Evaluation indexes of a rollout (paper Sec. 4.2, SPEC 8), per vehicle and per platoon.
+"""Evaluation indexes of a rollout (paper Sec. 4.2, docs/spec.md §8), per vehicle and per platoon.
 
 Every index is computed over the *valid steps* of a platoon, t = 0 .. L-1 with
 L = ``Rollout.valid_steps`` (the data end, or the first sample with a gap <= 0): the state at
@@ -7,8 +7,8 @@ collides is flagged ``collided`` and its indexes stop before the collision. All 
 (B platoons, T samples, V vehicles), vehicle 0 the platoon leader; the computation is a few
 masked whole-array operations, no loop over vehicles or platoons.
 
-The cost indexes use the paper's units (SPEC 2): spacing deviation and relative speed in ft and
-ft/s, acceleration in ft/s^2, fuel in ml/s (VT-Micro). Everything else is SI.
+The cost indexes use the paper's units (docs/spec.md §2): spacing deviation and relative speed in
+ft and ft/s, acceleration in ft/s^2, fuel in ml/s (VT-Micro). Everything else is SI.
 See docs/metrics.md for the definitions.
 """
 
@@ -78,7 +78,7 @@ def reference_indices(topology: Sequence[int], reference: str | Sequence[int] = 
     """Reference vehicle of each vehicle's dampening ratio, an int array (V,).
 
     'platoon': vehicle 0 (the platoon leader) for every vehicle (the paper's cumulative ratio
-    through the platoon). 'module': each CAV's subsystem leader (SPEC 5 decomposition); the
+    through the platoon). 'module': each CAV's subsystem leader (docs/spec.md §5 decomposition); the
     leader and the HDVs keep the platoon leader. Or an explicit sequence of V indices.
     """
     n_vehicles = len(topology) + 1
@@ -220,7 +220,7 @@ class RunMetrics:
 
 
 def evaluate(rollout: Rollout, reference: str | Sequence[int] = "platoon") -> RunMetrics:
-    """Per-vehicle and per-platoon indexes of a rollout (SPEC 8)."""
+    """Per-vehicle and per-platoon indexes of a rollout (docs/spec.md §8)."""
     arrays = vehicle_metrics_arrays(rollout, reference)
     b, _, n_vehicles = rollout.speed.shape
     ids = list(rollout.leader_ids) if rollout.leader_ids else [str(i) for i in range(b)]

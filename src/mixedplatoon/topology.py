@@ -106,7 +106,7 @@ def decompose(
     max_module: int = MAX_MODULE_SIZE,
     strategy: str | None = None,
 ) -> list[Subsystem]:
-    """Split a mixed platoon into subsystems, in platoon order (SPEC 5).
+    """Split a mixed platoon into subsystems, in platoon order (docs/spec.md §5).
 
     Each maximal run of consecutive CAVs is led by the vehicle right in front of it (an HDV or
     the platoon leader). A run longer than ``max_module`` is cut into modules of ``max_module``;

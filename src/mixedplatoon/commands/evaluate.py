@@ -70,7 +70,7 @@ def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, mo
                f"({result['leaders']}), engine {result['engine']}")
     click.echo(format_comparison(result))
     click.echo("")
-    click.echo("targets (issue 3 item 5):")
+    click.echo("targets (paper Sec. 4.2, docs/evaluate.md):")
     click.echo(format_targets(result["targets"]))
     for note in result["notes"]:
         click.echo(f"note: {note}")

@@ -67,7 +67,7 @@ def _idm(preset: str):
         if preset.strip().lower() not in ("calibrated", "default"):
             raise
         note = (f"note: {exc}; falling back to the '{FALLBACK_IDM}' IDM preset "
-                "(SPEC 11 pooled fit on set A lane 2)")
+                "(docs/spec.md §11 pooled fit on set A lane 2)")
         return idm_preset(FALLBACK_IDM), FALLBACK_IDM, note
 
 
@@ -152,7 +152,7 @@ def format_table(records: list[dict]) -> str:
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration_s, lag_s,
             delay_steps, noise_mps, position_noise_m, engine, no_figures):
-    """Simulate a mixed platoon behind a leader and score it (SPEC 8 indexes)."""
+    """Simulate a mixed platoon behind a leader and score it (docs/spec.md §8 indexes)."""
     from mixedplatoon.controllers.registry import UnknownControllerError, make_controller
     from mixedplatoon.data.model import leader_profiles
     from mixedplatoon.data.synthetic import is_synthetic

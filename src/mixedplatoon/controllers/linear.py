@@ -1,4 +1,4 @@
-"""Linear car-following controllers on the modules' spacing policy (SPEC 4, 6, 11).
+"""Linear car-following controllers on the modules' spacing policy (docs/spec.md §4, §6, §11).
 
 `ctg`: a = k_s dd + k_v dv (constant time gap, tau* = 1 s, l_i = 6.4 m);
 `ctg-ff`: the same plus k_a times the predecessor's latest acceleration (a CACC using V2X);

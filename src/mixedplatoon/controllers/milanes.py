@@ -5,7 +5,7 @@ re-derived here, and checked step by step against libsumo 1.28 (tests/test_milan
 Both SUMO laws are speed-based: each step they compute the speed the vehicle should have one
 step later. Here that becomes the commanded acceleration a = (v_next - v) / dt, which is exactly
 how SUMO applies it (``newSpeed = speed + ACCEL2SPEED(accel)``); the simulator then applies the
-bounds of SPEC 4 (SUMO clamps newSpeed >= 0 the same way).
+bounds of docs/spec.md §4 (SUMO clamps newSpeed >= 0 the same way).
 
 Notation: ``g`` = SUMO's ``gap2pred``, the bumper-to-bumper gap minus the follower's ``minGap``;
 ``v_des`` = desired speed (the lane limit, v_f); ``verr = v - v_des``; ``dv = v_pred - v``.

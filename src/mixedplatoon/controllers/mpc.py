@@ -1,11 +1,11 @@
-"""Receding-horizon MPC of a CAV subsystem as a sparse QP solved by OSQP (SPEC 6, 11).
+"""Receding-horizon MPC of a CAV subsystem as a sparse QP solved by OSQP (docs/spec.md §6, §11).
 
 Model: each of the subsystem's k CAVs is a double integrator over H steps of h seconds
 (default H = 50, h = 0.1 s: a 5 s horizon), state (x_j, v_j), input a_j held over a step:
 x' = x + h v + h^2 / 2 a, v' = v + h a (exact for piecewise-constant accelerations; the same
 positions as the simulator's ballistic update while v stays >= 0).
 
-Stage cost (the paper's running cost l_i, eq. 8-10, SPEC 6), summed over the k CAVs, for
+Stage cost (the paper's running cost l_i, eq. 8-10, docs/spec.md §6), summed over the k CAVs, for
 t = 1..H on the states and t = 0..H-1 on the inputs:
     dd^2 + 0.5 dv^2 + 0.5 a^2,   dd = x_p - x_j - (tau* v_j + l_i),  dv = v_p - v_j,
 where p is the CAV's predecessor (the subsystem leader for the first CAV). The paper states the
@@ -13,10 +13,11 @@ cost in feet; in SI it is the same cost divided by 0.3048^2, so the same weights
 same minimiser. Fuel (VT-Micro) is omitted: it is not convex, and its linearisation about the
 current speed adds a term ~ a that mostly duplicates the comfort weight (documented choice).
 
-Constraints: a in [a_min, a_max]; v in [0, v_f] for t = 1..H; the safe time gap (SPEC 3, g_t =
-0.6 s), linear in the state: gap_j = x_p - x_j - L_p >= g_t v_j + m (m = 1 m margin, so that
-the equilibrium of eq. 2 is strictly inside for every v >= 0). By default this constraint is soft:
-a slack s >= 0 per CAV over the horizon (``slack_per_step=True``: per CAV and step) with cost
+Constraints: a in [a_min, a_max]; v in [0, v_f] for t = 1..H; the safe time gap
+(docs/spec.md §3, g_t = 0.6 s), linear in the state: gap_j = x_p - x_j - L_p >= g_t v_j + m
+(m = 1 m margin, so that the equilibrium of eq. 2 is strictly inside for every v >= 0).
+By default this constraint is soft: a slack s >= 0 per CAV over the horizon
+(``slack_per_step=True``: per CAV and step) with cost
 1e4 s^2 + 1e3 s (the linear term makes it an exact penalty: s = 0 when the hard problem is
 feasible, unless a constraint multiplier exceeds 1e3), so the QP is always feasible (the rest
 is: from any v in [0, v_f], a = 0 keeps the speed bounds). With ``soft_time_gap=False`` an
@@ -229,7 +230,7 @@ class MPCController:
     standstill_m: float = STANDSTILL_SPACING_M  # l_i
     safe_time_gap_s: float = SAFE_TIME_GAP_S  # g_t of the constraint
     min_gap_margin_m: float = 1.0  # m in gap >= g_t v + m
-    spacing_weight: float = 1.0  # on dd^2 (SPEC 6 Q_i)
+    spacing_weight: float = 1.0  # on dd^2 (docs/spec.md §6 Q_i)
     speed_weight: float = 0.5  # on dv^2
     accel_weight: float = 0.5  # on a^2 (comfort M_i)
     a_min_mps2: float = ACCEL_MIN_MPS2

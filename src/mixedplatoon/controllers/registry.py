@@ -14,10 +14,11 @@ from mixedplatoon.controllers.milanes import make_acc, make_cacc
 from mixedplatoon.controllers.mpc import make_mpc
 from mixedplatoon.physics.rollout import Controller
 
-CTG_FF_GAIN = 0.4  # feed-forward gain of `ctg-ff` on the predecessor's acceleration (SPEC 6)
+# feed-forward gain of `ctg-ff` on the predecessor's acceleration (docs/spec.md §6)
+CTG_FF_GAIN = 0.4
 # (k_s, k_v) of `ctg`, tuned on the training split (mixedplatoon.baselines, docs/evaluate.md):
-# the SPEC 6 probe's 0.2 / 0.6 collides behind 3 of the 129 training leaders. For `ctg-ff` the
-# tuning kept 0.2 / 0.6 / 0.4 (the best grid point was 0.07 % better on the objective).
+# the docs/spec.md §6 probe's 0.2 / 0.6 collides behind 3 of the 129 training leaders. For
+# `ctg-ff` the tuning kept 0.2 / 0.6 / 0.4 (the best grid point was 0.07 % better on the objective).
 CTG_TUNED_GAINS = (0.15, 1.0)
 
 CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
@@ -35,7 +36,7 @@ CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
         "split (python -m mixedplatoon.baselines tune)",
     ),
     "ctg-probe": (lambda **kw: ConstantTimeGap(**{"name": "ctg-probe", **kw}),
-                  "constant time gap with the SPEC 6 probe gains, a = 0.2 dd + 0.6 dv"),
+                  "constant time gap with the docs/spec.md §6 probe gains, a = 0.2 dd + 0.6 dv"),
     "ctg-ff": (
         lambda **kw: ConstantTimeGap(**{"feedforward_gain": CTG_FF_GAIN, "name": "ctg-ff", **kw}),
         "ctg + 0.4 x predecessor acceleration (CACC on the same spacing policy)",

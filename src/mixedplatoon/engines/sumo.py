@@ -6,7 +6,7 @@ equilibrium, the leader replayed from its profile, HDVs driven by SUMO's own car
 (B, T, V) arrays in a `Rollout`. SUMO runs through libsumo (one simulation per process) with the
 ballistic update, so with IDM it reproduces the internal engine to rounding (see docs/sumo.md).
 
-Mapping (SPEC 4, 11):
+Mapping (docs/spec.md §4, §11):
 - road: B separate single-lane straight edges (one per platoon) written by netconvert into a
   temporary directory, long enough for the longest trajectory; platoons never interact, so one
   SUMO step advances all B platoons and the controller sees the same batched Observation;
@@ -354,7 +354,7 @@ def simulate_sumo(
 
 
 def _bounded_next_speed(speed, cmd, opts: SimulationOptions):
-    """v' = max(0, v + a dt) with a the command bounded as in SPEC 4 (kinematics.
+    """v' = max(0, v + a dt) with a the command bounded as in docs/spec.md §4 (kinematics.
     bound_acceleration), in the internal engine's order of floating-point operations."""
     dt = opts.dt_s
     a = np.clip(cmd, opts.a_min_mps2, opts.a_max_mps2)

@@ -1,4 +1,5 @@
-"""Gymnasium environments of control modules M_k (SPEC 6): single, batched vector, SB3 VecEnv.
+"""Gymnasium environments of control modules M_k (docs/spec.md §6): single, batched vector,
+SB3 VecEnv.
 
 Registered ids (on import of this package): ``mixedplatoon/Module-v0`` (kwargs k,
 energy_weight, reward_variant, obs_variant, episode_steps, leaders, ...), with

@@ -1,12 +1,13 @@
 """The batched core of the module environments: B independent subsystems in one numpy step.
 
 Subsystem = the module leader (a recorded trajectory replayed exactly, physics.rollout style)
-followed by k CAVs moved by physics.kinematics.bound_acceleration + ballistic_step (SPEC 4).
+followed by k CAVs moved by physics.kinematics.bound_acceleration + ballistic_step
+(docs/spec.md §4).
 The policy output becomes accelerations through env.action.module_command (action variant
 'direct' or 'residual-ctgff'). Both the single gymnasium environment (B = 1) and the vector
 environments wrap this class, so their semantics are identical by construction.
 
-Episodes (SPEC 6): sub-environment b, episode e draws its leader and a start sample from a
+Episodes (docs/spec.md §6): sub-environment b, episode e draws its leader and a start sample from a
 counter-based hash of (seed_b, e) (SplitMix64), so episode contents do not depend on how many
 sub-environments run beside it. Followers start in equilibrium (v_i = v_leader(0),
 d_i = v_i tau* + l_i, accel 0). An episode ends on collision (some gap <= 0: terminated) or at
@@ -309,7 +310,7 @@ class ModuleCore:
 
     # -- observation ----------------------------------------------------------------------------
     def relative_state(self, x=None, v=None):
-        """(gap, dv, dd) of the k CAVs, each (B, k), from the current state (SPEC 4)."""
+        """(gap, dv, dd) of the k CAVs, each (B, k), from the current state (docs/spec.md §4)."""
         x = self.x if x is None else x
         v = self.v if v is None else v
         spacing = x[:, :-1] - x[:, 1:]

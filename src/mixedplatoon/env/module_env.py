@@ -1,4 +1,4 @@
-"""Gymnasium environment of control module M_k (SPEC 6): a batch of one of ModuleCore.
+"""Gymnasium environment of control module M_k (docs/spec.md §6): a batch of one of ModuleCore.
 
 Observation: ``env.observation.module_observation`` (4k numbers for obs variant 'paper',
 4k + 1 + k for 'v2'), float32. Action: k accelerations in m/s^2, Box[a_min, a_max]

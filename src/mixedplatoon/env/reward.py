@@ -1,13 +1,13 @@
-"""Reward of control module M_k (paper eq. 8-19, SPEC 6) as pure batched functions.
+"""Reward of control module M_k (paper eq. 8-19, docs/spec.md §6) as pure batched functions.
 
 All inputs are SI arrays of shape (B, k) (B sub-environments, k CAVs); the running cost is
 evaluated in feet units (ft, ft/s, ft/s^2) via ``units.m_to_ft`` and fuel in ml/s, exactly as
-the paper defines it (SPEC 2). Variants are selected by name:
+the paper defines it (docs/spec.md §2). Variants are selected by name:
 
 ``paper``  r_o = exp(-(C l + F e(v, a)))                    (eq. 17, as written)
 ``v2``     r_o = exp(-(C l + F (e(v, a) - e(v, 0))))         (excess fuel over cruising)
 ``v3``     the project default: v2's r_o, plus terms that do not saturate and grade what the
-           evaluation indexes (SPEC 8) measure, and a smooth time-gap barrier:
+           evaluation indexes (docs/spec.md §8) measure, and a smooth time-gap barrier:
            r = r_o - w_l l - w_a a^2 - w_e F (e(v, a) - e(v, 0))
                - w_b max(0, (g_b - g/v) / (g_b - g_t))^2  (v > 0)   + S, G, D as in the paper
            with l the same ft-unit running cost (incl. comfort), a in m/s^2 (dampening: the

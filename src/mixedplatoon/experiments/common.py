@@ -1,4 +1,4 @@
-"""Shared harness of the paper experiments (SPEC 10): controllers by name, runs, outputs.
+"""Shared harness of the paper experiments (docs/spec.md §10): controllers by name, runs, outputs.
 
 Every experiment compares the shipped RL modules (``rl`` = M_k, ``rl0`` = M_k^0) with IDM HDVs
 and the classical CAV controllers in the same harness. A controller that is known to the

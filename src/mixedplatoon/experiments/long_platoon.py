@@ -1,7 +1,7 @@
 """Pure CAV platoon vs IDM HDV platoon, 15 followers (paper Figs. 16-17).
 
-The rl controller decomposes 15 CAVs into M_5 x 3 (SPEC 5). The figures use one held-out leader
-with frequent acceleration / deceleration (largest acceleration std; the paper picks a leader
+The rl controller decomposes 15 CAVs into M_5 x 3 (docs/spec.md §5). The figures use one held-out
+leader with frequent acceleration / deceleration (largest acceleration std; the paper picks a leader
 with disturbances and a short standstill); the table covers every held-out leader (>= 50 s).
 Per vehicle: mean speed, minimum speed and mean fuel (Fig. 17); heat maps of speed and
 acceleration over vehicle x time (Fig. 16).

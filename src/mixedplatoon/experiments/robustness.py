@@ -1,4 +1,4 @@
-"""Robustness suite (issue 5, item 2): controllers under non-ideal conditions.
+"""Robustness suite: controllers under non-ideal conditions.
 
 Every (controller, condition, topology) is one resumable cell (``runner.run_tasks`` with a
 ``CellStore`` under ``out_dir/cells``): a batched rollout of all the condition's leaders, scored

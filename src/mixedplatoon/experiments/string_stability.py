@@ -295,8 +295,8 @@ def resolve_spec(spec: ControllerSpec, idm_fallback: bool = True
             except FileNotFoundError as exc:
                 if not idm_fallback or preset not in ("calibrated", "default"):
                     raise
-                notes.append(f"{exc}; used the '{FALLBACK_IDM}' preset (SPEC 11 pooled fit on "
-                             "set A lane 2) instead")
+                notes.append(f"{exc}; used the '{FALLBACK_IDM}' preset (docs/spec.md §11.1 "
+                             "pooled fit on set A lane 2) instead")
                 return "hdv", idm_preset(FALLBACK_IDM), notes
         from mixedplatoon.controllers.registry import make_controller
 

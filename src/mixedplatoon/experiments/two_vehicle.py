@@ -4,7 +4,8 @@ Each held-out pair's leader drives one follower: the recorded human (field), an 
 (calibrated), or a CAV (rl = M_1, rl0 = M_1^0, ctg, ctg-ff, acc, cacc, mpc). Reductions of the
 follower's cumulative dampening ratio, comfort cost and energy against the recorded follower
 are computed from the means over the (non-collided) pairs: 100 (field - x) / field.
-Simulated followers start in equilibrium (SPEC 4); the recorded follower starts as recorded.
+Simulated followers start in equilibrium (docs/spec.md §4); the recorded follower starts as
+recorded.
 """
 
 from __future__ import annotations

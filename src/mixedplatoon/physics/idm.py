@@ -1,4 +1,4 @@
-"""Intelligent Driver Model (Treiber, Hennecke, Helbing 2000), batched, for HDVs (SPEC 11).
+"""Intelligent Driver Model (Treiber, Hennecke, Helbing 2000), batched, for HDVs (docs/spec.md §11).
 
 a = a_max [1 - (v/v0)^delta - (s*/s)^2],  s* = s0 + max(0, v T + v dv / (2 sqrt(a_max b)))
 with s the bumper-to-bumper gap and dv = v - v_leader. Parameters may be floats or arrays that
@@ -51,7 +51,8 @@ class IDMParams:
 
 
 TREIBER2000 = IDMParams(33.3, 1.6, 2.0, 0.73, 1.67, 4.0)
-# Pooled gap-RMSE fit on set A lane 2 (SPEC 11 reference; the project's own fit is `calibrated`).
+# Pooled gap-RMSE fit on set A lane 2 (docs/spec.md §11.1 reference; the project's own fit is
+# `calibrated`).
 SETA_LANE2_QUICKFIT = IDMParams(17.1, 1.49, 0.5, 2.55, 2.51, 4.0)
 
 

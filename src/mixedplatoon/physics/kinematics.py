@@ -1,4 +1,4 @@
-"""Ballistic point-mass kinematics with acceleration and speed bounds (SPEC 4).
+"""Ballistic point-mass kinematics with acceleration and speed bounds (docs/spec.md §4).
 
 All functions are pure and element-wise over arrays of any shape (platoons x vehicles).
 """

@@ -174,7 +174,8 @@ class Rollout:
 def initial_spacings(
     speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDMParams, leader_length_m: np.ndarray
 ) -> np.ndarray:
-    """Front-to-front spacings (B, N) of each follower at the initial equilibrium (SPEC 4)."""
+    """Front-to-front spacings (B, N) of each follower at the initial equilibrium
+    (docs/spec.md §4)."""
     n = len(topology)
     b = speed0_mps.shape[0]
     spacing = np.empty((b, n))
@@ -380,8 +381,8 @@ def simulate(
     HDVs follow IDM with ``hdv_params`` (floats, or arrays per follower / per (platoon,
     vehicle)); CAVs follow ``cav_controller``, which receives an Observation whose arrays are
     only valid during the call (copy what you keep). Followers start in equilibrium at the
-    leader's initial speed (SPEC 4). With ``record=False`` only the final state and collisions
-    are kept (for throughput benchmarks).
+    leader's initial speed (docs/spec.md §4). With ``record=False`` only the final state and
+    collisions are kept (for throughput benchmarks).
     """
     from mixedplatoon.topology import parse_topology
 
@@ -445,7 +446,7 @@ def simulate(
                 cmd[:] = cav_cmd[:, 1:]
             else:
                 np.copyto(cmd, cav_cmd[:, 1:], where=cav_f)
-        # bounds (SPEC 4): [a_min, a_max], and 0 <= v + a dt <= v_max
+        # bounds (docs/spec.md §4): [a_min, a_max], and 0 <= v + a dt <= v_max
         np.clip(cmd, opts.a_min_mps2, opts.a_max_mps2, out=cmd)
         np.multiply(fspeed, -1.0 / dt, out=tmp)
         np.maximum(cmd, tmp, out=cmd)

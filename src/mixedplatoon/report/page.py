@@ -12,7 +12,7 @@ from pathlib import Path
 
 from mixedplatoon.runner import atomic_write_text
 
-# Known causes of differences, one fixed sentence per experiment (SPEC 9, 6).
+# Known causes of differences, one fixed sentence per experiment (docs/spec.md §9, §6).
 KNOWN_CAUSES = {
     "training_curves": "Episode rewards depend on the reward variant and the episode length of "
                        "each preset, so their scale differs from the paper's.",
@@ -21,7 +21,7 @@ KNOWN_CAUSES = {
                    "recorded follower starts as recorded; and the project's HDV/field baseline "
                    "is the recorded human, whose smoothing lowers its accelerations.",
     "six_vehicle": "The held-out data give very few six-vehicle chains (the paper had 191), so "
-                   "one chain stands for the figure; the modules' reward variant (SPEC 6) "
+                   "one chain stands for the figure; the modules' reward variant (docs/spec.md §6) "
                    "changes the trade-off between spacing and dampening.",
     "strategies": "Strategy comparisons use held-out leaders of the project's split and the "
                   "project's trained modules; classical controllers ignore the strategy.",

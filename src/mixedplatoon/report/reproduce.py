@@ -51,7 +51,7 @@ def measure_latency(controllers, k: int = 5, steps: int = 300) -> list[dict]:
 
 
 def data_counts() -> list[dict]:
-    """The data's counts beside the paper's (SPEC 9); never faked."""
+    """The data's counts beside the paper's (docs/spec.md §9); never faked."""
     from mixedplatoon.data import chains, heldout_leaders
 
     rows = [

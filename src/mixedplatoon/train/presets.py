@@ -1,7 +1,7 @@
 """Training presets of control modules M_k (dataclasses).
 
 ``paper``: the paper exactly (Table 1, Sec. 3.3): reward and observation as written, lr 1e-5
-for actor and critic, minibatch 512, clip 0.2, gamma 0.99, GAE lambda 0.95 (SPEC 3), 4
+for actor and critic, minibatch 512, clip 0.2, gamma 0.99, GAE lambda 0.95 (docs/spec.md §3), 4
 parallel workers (= 4 sub-environments of the batched VecEnv, stepped by one process with the
 latest global policy; one global learner, SB3 PPO), 400 episodes of 218 steps for M_1 and
 230 for M_2..M_5, guided start for k >= 2 (first 80 episodes behind an under-trained M_1).
@@ -107,8 +107,8 @@ PAPER = TrainPreset(
     name="paper",
     episodes=PAPER_EPISODES,
     guided_start=True,
-    notes="Shi et al. Table 1 + Sec. 3.3; GAE lambda 0.95 (SPEC 3); network size not given "
-    "by the paper: 64x64 tanh",
+    notes="Shi et al. Table 1 + Sec. 3.3; GAE lambda 0.95 (docs/spec.md §3); network size not "
+    "given by the paper: 64x64 tanh",
 )
 
 DEFAULT = TrainPreset(

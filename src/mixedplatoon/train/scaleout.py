@@ -1,4 +1,4 @@
-"""Many trainings at once (issue 3 item 3): a grid of module sizes x seeds as independent tasks,
+"""Many trainings at once: a grid of module sizes x seeds as independent tasks,
 on a local process pool or as Ray tasks on a cluster (mixedplatoon.runner). Each training writes
 its own run directory and checkpoints, and every finished one is stored as a cell, so an
 interrupted grid resumes: finished trainings are skipped, unfinished ones continue from their
