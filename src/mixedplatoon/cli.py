@@ -50,8 +50,14 @@ class LazyGroup(click.Group):
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="mixedplatoon")
-def main():
+@click.option("-q", "--quiet", is_flag=True,
+              help="No progress bars or progress lines (results and errors still print).")
+def main(quiet: bool = False):
     """mixedplatoon: cooperative CAV control in mixed platoons (Shi et al.), on NGSIM data."""
+    from mixedplatoon.progress import set_quiet
+
+    if quiet:
+        set_quiet(True)
 
 
 if __name__ == "__main__":
