@@ -101,3 +101,25 @@ def test_bad_sweep_input(tmp_path):
     with pytest.raises(TopologyError, match="fraction in"):
         penetration.run(tmp_path, controllers="ctg", max_leaders=1, seeds=[0], rates=(1.5,))
     assert not (tmp_path / "cells").exists() or not list((tmp_path / "cells").iterdir())
+
+
+def test_truncated_or_empty_sweep_cells_are_named_and_recomputed(tmp_path, capsys):
+    opts = dict(OPTS, seeds=[0], rates=(0.0, 1.0))
+    fresh = tmp_path / "fresh"
+    penetration.run(fresh, **opts)
+    out = tmp_path / "damaged"
+    penetration.run(out, **opts)
+    cells = sorted((out / "cells").glob("cell-*.json"))
+    cells[0].write_text(cells[0].read_text()[:40])
+    cells[1].write_text("{}")
+    body = json.loads(cells[2].read_text())
+    body["result"].pop("fuel_ml_per_s")
+    cells[2].write_text(json.dumps(body))
+    capsys.readouterr()
+    penetration.run(out, **opts)
+    err = capsys.readouterr().err
+    for c in cells[:3]:
+        assert f"cell {c} is damaged" in err
+    assert f"skipped {len(cells) - 3} cells" in err
+    assert _table(out) == _table(fresh)
+    assert len(list((out / "cells").glob("cell-*.json"))) == len(cells)

@@ -65,3 +65,34 @@ def test_ray_local_cluster():
     results = run_tasks(vt_micro, tasks, ray_address="local", workers=2, progress=False)
     assert results == [vt_micro(**t) for t in tasks]
     assert not ray.is_initialized()
+
+
+def test_damaged_cells_are_named_discarded_and_recomputed(tmp_path, capsys):
+    store = CellStore(tmp_path)
+    tasks = [{"x": i} for i in range(4)]
+    first = run_tasks(square, tasks, workers=1, store=store, progress=False)
+    paths = [store.path(t) for t in tasks]
+    paths[0].write_text(paths[0].read_text()[:25])  # truncated by a kill mid-copy
+    paths[1].write_text("{}")
+    paths[2].write_text(json.dumps({"key": {"x": 99}, "result": {"y": 0}}))  # another cell's
+    capsys.readouterr()
+    again = run_tasks(square, tasks, workers=1, store=CellStore(tmp_path), progress=False)
+    err = capsys.readouterr().err
+    for p, why in zip(paths[:3], ("not valid JSON", "no result", "another cell"), strict=True):
+        assert p.name in err and why in err
+    assert paths[3].name not in err
+    assert [r["y"] for r in again] == [r["y"] for r in first]
+    assert all(CellStore(tmp_path).has(t) for t in tasks)
+
+
+def test_a_rerun_says_how_many_cells_it_skipped(tmp_path, capsys):
+    store = CellStore(tmp_path)
+    tasks = [{"x": i} for i in range(5)]
+    run_tasks(square, tasks[:3], workers=1, store=store, desc="cells", unit="cell")
+    capsys.readouterr()
+    run_tasks(square, tasks, workers=1, store=store, desc="cells", unit="cell")
+    err = capsys.readouterr().err
+    assert "skipped 3 cells (finished in an earlier run)" in err
+    assert "done 5/5 cells" in err and "3 skipped" in err
+    run_tasks(square, tasks, workers=1, store=store, progress=False)
+    assert capsys.readouterr().err == ""

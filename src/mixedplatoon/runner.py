@@ -1,6 +1,11 @@
 """Running many independent jobs (trainings, sweep cells): locally on a process pool, or as Ray
 tasks on a cluster; results stored atomically so an interrupted run resumes where it stopped.
 
+Workers never outlive the command that started them: pool workers get a parent-death signal
+and a parent watchdog (mixedplatoon.worker_lifetime), and a local Ray gets a reaper process.
+A stored cell that cannot be read back (truncated, empty, another key) is named in a note,
+discarded and recomputed.
+
 Ray is optional (`pip install mixedplatoon[ray]`); it is imported only when an address is given.
 """
 
@@ -9,6 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import sys
 import tempfile
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -17,7 +23,8 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from tqdm.auto import tqdm
+from mixedplatoon.progress import progress as progress_bar
+from mixedplatoon.worker_lifetime import die_with_parent, local_ray_reaper
 
 
 def _current_umask() -> int:
@@ -77,12 +84,23 @@ def _jsonable(x):
     raise TypeError(f"cannot write {type(x).__name__} as JSON")
 
 
-class CellStore:
-    """One JSON file per finished cell under ``root``; the key is any JSON-able dict."""
+def note(text: str) -> None:
+    """A note on stderr (stdout carries results); shown even with --quiet."""
+    print(f"note: {text}", file=sys.stderr, flush=True)
 
-    def __init__(self, root: str | os.PathLike):
+
+class CellStore:
+    """One JSON file per finished cell under ``root``; the key is any JSON-able dict.
+
+    ``validate(result)`` (optional) returns why a stored result is unusable, or None; such a
+    cell, like one that is not valid JSON or holds another key, is discarded with a note."""
+
+    def __init__(self, root: str | os.PathLike,
+                 validate: Callable[[Any], str | None] | None = None):
         self.root = Path(root)
         self.root.mkdir(parents=True, exist_ok=True)
+        self.validate = validate
+        self.discarded: list[str] = []
 
     @staticmethod
     def key_text(key: dict) -> str:
@@ -92,11 +110,37 @@ class CellStore:
         digest = hashlib.sha1(self.key_text(key).encode()).hexdigest()[:16]
         return self.root / f"cell-{digest}.json"
 
+    def _problem(self, key: dict, path: Path) -> tuple[str | None, Any]:
+        try:
+            cell = json.loads(path.read_text())
+        except (ValueError, UnicodeDecodeError) as exc:
+            return f"not valid JSON ({exc})", None
+        if not isinstance(cell, dict) or "result" not in cell:
+            return "no result in it", None
+        if self.key_text(cell.get("key")) != self.key_text(key):
+            return "it holds another cell's key", None
+        why = self.validate(cell["result"]) if self.validate is not None else None
+        return why, cell["result"]
+
     def has(self, key: dict) -> bool:
-        return self.path(key).exists()
+        """Whether an intact result is stored; a damaged one is discarded (with a note)."""
+        path = self.path(key)
+        if not path.exists():
+            return False
+        why, _ = self._problem(key, path)
+        if why is None:
+            return True
+        self.discarded.append(path.name)
+        note(f"cell {path} is damaged ({why}): discarded, it is computed again")
+        path.unlink(missing_ok=True)
+        return False
 
     def get(self, key: dict):
-        return json.loads(self.path(key).read_text())["result"]
+        path = self.path(key)
+        why, result = self._problem(key, path)
+        if why is not None:
+            raise ValueError(f"cell {path} is damaged: {why}")
+        return result
 
     def put(self, key: dict, result) -> None:
         atomic_write_json(self.path(key), {"key": key, "result": result})
@@ -118,6 +162,7 @@ def run_tasks(
     store: CellStore | None = None,
     desc: str = "tasks",
     progress: bool = True,
+    unit: str = "task",
 ) -> list:
     """Run ``fn(**task)`` for every task; return results in task order.
 
@@ -126,6 +171,7 @@ def run_tasks(
       processes (1 = in this process, no pool).
     - ``store``: finished results are written there atomically as they arrive and tasks whose
       result is already stored are skipped, so an interrupted run resumes without redoing work.
+    - ``progress``: a bar (or log lines) over the tasks naming how many were skipped.
     ``fn`` must be a module-level function (it is pickled to the workers).
     """
     results: list = [None] * len(tasks)
@@ -135,7 +181,8 @@ def run_tasks(
             results[i] = store.get(task)
         else:
             todo.append(i)
-    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc=desc, disable=not progress)
+    bar = progress_bar(total=len(tasks), desc=desc, unit=unit, quiet=None if progress else True)
+    bar.skip(len(tasks) - len(todo), "finished in an earlier run")
 
     def finish(i, value):
         results[i] = value
@@ -152,7 +199,9 @@ def run_tasks(
             for i in todo:
                 finish(i, fn(**tasks[i]))
         else:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
+                                     initializer=die_with_parent,
+                                     initargs=(os.getpid(),)) as pool:
                 futures = {pool.submit(_call, fn, tasks[i]): i for i in todo}
                 for fut in as_completed(futures):
                     finish(futures[fut], fut.result())
@@ -169,8 +218,10 @@ def _run_ray(fn, tasks, todo: Iterable[int], address: str, workers, finish) -> N
             "--ray-address needs Ray: pip install 'mixedplatoon[ray]'"
         ) from exc
     started_here = not ray.is_initialized()
+    reaper = None
     if started_here:
         if address == "local":
+            reaper = local_ray_reaper()  # ends the local cluster if this process is killed
             ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
                      log_to_driver=False)
         else:
@@ -185,6 +236,8 @@ def _run_ray(fn, tasks, todo: Iterable[int], address: str, workers, finish) -> N
     finally:
         if started_here:
             ray.shutdown()
+        if reaper is not None:
+            reaper.release()
 
 
 def parse_range(text: str) -> list[int]:

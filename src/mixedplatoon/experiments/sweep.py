@@ -76,15 +76,35 @@ def chunks(ids: Sequence[str], size: int) -> list[list[str]]:
     return [list(ids[i:i + size]) for i in range(0, len(ids), size)]
 
 
+CELL_FIELDS = ("mean_speed_mps", "min_speed_mps", "fuel_ml_per_s", "last_dampening_ratio",
+               "collided")
+
+
+def cell_problem(result) -> str | None:
+    """Why a stored sweep cell cannot be used (None: it can): the fields per_leader and
+    per_vehicle read, one value per leader."""
+    if not isinstance(result, dict):
+        return f"its result is a {type(result).__name__}, not a table"
+    missing = [k for k in ("leader_ids", *CELL_FIELDS, "per_vehicle") if k not in result]
+    if missing:
+        return f"fields {missing} are missing"
+    n = len(result["leader_ids"])
+    short = [k for k in CELL_FIELDS if not isinstance(result[k], list) or len(result[k]) != n]
+    if short or not n:
+        return f"fields {short} do not hold one value for each of its {n} leaders"
+    return None
+
+
 def run_cells(out_dir, cells: Sequence[dict], *, workers: int = 1, ray_address: str | None = None,
-              progress: bool = False) -> dict[str, dict]:
-    """Run (or load) every cell; returns {key text: result}."""
+              progress: bool = True) -> dict[str, dict]:
+    """Run (or load) every cell; returns {key text: result}. A stored cell that is damaged
+    (truncated, empty, wrong fields) is named in a note, discarded and computed again."""
     from pathlib import Path
 
-    store = CellStore(Path(out_dir) / "cells")
+    store = CellStore(Path(out_dir) / "cells", validate=cell_problem)
     uniq = list({CellStore.key_text(c): c for c in cells}.values())
     results = run_tasks(sweep_cell, uniq, workers=workers, ray_address=ray_address, store=store,
-                        desc="sweep cells", progress=progress)
+                        desc="sweep cells", progress=progress, unit="cell")
     return {CellStore.key_text(c): r for c, r in zip(uniq, results, strict=True)}
 
 

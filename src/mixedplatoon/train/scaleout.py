@@ -48,6 +48,16 @@ def train_grid(modules, seeds, out_root, *, energy_weight: float = 2.5, preset: 
     tasks = [{"k": int(k), "seed": int(s), "energy_weight": float(energy_weight),
               "preset": preset, "out_root": str(out_root), "timesteps": timesteps,
               "n_envs": n_envs, "leaders": leaders} for k in modules for s in seeds]
-    store = CellStore(Path(out_root) / "cells")
+    store = CellStore(Path(out_root) / "cells", validate=training_problem)
     return run_tasks(train_task, tasks, workers=workers, ray_address=ray_address, store=store,
-                     desc="trainings", progress=progress)
+                     desc="trainings", progress=progress, unit="training")
+
+
+def training_problem(result) -> str | None:
+    """Why a stored training cell cannot be used (None: it can)."""
+    if not isinstance(result, dict) or not {"k", "seed", "module_path"} <= set(result):
+        return "it is not a training result"
+    module = result["module_path"]
+    if module and not Path(module).is_file():
+        return f"its module {module} is gone"
+    return None
