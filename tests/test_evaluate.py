@@ -114,7 +114,7 @@ def test_cli_writes_metrics_and_user_data(mods, tmp_path):
     write_plain(LEADERS[0], data)
     out = tmp_path / "out"
     r = CliRunner().invoke(command, ["--module", "2", "--modules-dir", str(mods), "--leaders",
-                                     str(data), "--baseline", "idm", "--out", str(out)])
+                                     str(data), "--controllers", "idm", "--out", str(out)])
     assert r.exit_code == 0, r.output
     assert "targets" in r.output and "idm" in r.output
     got = json.loads((out / "metrics.json").read_text())
@@ -137,7 +137,7 @@ def test_unknown_module_size(k):
 def test_model_file_missing_corrupt_or_other_k(mods, tmp_path):
     r = CliRunner().invoke(command, ["--module", "5", "--module-file",
                                      str(tmp_path / "nope.safetensors"), "--out", str(tmp_path)])
-    assert r.exit_code == 1 and "not found" in r.output and "nope.safetensors" in r.output
+    assert r.exit_code == 2 and "not found" in r.output and "nope.safetensors" in r.output
     bad = tmp_path / "bad"
     write_linear_module(bad, 5)
     (tmp_path / "bad.safetensors").write_bytes(b"\x00garbage" * 10)
@@ -159,13 +159,13 @@ def test_strategy_must_sum_to_k_and_unknown_leaders(mods, tmp_path):
         strategy_sizes("greedy", 5)
     r = CliRunner().invoke(command, ["--module", "5", "--strategy", "3-3", "--modules-dir",
                                      str(mods), "--out", str(tmp_path)])
-    assert r.exit_code == 1 and "sums to 6" in r.output
+    assert r.exit_code == 2 and "sums to 6" in r.output
     with pytest.raises(EvaluationError, match="--leaders 'nowhere'"):
         load_leaders("nowhere")
     with pytest.raises(EvaluationError, match="no shipped pair"):
         load_leaders("A:0-0")
     r = CliRunner().invoke(command, ["--module", "1", "--leaders", "heldout:Z", "--modules-dir",
                                      str(mods), "--out", str(tmp_path)])
-    assert r.exit_code == 1 and "heldout:Z" in r.output
+    assert r.exit_code == 2 and "heldout:Z" in r.output
     with pytest.raises(EvaluationError, match="unknown --baseline"):
         evaluate_module(1, "cooperative", LEADERS[:1], ["mpc"], modules_dir=mods)

@@ -98,17 +98,26 @@ def test_unknown_controller_raises_and_unregistered_is_noted(monkeypatch):
     assert "mpc" in h.skipped and any("mpc" in n for n in h.notes)
 
 
-def test_failing_factory_is_skipped_with_its_error():
+def test_failing_factory_is_an_error_unless_skip_missing():
     def broken(**_):
         raise FileNotFoundError("weights missing")
 
+    def buggy(**_):
+        raise ZeroDivisionError("a bug")
+
     register("test-broken", broken, replace=True)
+    register("test-buggy", buggy, replace=True)
     try:
-        h = C.make_harness(("ctg", "test-broken"))
+        with pytest.raises(C.ExperimentError, match="test-broken.*weights missing.*--skip-miss"):
+            C.make_harness(("ctg", "test-broken"))
+        with pytest.raises(ZeroDivisionError):  # a bug keeps its traceback
+            C.make_harness(("ctg", "test-buggy"))
+        h = C.make_harness(("ctg", "test-broken"), skip_missing=True)
         assert h.available == ("ctg",)
         assert "weights missing" in h.skipped["test-broken"]
     finally:
         CONTROLLERS.pop("test-broken", None)
+        CONTROLLERS.pop("test-buggy", None)
 
 
 def test_t_interval_by_hand():

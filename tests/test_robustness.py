@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from mixedplatoon.commands.robustness import command
+from mixedplatoon.cli import main
 from mixedplatoon.controllers import registry
 from mixedplatoon.controllers.linear import ConstantTimeGap
 from mixedplatoon.data import leader_profiles
@@ -215,27 +215,33 @@ def test_resume_after_interruption_gives_the_same_table(tmp_path):
     assert strip == [{k: v for k, v in r.items() if k != "wall_s"} for r in first["table"]]
 
 
-def test_missing_rl_modules_are_skipped_with_a_note(tmp_path, monkeypatch):
+def test_missing_rl_modules_are_an_error_or_skipped_with_a_note(tmp_path, monkeypatch):
     def broken(**_):
         raise FileNotFoundError("module file M1.safetensors not found")
 
     monkeypatch.setitem(registry.CONTROLLERS, "rl", (broken, "test"))
+    with pytest.raises(R.RobustnessError, match="rl: could not be built.*--skip-missing"):
+        R.run(tmp_path / "a", controllers="rl,ctg", conditions="nominal", max_leaders=1,
+              figures=False)
+    assert not (tmp_path / "a").exists()  # refused before any work
     res = R.run(tmp_path, controllers="rl,ctg", conditions="nominal", max_leaders=1,
-                figures=False)
+                figures=False, skip_missing=True)
     assert "rl" in res["skipped"] and any("rl: shipped RL modules" in n for n in res["notes"])
     assert {r["controller"] for r in res["table"]} == {"ctg", "idm"}
 
 
 def test_cli_quick_subset_and_errors(tmp_path):
     runner = CliRunner()
-    out = runner.invoke(command, ["--out", str(tmp_path / "r"), "--controllers", "ctg",
-                                  "--conditions", "delay-0.3", "--max-leaders", "1", "--safety",
-                                  "--no-figures"])
+    out = runner.invoke(main, ["robustness", "--out", str(tmp_path / "r"), "--controllers",
+                               "ctg", "--conditions", "delay-0.3", "--max-leaders", "1",
+                               "--safety", "--no-figures"])
     assert out.exit_code == 0, out.output
     assert "delay-0.3" in out.output and "ctg+safety" in out.output
     df = _table(tmp_path / "r")
     assert sorted(df.controller.unique()) == ["ctg", "ctg+safety", "idm"]
-    bad = runner.invoke(command, ["--out", str(tmp_path / "b"), "--conditions", "lag-7"])
+    bad = runner.invoke(main, ["experiment", "robustness", "--out", str(tmp_path / "b"),
+                               "--conditions", "lag-7"])
     assert bad.exit_code == 2 and "lag-7" in bad.output
-    bad = runner.invoke(command, ["--out", str(tmp_path / "b"), "--controllers", "nope"])
+    bad = runner.invoke(main, ["robustness", "--out", str(tmp_path / "b"), "--controllers",
+                               "nope"])
     assert bad.exit_code == 2 and "nope" in bad.output

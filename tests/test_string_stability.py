@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from mixedplatoon.commands.string_stability import command
+from mixedplatoon.cli import main
 from mixedplatoon.controllers.linear import ConstantTimeGap, MilanesACC
 from mixedplatoon.experiments import string_stability as ss
 from mixedplatoon.experiments.string_stability import (
@@ -236,19 +236,26 @@ def test_write_outputs(tmp_path):
 
 
 def test_cli(tmp_path):
-    args = ["--controllers", "ctg-probe,ctg,ctg-ff", "--followers", "2", "--n-freq", "3", "--f-min",
-            "0.02", "--f-max", "0.2", "--warmup", "60", "--with-safety", "--out", str(tmp_path),
-            "--no-figures"]
-    r = CliRunner().invoke(command, args)
+    args = ["string-stability", "--controllers", "ctg-probe,ctg,ctg-ff", "--followers", "2",
+            "--n-freq", "3", "--f-min", "0.02", "--f-max", "0.2", "--warmup", "60", "--safety",
+            "--out", str(tmp_path), "--no-figures"]
+    r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output
-    assert "ctg-probe: NOT string stable" in r.output and "ctg-ff: string stable" in r.output
-    assert "ctg: string stable" in r.output  # the tuned gains 0.15 / 1.0
-    assert "safe-ctg" in r.output
-    table = __import__("pandas").read_csv(tmp_path / "summary.csv")
+    verdict = {ln.split()[0]: ln for ln in r.output.splitlines() if "string stable" in ln}
+    assert "NOT string stable" in verdict["ctg-probe"] and "NOT" not in verdict["ctg-ff"]
+    assert "NOT" not in verdict["ctg"]  # the tuned gains 0.15 / 1.0
+    assert "ctg+safety" in verdict
+    table = __import__("pandas").read_csv(tmp_path / "sweep" / "summary.csv")
     a = table.set_index(["controller", "vehicle"])["max_link_gain"]
     # the safety filter never binds in a small-amplitude sweep: identical gains
-    assert a["ctg"].tolist() == a["safe-ctg"].tolist()
-    r = CliRunner().invoke(command, ["--controllers", "ctg,bogus", "--out", str(tmp_path)])
+    assert a["ctg"].tolist() == a["ctg+safety"].tolist()
+    r = CliRunner().invoke(main, ["experiment", "string-stability", "--controllers",
+                                  "ctg,bogus", "--out", str(tmp_path)])
     assert r.exit_code == 2 and "bogus" in r.output
-    r = CliRunner().invoke(command, ["--f-min", "2", "--f-max", "1", "--out", str(tmp_path)])
+    r = CliRunner().invoke(main, ["string-stability", "--f-min", "2", "--f-max", "1", "--out",
+                                  str(tmp_path)])
     assert r.exit_code == 2 and "f_min_hz <= f_max_hz" in r.output
+    # the sweep is a property of the control law: no engine option, and reproduce says so
+    r = CliRunner().invoke(main, ["string-stability", "--engine", "sumo", "--out",
+                                  str(tmp_path)])
+    assert r.exit_code == 2 and "No such option '--engine'" in r.output

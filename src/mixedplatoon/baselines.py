@@ -24,7 +24,7 @@ once the actuator lags (42 of 129 training leaders collide at 6 / 4 with lag 0.5
 
 All gains of a chunk run in ONE batched simulation: the leaders are tiled once per gain triple
 and ``GainGrid`` applies per-platoon gains (the same formula as ConstantTimeGap; a test checks
-they agree). Redo it with ``python -m mixedplatoon.baselines tune [--out FILE]``.
+they agree). Redo it with ``mixedplatoon tune-baselines [--out FILE]``.
 
 ``write_linear_module`` writes the same law as a module file (card + safetensors, one linear
 layer on the paper / v2 observation): a module whose evaluation must equal `ctg` / `ctg-ff`,
@@ -33,7 +33,6 @@ used to check the module pipeline end to end.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import time
@@ -297,34 +296,3 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     atomic_write_text(base.with_suffix(".json"), json.dumps(card, indent=2) + "\n")
     return base
 
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m mixedplatoon.baselines",
-                                 description="Tune the ctg / ctg-ff gains on the training split.")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    t = sub.add_parser("tune", help="grid search (training split only)")
-    t.add_argument("--baseline", action="append", choices=("ctg", "ctg-ff"))
-    t.add_argument("--out", type=Path, default=None, help="write the full result as JSON")
-    t.add_argument("--max-leaders", type=int, default=None, help="first N training leaders")
-    t.add_argument("--no-heldout-check", action="store_true")
-    t.add_argument("--no-robust", action="store_true",
-                   help="drop the lag 0.5 s + delay 0.2 s robustness constraint")
-    args = ap.parse_args(argv)
-    result = tune(tuple(args.baseline or ("ctg", "ctg-ff")),
-                  training_profiles(args.max_leaders), heldout_check=not args.no_heldout_check,
-                  robust=not args.no_robust)
-    print(format_tuning(result))
-    for name, e in result["baselines"].items():
-        b = e["tuned"]
-        print(f"{name}: tuned k_s={b['k_s']:g} k_v={b['k_v']:g} k_a={b['k_a']:g} "
-              f"({e['wall_s']} s)")
-    if args.out:
-        from mixedplatoon.runner import atomic_write_json
-
-        atomic_write_json(args.out, result)
-        print(f"wrote {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

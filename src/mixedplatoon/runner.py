@@ -165,9 +165,9 @@ def _run_ray(fn, tasks, todo: Iterable[int], address: str, workers, finish) -> N
     try:
         import ray
     except ImportError as exc:  # pragma: no cover - depends on the extra
-        raise RuntimeError(
-            "--ray-address needs Ray: pip install 'mixedplatoon[ray]'"
-        ) from exc
+        from mixedplatoon.extras import MissingExtraError
+
+        raise MissingExtraError("ray", "--ray-address") from exc
     started_here = not ray.is_initialized()
     if started_here:
         if address == "local":

@@ -6,8 +6,11 @@ import json
 
 import click
 
+from mixedplatoon.commands.errors import Command
+from mixedplatoon.commands.options import OUT_FILE
 
-@click.command("calibrate-idm")
+
+@click.command("calibrate-idm", cls=Command)
 @click.option("--source", type=click.Choice(["A", "B", "all"]), default="A", show_default=True,
               help="Training pairs to fit on (set A, set B or both).")
 @click.option("--seed", type=int, default=42, show_default=True)
@@ -17,7 +20,7 @@ import click
               help="DE population per parameter (longer fit: 20).")
 @click.option("--tol", type=float, default=1e-6, show_default=True)
 @click.option("--no-polish", is_flag=True, help="Skip the Powell refinement after DE.")
-@click.option("--out", type=click.Path(dir_okay=False), default=None,
+@click.option("--out", type=OUT_FILE, default=None,
               help="Where to write the JSON (default: the package's resources/"
                    "idm_calibrated.json, read by idm_preset('calibrated')).")
 @click.option("--dry-run", is_flag=True, help="Fit and print, do not write the JSON.")

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import click
+
+from mixedplatoon.commands.errors import Group
+from mixedplatoon.commands.options import OUT_DIR
 
 PAPER_COUNTS = {
     "leaders_ge_30s": 333, "leaders_ge_50s": 180,
@@ -52,9 +54,9 @@ def summary_data() -> dict:
     }
 
 
-@click.group("data")
+@click.group("data", cls=Group)
 def command():
-    """Field data: summary, list, export, check."""
+    """Field data: summary, list, export, check, build-slice."""
 
 
 @command.command("summary")
@@ -108,21 +110,43 @@ def list_ids(split, source, show_chains, min_duration):
                        f"{r.duration_s:>7.1f}{2:>5}")
 
 
+def export_file_name(platoon_id: str) -> str:
+    """A portable file name for a leader id: only letters, digits, '.', '_' and '-'
+    (ids of synthetic leaders carry '?', '&' and '=')."""
+    import re
+
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", platoon_id).strip("_") + ".csv"
+
+
 @command.command("export")
 @click.argument("spec")
-@click.argument("out_dir", type=click.Path(file_okay=False))
+@click.argument("out_dir", type=OUT_DIR)
 def export(spec, out_dir):
-    """Write the leaders of SPEC (a shipped id, train/heldout, a path) as plain pair CSVs."""
+    """Write the leaders of SPEC (a shipped id, train/heldout, a synthetic spec, a path) as plain
+    pair CSVs in OUT_DIR."""
     from mixedplatoon.data.loaders import write_plain
     from mixedplatoon.data.shipped import resolve_leaders
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     platoons = resolve_leaders(spec)
-    for p in platoons:
-        name = p.id.replace(":", "_").replace("@", "_").replace("/", "_") + ".csv"
-        write_plain(p, out / name)
-    click.echo(f"wrote {len(platoons)} file(s) to {out}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    names = [export_file_name(p.id) for p in platoons]
+    if len(set(names)) != len(names):
+        names = [f"{i:04d}_{n}" for i, n in enumerate(names)]
+    for p, name in zip(platoons, names, strict=True):
+        write_plain(p, out_dir / name)
+    click.echo(f"wrote {len(platoons)} file(s) to {out_dir}")
+
+
+@command.command("build-slice")
+@click.argument("shared_dir", type=click.Path(exists=True, file_okay=False))
+@click.option("--out", "out_dir", type=OUT_DIR, default=None,
+              help="Output folder [default: the package's resources/].")
+def build_slice(shared_dir, out_dir):
+    """Rebuild the shipped data slice and split from an NGSIM folder (SHARED_DIR, its data/ or
+    its data/ngsim/ folder): writes ngsim_slice.npz and split.json."""
+    from mixedplatoon.data.build_slice import build
+
+    click.echo(json.dumps(build(shared_dir, out_dir), indent=1))
 
 
 @command.command("check")
@@ -130,13 +154,9 @@ def export(spec, out_dir):
 def check(path):
     """Load PATH in any supported format, validate it and report what it gives."""
     from mixedplatoon.data.loaders import detect_format, load_records
-    from mixedplatoon.data.model import DataError
 
-    try:
-        kind = detect_format(path)
-        res = load_records(path)
-    except DataError as exc:
-        raise click.ClickException(str(exc)) from exc
+    kind = detect_format(path)
+    res = load_records(path)
     d = [r.duration_s for r in res.records]
     with_f = sum(r.has_follower for r in res.records)
     click.echo(f"{path}: format {kind}; {len(res.records)} piece(s) ({with_f} with a recorded "

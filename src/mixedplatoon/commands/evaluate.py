@@ -10,18 +10,21 @@ from pathlib import Path
 
 import click
 
+from mixedplatoon.commands.errors import Command, InputError
+from mixedplatoon.commands.options import controllers_list, engine_option, out_option
 
-@click.command("evaluate")
+
+@click.command("evaluate", cls=Command)
 @click.option("--module", "module_k", required=True,
               help="Module size k = 1..5: k CAVs behind every leader.")
 @click.option("--strategy", default="cooperative", show_default=True,
               help="cooperative (one M_k), non-cooperative (k x M_1) or a partition like "
                    "2-2-1 that sums to k.")
 @click.option("--leaders", "leaders_spec", default="heldout", show_default=True,
-              help="heldout, train, a shipped pair/chain id, or a trajectory file/directory in "
-                   "any supported format (`mixedplatoon data formats`).")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Output directory (created).")
+              help="heldout, train, a shipped pair/chain id, a synthetic spec, or a trajectory "
+                   "file/directory in any supported format (`mixedplatoon data check FILE` "
+                   "tells whether and how a file is read).")
+@out_option()
 @click.option("--energy-weight", default=2.5, show_default=True, type=float,
               help="2.5: modules M_k; 0: modules M_k^0.")
 @click.option("--preset", default="default", show_default=True,
@@ -31,19 +34,18 @@ import click
                    "size instead of the shipped one.")
 @click.option("--modules-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Directory with M<k>[_0].safetensors/.json instead of the shipped modules.")
-@click.option("--baseline", "baselines", multiple=True,
-              type=click.Choice(["field", "idm", "ctg", "ctg-ff"], case_sensitive=False),
-              help="Baseline(s) on the same leaders (repeatable). ctg always runs (a target).")
-@click.option("--engine", default="internal", show_default=True,
-              type=click.Choice(["internal", "sumo"], case_sensitive=False))
+@click.option("--controllers", default=None,
+              help="Comma list of baselines on the same leaders: field, idm, ctg, ctg-ff. "
+                   "ctg always runs (a target).")
+@engine_option()
 @click.option("--min-duration", "min_duration_s", default=30.0, show_default=True,
               type=click.FloatRange(min=0.0), help="Leaders shorter than this are left out (s).")
 def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, module_file,
-            modules_dir, baselines, engine, min_duration_s):
+            modules_dir, controllers, engine, min_duration_s):
     """Evaluate M_k on a pure-CAV subsystem behind every leader of a set."""
     from mixedplatoon.controllers.rl import ModuleError
     from mixedplatoon.evaluation import (
-        EvaluationError,
+        BASELINES,
         evaluate_module,
         format_comparison,
         format_targets,
@@ -55,14 +57,17 @@ def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, mo
         k = parse_module_size(module_k)
     except ModuleError as exc:
         raise click.BadParameter(str(exc), param_hint="--module") from exc
+    baselines = [b.lower() for b in controllers_list(controllers) or []]
+    bad = [b for b in baselines if b not in BASELINES]
+    if bad:
+        raise click.BadParameter(f"{bad[0]!r} is not a baseline here: use "
+                                 f"{', '.join(BASELINES)}", param_hint="--controllers")
     try:
         result = evaluate_module(
-            k, strategy, leaders_spec, [b.lower() for b in baselines], energy_weight, preset,
-            module_file, modules_dir, engine.lower(), min_duration_s or None)
+            k, strategy, leaders_spec, baselines, energy_weight, preset,
+            module_file, modules_dir, engine, min_duration_s or None)
     except ModuleError as exc:
-        raise click.ClickException(f"module: {exc}") from exc
-    except EvaluationError as exc:
-        raise click.ClickException(str(exc)) from exc
+        raise InputError(f"module: {exc}") from exc
     path = write_result(out_dir, result)
     m = result["module"]
     click.echo(f"M_{k} ({m['strategy']}: {'-'.join(map(str, m['sizes']))}), F = "
@@ -70,7 +75,7 @@ def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, mo
                f"({result['leaders']}), engine {result['engine']}")
     click.echo(format_comparison(result))
     click.echo("")
-    click.echo("targets (issue 3 item 5):")
+    click.echo("targets:")
     click.echo(format_targets(result["targets"]))
     for note in result["notes"]:
         click.echo(f"note: {note}")

@@ -1,52 +1,161 @@
-"""`mixedplatoon experiment <name> --out DIR [--quick]`: one paper experiment (docs/experiments.md).
+"""`mixedplatoon experiment NAME --out DIR [--quick]`: one study (docs/experiments.md).
 
-Each subcommand writes DIR/metrics.json, DIR/<name>_vehicles.csv (or the sweep table) and
+This is the one way to run a study: each subcommand offers exactly the options that its
+experiment's ``run()`` takes (read from the signature), so an option that does not apply is an
+error ("no such option"), never dropped. Each writes DIR/metrics.json, a table and
 DIR/figures/*.png, and prints the paper-vs-project lines.
 """
 
 from __future__ import annotations
 
+import inspect
+
 import click
 
+from mixedplatoon.commands.errors import Command, Group
+from mixedplatoon.commands.options import INT_RANGE, engine_option, out_option
 from mixedplatoon.experiments.catalog import EXPERIMENTS, SWEEPS
+from mixedplatoon.physics.idm import IDM_PRESETS
+
+# Experiments whose ``seed`` draws sensor noise / packet loss, not topologies.
+NOISE_SEED = ("robustness",)
 
 
-def _common(f):
-    opts = [
-        click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
-                     help="Output directory."),
-        click.option("--quick", is_flag=True, help="Few leaders / seeds (a smoke run)."),
-        click.option("--engine", type=click.Choice(["internal", "sumo"]), default="internal",
-                     show_default=True),
-        click.option("--seed", type=int, default=0, show_default=True,
-                     help="First topology seed (sweeps)."),
-        click.option("--controllers", default=None,
-                     help="Comma list of CAV controllers (default: rl,rl0,ctg,ctg-ff,acc,cacc,"
-                          "mpc; IDM HDVs and the field always run)."),
-        click.option("--max-leaders", type=click.IntRange(min=1), default=None, hidden=True,
-                     help="Test-only: cap the number of leaders."),
-    ]
-    for o in reversed(opts):
-        f = o(f)
-    return f
+def _seed_option(name: str):
+    if name in NOISE_SEED:
+        return click.option("--noise-seed", "seed", type=int, default=0, show_default=True,
+                            help="Seed of the sensor-noise and packet-loss draws.")
+    return click.option("--topology-seed", "seed", type=int, default=0, show_default=True,
+                        help="First topology seed of the random CAV/HDV orders (with --quick "
+                             "2 seeds from it, else 5), unless --topology-seeds is given.")
 
 
-def _sweep(f):
-    f = click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
-                     help="Local worker processes for the sweep cells.")(f)
-    f = click.option("--ray-address", default=None,
-                     help="Run cells as Ray tasks on this cluster ('auto', 'ray://h:p', "
-                          "'local').")(f)
-    f = click.option("--seeds", default=None, help="Topology seeds, e.g. '0-4' or '0,3'.")(f)
-    f = click.option("--leaders-per-cell", type=click.IntRange(min=1), default=16,
-                     show_default=True, help="Leaders batched in one cell.")(f)
-    return f
+def _float(flag: str, param: str, help_text: str, min_open: bool = True):
+    def make(name: str):
+        return click.option(flag, param, type=click.FloatRange(min=0.0, min_open=min_open),
+                            default=None, help=help_text + " [default: the study's]")
+    return make
 
 
-def _echo(result: dict, out_dir: str) -> None:
-    click.echo(f"{result.get('title', result.get('experiment'))}  ({result.get('wall_s')} s)")
+# run() parameter -> factory(experiment name) of its click option
+OPTIONS = {
+    "quick": lambda n: click.option("--quick", is_flag=True,
+                                    help="Few leaders / seeds / frequencies (a smoke run)."),
+    "engine": lambda n: engine_option(),
+    "seed": _seed_option,
+    "controllers": lambda n: click.option(
+        "--controllers", default=None,
+        help="Comma list of CAV controllers (default rl,rl0,ctg,ctg-ff,acc,cacc,mpc; "
+             "'<name>+safety' wraps one in the safety filter where the study allows it; IDM "
+             "HDVs and the field always run)."),
+    "max_leaders": lambda n: click.option("--max-leaders", type=click.IntRange(min=1),
+                                          default=None,
+                                          help="Use only the first N held-out leaders."),
+    "skip_missing": lambda n: click.option(
+        "--skip-missing", is_flag=True,
+        help="Skip a controller that cannot be built (missing or corrupt module file) with a "
+             "note, instead of stopping with an error."),
+    "hdv": lambda n: click.option("--idm", "hdv", default=None,
+                                  type=click.Choice(IDM_PRESETS, case_sensitive=False),
+                                  help="IDM preset of the HDVs [default: calibrated]."),
+    "figures": lambda n: click.option("--figures/--no-figures", default=True,
+                                      show_default=True, help="Write the PNG figures."),
+    "min_duration_s": lambda n: click.option(
+        "--min-duration", "min_duration_s", type=click.FloatRange(min=0.0), default=None,
+        help="Leaders shorter than this are left out (s) [default: 30]."),
+    # sweeps
+    "seeds": lambda n: click.option("--topology-seeds", "--seeds", "seeds", type=INT_RANGE,
+                                    default=None,
+                                    help="Topology seeds, e.g. '0-4' or '0,3'."),
+    "workers": lambda n: click.option("--workers", type=click.IntRange(min=1), default=1,
+                                      show_default=True,
+                                      help="Local worker processes for the sweep cells."),
+    "ray_address": lambda n: click.option(
+        "--ray-address", default=None,
+        help="Run cells as Ray tasks on this cluster ('auto', 'ray://h:p', 'local'); needs the "
+             "`ray` extra."),
+    "leaders_per_cell": lambda n: click.option("--leaders-per-cell", type=click.IntRange(min=1),
+                                               default=None,
+                                               help="Leaders batched in one cell [default: 16]."),
+    # strategies / generalisation / training curves
+    "strategies": lambda n: click.option(
+        "--strategies", default=None,
+        help="Comma list: cooperative, non-cooperative, partitions like 2-2-1."),
+    "module_controllers": lambda n: click.option(
+        "--module-controllers", default=None,
+        help="Module sets to compare under each strategy (default rl,rl0)."),
+    "module_controller": lambda n: click.option(
+        "--module-controller", default=None, help="Module set run under the strategies "
+                                                  "(default rl)."),
+    "modules_dir": lambda n: click.option(
+        "--modules-dir", type=click.Path(file_okay=False), default=None,
+        help="Folder with module cards and episode logs (default: the package's "
+             "resources/modules)."),
+    # robustness
+    "conditions": lambda n: click.option(
+        "--conditions", default=None,
+        help="Comma list of condition names or families (lag, delay, loss, speed-noise, "
+             "position-noise, hdv-T, hdv-ab, leader, combined). Default: all (quick: the quick "
+             "subset). 'nominal' always runs."),
+    "safety": lambda n: click.option(
+        "--safety", is_flag=True,
+        help="Also run every CAV controller wrapped in the safety filter ('<name>+safety')."),
+    # string stability
+    "followers": lambda n: click.option("--followers", type=click.IntRange(min=1), default=None,
+                                        help="Followers of each pure platoon [default: 5]."),
+    "speed_mps": _float("--speed", "speed_mps", "Equilibrium speed (m/s)."),
+    "f_min_hz": _float("--f-min", "f_min_hz", "Lowest frequency (Hz)."),
+    "f_max_hz": _float("--f-max", "f_max_hz", "Highest frequency (Hz)."),
+    "n_frequencies": lambda n: click.option(
+        "--n-freq", "n_frequencies", type=click.IntRange(min=1), default=None,
+        help="Log-spaced frequencies, one platoon each [default: 25, quick 8]."),
+    "speed_amplitude_mps": _float("--amplitude", "speed_amplitude_mps",
+                                  "Leader speed amplitude cap (m/s)."),
+    "accel_amplitude_mps2": _float("--accel-amplitude", "accel_amplitude_mps2",
+                                   "Leader acceleration amplitude cap (m/s^2): speed amplitude "
+                                   "= min(--amplitude, this / (2 pi f))."),
+    "warmup_s": _float("--warmup", "warmup_s", "Seconds discarded before the fit.",
+                       min_open=False),
+    "tolerance": _float("--tolerance", "tolerance",
+                        "String stable iff every link gain <= 1 + tolerance.", min_open=False),
+}
+LIST_OPTIONS = ("strategies", "module_controllers")
+
+
+def run_parameters(name: str) -> list[str]:
+    """The keyword parameters of experiment ``name``'s run() (after out_dir)."""
+    from mixedplatoon.experiments.catalog import get
+
+    sig = inspect.signature(get(name).run)
+    return [p for p in sig.parameters if p != "out_dir"]
+
+
+def _format_string_stability(result: dict) -> str:
+    rows = result.get("table", [])
+    lines = [f"{'controller':<18}{'max gain':>10}{'f (Hz)':>9}{'max link':>10}  verdict"]
+    for r in rows:
+        stable = r.get("platoon_string_stable")
+        lines.append(f"{r['controller']:<18}{r['max_gain']:>10.4f}{r['f_max_gain_hz']:>9.4f}"
+                     f"{r['max_link_gain']:>10.4f}  "
+                     f"{'string stable' if stable else 'NOT string stable'}")
+    return "\n".join(lines)
+
+
+def _format_robustness(result: dict) -> str:
+    from mixedplatoon.experiments.robustness import format_table
+
+    return format_table(result)
+
+
+FORMATTERS = {"string_stability": _format_string_stability, "robustness": _format_robustness}
+
+
+def _echo(name: str, result: dict, out_dir) -> None:
     from mixedplatoon.report.page import explain
 
+    click.echo(f"{result.get('title', result.get('experiment'))}  ({result.get('wall_s')} s)")
+    if name in FORMATTERS:
+        click.echo(FORMATTERS[name](result))
     for c in result.get("comparisons", []):
         click.echo("  " + explain(c))
     for n in result.get("notes", []):
@@ -56,55 +165,42 @@ def _echo(result: dict, out_dir: str) -> None:
     click.echo(f"wrote {out_dir}/metrics.json and {len(result.get('figures', []))} figures")
 
 
-def _run(name: str, **kw) -> None:
-    from mixedplatoon.controllers.registry import UnknownControllerError
+def _run(name: str, out_dir, kw: dict) -> None:
     from mixedplatoon.experiments.catalog import run
-    from mixedplatoon.runner import parse_range
-    from mixedplatoon.topology import TopologyError
+    from mixedplatoon.progress import is_quiet
 
-    if kw.get("seeds") is not None:
-        kw["seeds"] = parse_range(kw["seeds"])
-    if kw.get("strategies") is not None:
-        kw["strategies"] = [s for s in kw["strategies"].split(",") if s.strip()]
-    kw = {k: v for k, v in kw.items() if v is not None or k in ("controllers",)}
-    out = kw.pop("out_dir_")
-    try:
-        result = run(name, out, **kw)
-    except (UnknownControllerError, TopologyError, ValueError) as exc:
-        raise click.UsageError(str(exc)) from exc
-    _echo(result, out)
+    for key in LIST_OPTIONS:
+        if kw.get(key) is not None:
+            kw[key] = [s.strip() for s in kw[key].split(",") if s.strip()]
+    kw = {k: v for k, v in kw.items() if v is not None}
+    if "progress" in run_parameters(name):
+        kw["progress"] = not is_quiet()
+    result = run(name, out_dir, **kw)
+    _echo(name, result, out_dir)
 
 
-@click.group(name="experiment")
-def command():
-    """Run one of the paper's experiments (Sec. 4, Figs. 9-22)."""
+def make_command(name: str, help_text: str, cli_name: str | None = None) -> click.Command:
+    """The click command of experiment ``name``, with one option per run() parameter."""
+    params = run_parameters(name)
 
+    def callback(out_dir, **kw):
+        _run(name, out_dir, kw)
 
-def _make(name: str, help_text: str):
-    def cb(out_dir, **kw):
-        kw["out_dir_"] = out_dir
-        _run(name, **kw)
-
-    cb.__doc__ = help_text
-    f = _common(cb)
-    if name in SWEEPS:
-        f = _sweep(f)
-    if name == "strategies":
-        f = click.option("--strategies", default=None,
-                         help="Comma list: cooperative, non-cooperative, partitions like 2-2-1."
-                         )(f)
-        f = click.option("--module-controllers", default=None,
-                         help="Module sets to compare under each strategy (default rl,rl0).")(f)
-    if name == "generalisation":
-        f = click.option("--module-controller", default=None,
-                         help="Module set run under the strategies (default rl).")(f)
-    if name == "training_curves":
-        f = click.option("--modules-dir", type=click.Path(file_okay=False), default=None,
-                         help="Folder with module cards and episode logs (default: the "
-                              "package's resources/modules).")(f)
-    return click.command(name=name.replace("_", "-"), help=help_text,
+    f = callback
+    for p in reversed(params):
+        if p in OPTIONS:
+            f = OPTIONS[p](name)(f)
+    f = out_option("Output directory (created; a rerun resumes from its finished cells)."
+                   if name in SWEEPS else "Output directory (created).")(f)
+    return click.command(name=cli_name or name.replace("_", "-"), cls=Command, help=help_text,
                          short_help=help_text)(f)
 
 
+@click.group(name="experiment", cls=Group)
+def command():
+    """Run one study: the paper's experiments (Sec. 4, Figs. 9-22) and the robustness and
+    string-stability studies."""
+
+
 for _name, (_mod, _help) in EXPERIMENTS.items():
-    command.add_command(_make(_name, _help))
+    command.add_command(make_command(_name, _help))

@@ -28,6 +28,9 @@ from pathlib import Path
 import click
 import numpy as np
 
+from mixedplatoon.commands.errors import Command
+from mixedplatoon.commands.options import OUT_FILE
+
 ONNX_OPSET = 17
 
 
@@ -176,7 +179,7 @@ def export_onnx(module_path, out, opset: int = ONNX_OPSET, include_prior: bool =
             "action_variant": variant, "prior": meta["prior"], "opset": opset}
 
 
-@click.command("export")
+@click.command("export", cls=Command)
 @click.option("--module", "module_k", default=None, help="Module size k = 1..5 (shipped module).")
 @click.option("--energy-weight", default=2.5, show_default=True, type=float,
               help="2.5: M_k; 0: M_k^0.")
@@ -185,7 +188,7 @@ def export_onnx(module_path, out, opset: int = ONNX_OPSET, include_prior: bool =
               help="Export this module (<name>.safetensors + .json) instead of a shipped one.")
 @click.option("--format", "fmt", default="onnx", show_default=True,
               type=click.Choice(["onnx"], case_sensitive=False))
-@click.option("--out", "out_file", required=True, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out_file", required=True, type=OUT_FILE, help="The .onnx file.")
 @click.option("--prior/--no-prior", "include_prior", default=True, show_default=True,
               help="For residual modules on the v2 observation: add the 'command' output "
                    "(ctg-ff prior + residual, with the card's safety guard).")

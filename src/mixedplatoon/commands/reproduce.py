@@ -7,39 +7,41 @@ from __future__ import annotations
 
 import click
 
+from mixedplatoon.commands.errors import Command
+from mixedplatoon.commands.options import engine_option, out_option, skip_missing_option
 
-@click.command(name="reproduce")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
-              help="Output directory (one folder per experiment, report.html).")
+
+@click.command(name="reproduce", cls=Command)
+@out_option("Output directory (one folder per experiment, report.html).")
 @click.option("--quick", is_flag=True, help="Few leaders / seeds: the whole run in minutes.")
-@click.option("--engine", type=click.Choice(["internal", "sumo"]), default="internal",
-              show_default=True)
+@engine_option()
 @click.option("--ray-address", default=None,
-              help="Run the sweep cells as Ray tasks on this cluster ('auto', 'ray://h:p').")
+              help="Run the sweep cells as Ray tasks on this cluster ('auto', 'ray://h:p'); "
+                   "needs the `ray` extra.")
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Local worker processes for the sweep cells.")
 @click.option("--controllers", default=None,
               help="Comma list of CAV controllers (default rl,rl0,ctg,ctg-ff,acc,cacc,mpc).")
 @click.option("--only", default=None, help="Comma list of experiments to run (default: all).")
-@click.option("--latency-json", type=click.Path(dir_okay=False), default=None,
-              help="JSON rows from benchmarks/bench_controllers.py --json for the compute "
-                   "section (default: measure a small table here).")
+@click.option("--latency-json", type=click.Path(dir_okay=False, exists=True), default=None,
+              help="JSON rows from `python benchmarks/bench_controllers.py --json` for the "
+                   "compute section (default: measure a small table here).")
 @click.option("--max-leaders", type=click.IntRange(min=1), default=None, hidden=True,
               help="Test-only: cap the number of leaders of every experiment.")
+@skip_missing_option()
 def command(out_dir, quick, engine, ray_address, workers, controllers, only, latency_json,
-            max_leaders):
-    """Run the paper's experiments (Sec. 4) and write one self-contained HTML page."""
-    from mixedplatoon.controllers.registry import UnknownControllerError
+            max_leaders, skip_missing):
+    """Run the paper's experiments (Sec. 4) and write one self-contained HTML page.
+
+    Options that an experiment does not take (e.g. --engine sumo for the string-stability
+    sweep) are named in a note on that experiment."""
     from mixedplatoon.report.reproduce import reproduce
 
     names = [n for n in only.split(",") if n.strip()] if only else None
-    try:
-        summary = reproduce(out_dir, quick=quick, engine=engine, workers=workers,
-                            ray_address=ray_address, controllers=controllers,
-                            max_leaders=max_leaders, only=names, latency_json=latency_json,
-                            progress=click.echo)
-    except (UnknownControllerError, ValueError) as exc:
-        raise click.UsageError(str(exc)) from exc
+    summary = reproduce(out_dir, quick=quick, engine=engine, workers=workers,
+                        ray_address=ray_address, controllers=controllers,
+                        max_leaders=max_leaders, only=names, latency_json=latency_json,
+                        skip_missing=skip_missing)
     click.echo(f"report: {summary['report']}  (total {summary['total_wall_s']} s)")
     failed = [s["experiment"] for s in summary["status"] if s["status"] == "failed"]
     if failed:

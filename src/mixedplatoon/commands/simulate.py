@@ -7,10 +7,11 @@ atomically) and prints a per-vehicle table. See docs/simulate.md.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import click
 
+from mixedplatoon.commands.errors import Command
+from mixedplatoon.commands.options import TOPOLOGY, engine_option, out_option
 from mixedplatoon.controllers.registry import controller_names
 from mixedplatoon.physics.idm import IDM_PRESETS
 
@@ -56,6 +57,27 @@ def _truncate(platoon, duration_s: float):
     track = VehicleTrack(lead.vehicle_id, lead.position_m[:n], lead.speed_mps[:n],
                          lead.accel_mps2[:n], lead.length_m)
     return replace(platoon, vehicles=(track,))
+
+
+# A V2X delay beyond this is far outside what the paper's robustness range (0-0.5 s) covers.
+LONG_DELAY_S = 2.0
+
+
+def delay_in_steps(delay_s: float, dt_s: float, duration_s: float) -> int:
+    """--delay in seconds -> whole simulation steps; a delay that is not a whole number of
+    steps or not shorter than the run is an error, a long one gets a note."""
+    steps = round(delay_s / dt_s)
+    if abs(steps * dt_s - delay_s) > 1e-6:
+        raise click.BadParameter(f"{delay_s:g} s is not a whole number of {dt_s:g} s steps",
+                                 param_hint="--delay")
+    if delay_s >= duration_s:
+        raise click.BadParameter(
+            f"{delay_s:g} s is not shorter than the {duration_s:.1f} s simulated: the CAVs "
+            "would never see a fresh observation", param_hint="--delay")
+    if delay_s > LONG_DELAY_S:
+        click.echo(f"note: --delay {delay_s:g} s is a very long V2X delay (the robustness study "
+                   "goes to 0.5 s); the CAVs act on observations that old", err=True)
+    return steps
 
 
 def _idm(preset: str):
@@ -116,43 +138,42 @@ def format_table(records: list[dict]) -> str:
     return "\n".join(lines)
 
 
-@click.command("simulate")
-@click.option("--topology", required=True,
+@click.command("simulate", cls=Command)
+@click.option("--topology", required=True, type=TOPOLOGY,
               help="Followers head first, 0 = CAV, 1 = HDV, e.g. 1010110.")
 @click.option("--leader", "leader_spec", required=True,
               help="Shipped data id, a trajectory file (any supported format), or "
                    "synthetic:brake / synthetic:sine / synthetic:stopgo[?param=value&...].")
-@click.option("--cav-controller", "controller", default="acc", show_default=True,
-              help=f"CAV controller: {', '.join(controller_names())} "
+@click.option("--controllers", "--cav-controller", "controller", default="acc",
+              show_default=True,
+              help=f"The CAV controller: {', '.join(controller_names())} "
                    "(mixedplatoon.controllers.registry).")
 @click.option("--idm", "idm_name", default="calibrated", show_default=True,
               type=click.Choice(IDM_PRESETS, case_sensitive=False),
               help="IDM preset of the HDVs; without the calibrated file it falls back to "
                    f"{FALLBACK_IDM} and says so.")
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
-              help="Output directory (created).")
-@click.option("--seed", default=0, show_default=True, type=int,
+@out_option()
+@click.option("--noise-seed", "--seed", "seed", default=0, show_default=True, type=int,
               help="Seed of the sensor noise and of synthetic leaders' jitter.")
 @click.option("--duration", "duration_s", default=None, type=click.FloatRange(min=0.2),
               help="Seconds to simulate (synthetic: profile length, default 60; data: the first "
                    "DURATION seconds, default the whole trajectory).")
 @click.option("--lag", "lag_s", default=0.0, show_default=True, type=click.FloatRange(min=0.0),
               help="CAV actuator first-order lag time constant T_a (s).")
-@click.option("--delay", "delay_steps", default=0, show_default=True,
-              type=click.IntRange(min=0), help="CAV V2X/observation delay (whole 0.1 s steps).")
+@click.option("--delay", "delay_s", default=0.0, show_default=True,
+              type=click.FloatRange(min=0.0),
+              help="CAV V2X/observation delay (s), a whole number of 0.1 s steps.")
 @click.option("--noise", "noise_mps", default=0.0, show_default=True,
               type=click.FloatRange(min=0.0),
               help="Std of Gaussian noise on observed speeds (m/s).")
 @click.option("--position-noise", "position_noise_m", default=0.0, show_default=True,
               type=click.FloatRange(min=0.0),
               help="Std of Gaussian noise on observed positions (m).")
-@click.option("--engine", default="internal", show_default=True,
-              type=click.Choice(["internal", "sumo"], case_sensitive=False),
-              help="Simulator: the internal batched engine or Eclipse SUMO (extra `sumo`).")
+@engine_option()
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration_s, lag_s,
-            delay_steps, noise_mps, position_noise_m, engine, no_figures):
-    """Simulate a mixed platoon behind a leader and score it (SPEC 8 indexes)."""
+            delay_s, noise_mps, position_noise_m, engine, no_figures):
+    """Simulate a mixed platoon behind a leader and score it (the paper's indexes)."""
     from mixedplatoon.controllers.registry import UnknownControllerError, make_controller
     from mixedplatoon.data.model import leader_profiles
     from mixedplatoon.data.synthetic import is_synthetic
@@ -160,16 +181,12 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
     from mixedplatoon.metrics import evaluate
     from mixedplatoon.physics.rollout import SimulationOptions
     from mixedplatoon.report import atomic_write_text
-    from mixedplatoon.topology import TopologyError, parse_topology
 
-    try:
-        topo = parse_topology(topology)
-    except TopologyError as exc:
-        raise click.BadParameter(str(exc), param_hint="--topology") from exc
+    topo = topology
     try:
         cav = make_controller(controller)
     except UnknownControllerError as exc:
-        raise click.BadParameter(str(exc), param_hint="--cav-controller") from exc
+        raise click.BadParameter(str(exc), param_hint="--controllers") from exc
 
     platoons = _resolve(leader_spec, duration_s, seed)
     if len(platoons) != 1:
@@ -187,6 +204,7 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
         raise click.BadParameter(f"leader {platoon.id} has fewer than 2 samples",
                                  param_hint="--leader")
 
+    delay_steps = delay_in_steps(delay_s, platoon.dt_s, platoon.duration_s)
     hdv, idm_used, note = _idm(idm_name)
     if note:
         click.echo(note, err=True)
@@ -196,8 +214,6 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
     leaders = leader_profiles([platoon])
     try:
         rollout = get_engine(engine)(leaders, topo, cav, hdv, options)
-    except ImportError as exc:  # SUMO extra missing
-        raise click.ClickException(str(exc)) from exc
     except ValueError as exc:  # e.g. no IDM equilibrium at the leader's initial speed
         raise click.ClickException(f"cannot simulate behind {platoon.id}: {exc}") from exc
 
@@ -220,7 +236,8 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
         "collided": collided,
         "collision_time_s": (float(rollout.time_s[int(rollout.collision_step[0])])
                              if collided else None),
-        "options": {"actuator_lag_s": lag_s, "v2x_delay_steps": delay_steps,
+        "options": {"actuator_lag_s": lag_s, "v2x_delay_s": delay_s,
+                    "v2x_delay_steps": delay_steps,
                     "speed_noise_std_mps": noise_mps, "position_noise_std_m": position_noise_m},
         "dampening_reference": "platoon leader (vehicle 0)",
         "vehicles": records,

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import click
 
+from mixedplatoon.commands.errors import Command
+from mixedplatoon.commands.options import out_option
 
-@click.command(name="train")
+
+@click.command(name="train", cls=Command)
 @click.option("--module", "-k", "k", type=click.IntRange(1, 5), default=None,
               help="Module size k: M_k drives k CAVs behind one leader.")
 @click.option("--modules", "modules", default=None,
               help="Several module sizes, e.g. 1-5 or 1,3: one training each (scale-out).")
-@click.option("--seeds", "seeds", default=None,
-              help="Several seeds, e.g. 0-9: one training each (scale-out).")
+@click.option("--train-seeds", "--seeds", "seeds", default=None,
+              help="Several training seeds, e.g. 0-9: one training each (scale-out).")
 @click.option("--workers", type=click.IntRange(1), default=1, show_default=True,
               help="Scale-out: local processes running trainings at once.")
 @click.option("--ray-address", default=None,
@@ -21,11 +24,12 @@ import click
               help="F in the reward: 2.5 for models M_k, 0 for M_k^0.")
 @click.option("--preset", default="default",
               show_default=True, help="'paper' = Table 1 exactly; 'default' = project's own.")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True,
-              help="Run directory (checkpoints, episodes.csv, module.safetensors, plot).")
+@out_option("Run directory (checkpoints, episodes.csv, module.safetensors, plot).")
 @click.option("--timesteps", type=click.IntRange(1), default=None,
               help="Environment steps (default: the preset's budget).")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--train-seed", "--seed", "seed", type=int, default=0, show_default=True,
+              help="Seed of the training run (policy initialisation, PPO sampling, leader "
+                   "draws); --train-seeds gives several.")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
 @click.option("--n-envs", type=click.IntRange(1), default=None,
               help="Parallel workers = sub-environments of the batched env (preset's default).")
@@ -38,15 +42,25 @@ import click
               help="Training split of the shipped data, or synthetic profiles (smoke tests).")
 @click.option("--checkpoint-every", type=click.IntRange(1), default=None,
               help="Checkpoint every N PPO updates (default: about every 40k steps).")
-@click.option("--progress/--no-progress", default=True, show_default=True)
+@click.option("--progress/--no-progress", default=None,
+              help="Progress bar / lines [default: on, unless `mixedplatoon --quiet`].")
 def command(k, modules, seeds, workers, ray_address, energy_weight, preset, out_dir, timesteps,
             seed, resume, n_envs, guided, guide_policy, leader_src, checkpoint_every, progress):
     """Train M_k with distributed PPO (SB3 over the batched module environment).
 
-    One training with --module K; a grid of trainings with --modules 1-5 and/or --seeds 0-9
+    One training with --module K; a grid of trainings with --modules 1-5 and/or --train-seeds 0-9
     (process pool with --workers, or Ray tasks with --ray-address), resumable: rerunning the
     same command skips finished trainings and continues unfinished ones from their checkpoints.
     """
+    from mixedplatoon.extras import require
+    from mixedplatoon.progress import is_quiet
+
+    require("torch", "train")  # before any work: a one-line error naming the `rl` extra
+    require("stable_baselines3", "train")
+    if ray_address:
+        require("ray", "--ray-address")
+    if progress is None:
+        progress = not is_quiet()
     from mixedplatoon.runner import parse_range
     from mixedplatoon.train.presets import PresetError, get_preset
     from mixedplatoon.train.trainer import ResumeError, train_module
@@ -76,7 +90,7 @@ def command(k, modules, seeds, workers, ray_address, energy_weight, preset, out_
                        f"{r['module_path']}")
         return
     if k is None:
-        raise click.UsageError("give --module K (one training) or --modules/--seeds (a grid)")
+        raise click.UsageError("give --module K (one training) or --modules/--train-seeds (a grid)")
     leaders = None
     if leader_src == "synthetic":
         from mixedplatoon.env.leaders import synthetic_profiles

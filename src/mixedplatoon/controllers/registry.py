@@ -32,7 +32,7 @@ CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
         lambda **kw: ConstantTimeGap(**{"spacing_gain": CTG_TUNED_GAINS[0],
                                         "speed_gain": CTG_TUNED_GAINS[1], **kw}),
         "constant time gap, a = 0.15 dd + 1.0 dv (tau* = 1 s), gains tuned on the training "
-        "split (python -m mixedplatoon.baselines tune)",
+        "split (mixedplatoon tune-baselines)",
     ),
     "ctg-probe": (lambda **kw: ConstantTimeGap(**{"name": "ctg-probe", **kw}),
                   "constant time gap with the SPEC 6 probe gains, a = 0.2 dd + 0.6 dv"),

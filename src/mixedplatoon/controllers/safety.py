@@ -215,7 +215,7 @@ class SafetyFilter:
         self.decel = decel
         self.leader_decel = lead
         self.on_unsafe = on_unsafe
-        self.name = name or f"safe-{getattr(inner, 'name', type(inner).__name__)}"
+        self.name = name or f"{getattr(inner, 'name', type(inner).__name__)}+safety"
         self._report: SafetyReport | None = None
         self._cav = np.zeros(1, dtype=bool)
         self._pred_decel = np.array([decel])

@@ -1,6 +1,6 @@
 """Rebuild the shipped data slice and split from the shared NGSIM folder.
 
-    python -m mixedplatoon.data.build_slice SHARED_DIR [--out DIR]
+    mixedplatoon data build-slice SHARED_DIR [--out DIR]
 
 SHARED_DIR may be the shared root, its data/ or its data/ngsim/ folder. Writes
 resources/ngsim_slice.npz and resources/split.json (by default inside the installed package).
@@ -8,7 +8,6 @@ resources/ngsim_slice.npz and resources/split.json (by default inside the instal
 
 from __future__ import annotations
 
-import argparse
 import json
 from pathlib import Path
 
@@ -42,7 +41,7 @@ def build(shared, out_dir=None) -> dict:
                   "dropped": a.dropped},
         "set_B": {"dir": SET_B_DIR, "n_records": len(b.records), "dropped": b.dropped,
                   "units_in_source": "ft, converted to SI"},
-        "built_by": "python -m mixedplatoon.data.build_slice",
+        "built_by": "mixedplatoon data build-slice",
     }
     write_slice(records, out_dir / SLICE_NAME, meta)
     split = make_split(records)
@@ -51,14 +50,3 @@ def build(shared, out_dir=None) -> dict:
             "n_A": len(a.records), "n_B": len(b.records), "dropped": a.dropped + b.dropped,
             "n_train": len(split["train"]), "n_heldout": len(split["heldout"])}
 
-
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("shared_dir")
-    ap.add_argument("--out", default=None, help="output folder (default: package resources/)")
-    args = ap.parse_args(argv)
-    print(json.dumps(build(args.shared_dir, args.out), indent=1))
-
-
-if __name__ == "__main__":
-    main()

@@ -3,7 +3,7 @@
 resources/ngsim_slice.npz holds the validated records of set A (lanes 1-3, cars only) and set B
 (all 44 pairs) in SI, as recorded (positions and speeds; tracks are derived by the consistency
 rule of records.py when platoons are built). resources/split.json holds the split. Both are
-rebuilt from the shared data by ``python -m mixedplatoon.data.build_slice SHARED_DIR``.
+rebuilt from the shared data by ``mixedplatoon data build-slice SHARED_DIR``.
 Nothing here reads /work/shared.
 """
 
@@ -137,7 +137,7 @@ def _shipped_records() -> tuple[PairRecord, ...]:
     if not res.is_file():
         raise FileNotFoundError(
             f"the shipped data slice resources/{SLICE_NAME} is missing: rebuild it with "
-            "`python -m mixedplatoon.data.build_slice /path/to/shared`")
+            "`mixedplatoon data build-slice SHARED_DIR`")
     with resources.as_file(res) as p:
         return tuple(read_slice(p))
 

@@ -25,4 +25,15 @@ def get_engine(name: str) -> Callable:
     return getattr(import_module(module), attr)
 
 
-__all__ = ["ENGINES", "get_engine"]
+def check_engine(name: str) -> Callable:
+    """get_engine(name), and for SUMO also check that libsumo and netconvert are there (a
+    SumoNotAvailableError naming the `sumo` extra otherwise)."""
+    fn = get_engine(name)
+    if name.strip().lower() == "sumo":
+        from mixedplatoon.engines.sumo import require_sumo
+
+        require_sumo()
+    return fn
+
+
+__all__ = ["ENGINES", "check_engine", "get_engine"]

@@ -87,9 +87,16 @@ def sumo_available() -> bool:
     try:
         _import_libsumo()
         _binary("netconvert")
-    except (ImportError, FileNotFoundError):
+    except ImportError:
         return False
     return True
+
+
+def require_sumo() -> None:
+    """Raise SumoNotAvailableError (one line, naming the extra) unless libsumo imports and
+    netconvert is found: called before any work is done or any folder is made."""
+    _import_libsumo()
+    _binary("netconvert")
 
 
 def _binary(name: str) -> str:
@@ -111,7 +118,7 @@ def _binary(name: str) -> str:
     found = shutil.which(name)
     if found:
         return found
-    raise FileNotFoundError(
+    raise SumoNotAvailableError(
         f"SUMO binary {name!r} not found (looked in {', '.join(map(str, candidates))} and PATH): "
         "pip install 'mixedplatoon[sumo]' or set SUMO_HOME"
     )

@@ -42,7 +42,9 @@ class ModuleVectorEnv(VectorEnv):
                  episode_steps: int | None = PAPER_EPISODE_STEPS,
                  stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
                  core: ModuleCore | None = None, action_variant: str = "direct",
-                 randomization=None, **_):
+                 randomization=None, render_mode: str | None = None):
+        if render_mode is not None:  # gymnasium passes it; a misspelt keyword is a TypeError
+            raise ValueError(f"render_mode {render_mode!r}: this environment does not render")
         self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
                                       obs_variant, episode_steps, stability_check,
                                       guided_leaders, guided_episodes,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import inspect
 
 EXPERIMENTS: dict[str, tuple[str, str]] = {
     "training_curves": ("mixedplatoon.experiments.training_curves",
@@ -43,5 +44,31 @@ def get(name: str):
     return importlib.import_module(EXPERIMENTS[key][0])
 
 
+class UnknownOptionError(TypeError, ValueError):
+    """An option that the experiment does not take (never dropped without a word)."""
+
+
+def options_of(name: str) -> tuple[str, ...]:
+    """The options that experiment ``name``'s run() takes."""
+    params = inspect.signature(get(name).run).parameters
+    return tuple(p for p in params if p != "out_dir")
+
+
+def split_options(name: str, options: dict) -> tuple[dict, dict]:
+    """(options the experiment takes, options it does not take)."""
+    params = inspect.signature(get(name).run).parameters.values()
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params):
+        return dict(options), {}
+    known = set(options_of(name))
+    return ({k: v for k, v in options.items() if k in known},
+            {k: v for k, v in options.items() if k not in known})
+
+
 def run(name: str, out_dir, **options) -> dict:
+    """Run experiment ``name``; an option it does not take is an UnknownOptionError."""
+    _, unknown = split_options(name, options)
+    if unknown:
+        raise UnknownOptionError(
+            f"experiment {name} does not take {', '.join(sorted(unknown))} (it takes: "
+            f"{', '.join(options_of(name))})")
     return get(name).run(out_dir, **options)

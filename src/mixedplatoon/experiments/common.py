@@ -90,12 +90,15 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | str | None = None
-                 ) -> Harness:
-    """A Harness: validates names, probes each controller once, records skipped ones."""
-    from mixedplatoon.engines import get_engine
+def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | str | None = None,
+                 *, skip_missing: bool = False) -> Harness:
+    """A Harness: validates names, probes each controller once.
 
-    get_engine(engine)  # validates the name
+    A controller that cannot be built (missing or corrupt module file, bad settings) is an
+    ExperimentError; with ``skip_missing`` it is skipped with a recorded note instead."""
+    from mixedplatoon.engines import check_engine
+
+    check_engine(engine)  # the name, and for SUMO that it is installed
     names = check_controllers(controllers)
     params = idm_preset(hdv or "calibrated") if not isinstance(hdv, IDMParams) else hdv
     h = Harness(names, engine=engine, hdv=params)
@@ -110,8 +113,14 @@ def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | st
             probe = make_controller(n)
             for k in range(1, 6):  # loads every module size an experiment may need
                 probe.reset(1, (0,) * k)
-        except Exception as exc:  # noqa: BLE001 - recorded, never silent
-            h.skipped[n] = f"{n}: could not be built: {type(exc).__name__}: {exc}"
+        except Exception as exc:  # noqa: BLE001 - an error, or recorded with skip_missing
+            why = f"{n}: could not be built: {type(exc).__name__}: {exc}"
+            if not skip_missing:
+                if isinstance(exc, ValueError | OSError):
+                    raise ExperimentError(
+                        f"controller {why} (--skip-missing skips it with a note)") from exc
+                raise
+            h.skipped[n] = why
             h.note(f"skipped {h.skipped[n]}")
             continue
         avail.append(n)

@@ -33,14 +33,14 @@ PAPER = {"dr_cav5": 0.32, "energy_leader_ml_s": 1.23, "energy_cav5_ml_s": 0.88,
          "min_control_reduction_vs_strategies_pct": 13.63}
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
+def run(out_dir, *, quick: bool = False, engine: str = "internal",
         controllers=None, max_leaders: int | None = None, module_controller: str = "rl",
-        sizes=SIZES, hdv=None, **_ignored) -> dict:
+        sizes=SIZES, hdv=None, skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
     (module,) = C.check_controllers([module_controller]) or ("rl",)
     h = C.make_harness(tuple(dict.fromkeys((module, *C.check_controllers(controllers)))),
-                       engine, hdv)
+                       engine, hdv, skip_missing=skip_missing)
     leaders = C.limit(heldout_leaders(30.0), C.quick_sizes(quick, max_leaders, 4))
     lp = leader_profiles(leaders)
     all_idx = list(range(len(leaders)))

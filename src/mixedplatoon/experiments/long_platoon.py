@@ -24,11 +24,12 @@ TITLE = "Pure CAV platoon vs IDM HDV platoon, 15 followers (Figs. 16-17)"
 N_FOLLOWERS = 15
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
-        controllers=None, max_leaders: int | None = None, hdv=None, **_ignored) -> dict:
+def run(out_dir, *, quick: bool = False, engine: str = "internal",
+        controllers=None, max_leaders: int | None = None, hdv=None,
+        skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
-    h = C.make_harness(controllers, engine, hdv)
+    h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
     leaders = C.limit(heldout_leaders(50.0), C.quick_sizes(quick, max_leaders, 4))
     lp = leader_profiles(leaders)
     show = int(np.argmax([np.std(p.leader.accel_mps2) for p in leaders]))

@@ -106,10 +106,10 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
         controllers=None, max_leaders: int | None = None, rates=RATES, seeds=None,
         topologies=None, workers: int = 1, ray_address: str | None = None,
         leaders_per_cell: int = 16, hdv: str = "calibrated", figures: bool = True,
-        **_ignored) -> dict:
+        skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
-    h = C.make_harness(controllers, engine, hdv)
+    h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
     rates = tuple(float(r) for r in rates)
     seeds = tuple(seeds) if seeds is not None else (
         tuple(range(seed, seed + 2)) if quick else tuple(range(seed, seed + 5)))

@@ -413,8 +413,9 @@ class Plan:
     notes: list[str] = field(default_factory=list)
 
 
-def plan_controllers(controllers, safety: bool) -> Plan:
-    """Labels to run (with '+safety' variants when asked) and the ones skipped, with why."""
+def plan_controllers(controllers, safety: bool, skip_missing: bool = False) -> Plan:
+    """Labels to run (with '+safety' variants when asked); a controller that cannot be built is
+    an error, or with ``skip_missing`` skipped with why."""
     names = check_controllers(controllers)
     plan = Plan(())
     run: list[str] = []
@@ -422,6 +423,9 @@ def plan_controllers(controllers, safety: bool) -> Plan:
         base = n.removesuffix(SAFETY_SUFFIX)
         if base != HDV_REFERENCE:
             why = _probe(base)
+            if why is not None and not skip_missing:
+                raise RobustnessError(f"controller {base}: could not be built ({why}) "
+                                      "(--skip-missing skips it with a note)")
             if why is not None:
                 msg = (f"{base}: skipped, could not be built ({why})" if base not in
                        RL_CONTROLLERS else f"{base}: shipped RL modules not available, "
@@ -490,18 +494,18 @@ def run(out_dir, *, quick: bool = False, controllers=None, conditions=None, safe
         topologies: Sequence[str] = TOPOLOGIES, engine: str = "internal", workers: int = 1,
         ray_address: str | None = None, max_leaders: int | None = None, seed: int = 0,
         hdv: str = "calibrated", figures: bool = True, progress: bool = False,
-        **_ignored) -> dict:
+        skip_missing: bool = False) -> dict:
     """Run the robustness suite into ``out_dir``; returns the result dict (also metrics.json).
 
     Writes out_dir/metrics.json, robustness_table.csv (one row per topology, condition and
     controller), robustness_platoons.csv (one row per platoon), figures/*.png and resumable
     cells under out_dir/cells. quick: the quick conditions, QUICK_LEADERS held-out leaders.
     """
-    from mixedplatoon.engines import get_engine
+    from mixedplatoon.engines import check_engine
     from mixedplatoon.topology import parse_topology
 
     t0 = time.perf_counter()
-    get_engine(engine)
+    check_engine(engine)
     if hdv not in IDM_PRESETS:
         raise RobustnessError(f"unknown HDV preset {hdv!r}: use one of {', '.join(IDM_PRESETS)}")
     topologies = tuple("".join(map(str, parse_topology(t))) for t in topologies)
@@ -511,7 +515,7 @@ def run(out_dir, *, quick: bool = False, controllers=None, conditions=None, safe
                                                                   else None)
     conds = select_conditions(conditions, quick)
     plan = plan_controllers(QUICK_CONTROLLERS if quick and controllers is None
-                            else controllers, safety)
+                            else controllers, safety, skip_missing)
     if quick and controllers is None:
         plan.notes.append("quick run: mpc is left out of the default controllers (slow); "
                           "pass controllers=... / --controllers to include it")

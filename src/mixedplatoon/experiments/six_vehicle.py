@@ -28,11 +28,12 @@ N_FOLLOWERS = 5
 PAPER = {"dd_range_ft_rl": [-4.5, 5.0], "dd_range_ft_rl0": [-2.5, 2.0]}
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
-        controllers=None, max_leaders: int | None = None, hdv=None, **_ignored) -> dict:
+def run(out_dir, *, quick: bool = False, engine: str = "internal",
+        controllers=None, max_leaders: int | None = None, hdv=None,
+        skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
-    h = C.make_harness(controllers, engine, hdv)
+    h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
     field = chains("heldout", min_vehicles=N_FOLLOWERS + 1, max_vehicles=N_FOLLOWERS + 1)
     if field:
         platoons = C.limit(field, C.quick_sizes(quick, max_leaders, 1))

@@ -40,15 +40,15 @@ def check_strategies(strategies, n_cavs: int) -> tuple[str, ...]:
     return out
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
+def run(out_dir, *, quick: bool = False, engine: str = "internal",
         controllers=None, max_leaders: int | None = None, module_controllers=C.RL_CONTROLLERS,
-        strategies=STRATEGIES, hdv=None, **_ignored) -> dict:
+        strategies=STRATEGIES, hdv=None, skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
     strategies = check_strategies(strategies, N_CAVS)
     modules = C.check_controllers(module_controllers)
     h = C.make_harness(tuple(dict.fromkeys((*C.check_controllers(controllers), *modules))),
-                       engine, hdv)
+                       engine, hdv, skip_missing=skip_missing)
     leaders = C.limit(heldout_leaders(30.0), C.quick_sizes(quick, max_leaders, 4))
     lp = leader_profiles(leaders)
     rows, frames = [], []

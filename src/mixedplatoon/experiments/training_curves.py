@@ -55,8 +55,7 @@ def find_logs(modules_dir) -> list[dict]:
     return sorted(found, key=lambda d: (-(d["energy_weight"] or 0), d["k"], d["label"]))
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
-        modules_dir=None, **_ignored) -> dict:
+def run(out_dir, *, quick: bool = False, modules_dir=None) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
     from mixedplatoon.train.plot import moving_average, read_episodes
@@ -106,7 +105,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
     result = {"title": TITLE, "paper": {}, "comparisons": comps, "table": rows,
               "figures": [f"figures/{f}" for f in figs], "notes": notes, "skipped": {},
               "classical_beats_rl": [], "modules_dir": str(root) if root else None,
-              "engine": engine, "quick": quick}
+              "quick": quick}
     result["wall_s"] = round(time.perf_counter() - t0, 2)
     import pandas as pd
 

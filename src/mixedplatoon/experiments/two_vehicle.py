@@ -26,12 +26,12 @@ PAPER = {"dampening_ratio": 36.3, "comfort_cost": 53.9, "fuel_ml_per_s": 11.8}
 KEYS = ("dampening_ratio", "comfort_cost", "fuel_ml_per_s")
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
+def run(out_dir, *, quick: bool = False, engine: str = "internal",
         controllers=None, max_leaders: int | None = None, min_duration_s: float = 30.0,
-        hdv=None, **_ignored) -> dict:
+        hdv=None, skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
-    h = C.make_harness(controllers, engine, hdv)
+    h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
     pairs = C.limit(heldout_leaders(min_duration_s), C.quick_sizes(quick, max_leaders, 6))
     lp = leader_profiles(pairs)
     field_m = evaluate(field_rollout(pairs))

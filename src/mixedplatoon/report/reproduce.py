@@ -67,28 +67,52 @@ def data_counts() -> list[dict]:
     return rows
 
 
+# reproduce's options and their defaults: a non-default one that an experiment does not take
+# is named in a note on that experiment (never dropped without a word)
+REPRODUCE_DEFAULTS = {"quick": False, "engine": "internal", "controllers": None,
+                      "max_leaders": None, "workers": 1, "ray_address": None,
+                      "skip_missing": False}
+
+
+def not_applied_note(name: str, dropped: dict) -> str | None:
+    """A note naming the options set for reproduce that experiment ``name`` does not take."""
+    given = {k: v for k, v in dropped.items() if v != REPRODUCE_DEFAULTS.get(k)}
+    if not given:
+        return None
+    text = ", ".join(f"{k.replace('_', '-')} {v}" for k, v in given.items())
+    return f"{text}: does not apply to {name} (it does not take that option), not used there"
+
+
 def reproduce(out_dir, *, quick: bool = False, engine: str = "internal", workers: int = 1,
               ray_address: str | None = None, controllers=None, max_leaders: int | None = None,
-              only=None, latency_json=None, progress=None) -> dict:
-    """Run the experiments (all, or ``only``) and write DIR/report.html; returns a summary."""
+              only=None, latency_json=None, skip_missing: bool = False,
+              progress: bool | None = None) -> dict:
+    """Run the experiments (all, or ``only``) and write DIR/report.html; returns a summary.
+
+    ``progress``: a bar / progress lines over the experiments (None: unless quiet)."""
+    from mixedplatoon.engines import check_engine
     from mixedplatoon.experiments.common import check_controllers
+    from mixedplatoon.progress import progress as progress_bar
     from mixedplatoon.report import page
 
     check_controllers(controllers)  # fail fast on a bad name
+    check_engine(engine)
     names = [catalog.get(n) and n.strip().lower().replace("-", "_") for n in only] if only \
         else list(catalog.EXPERIMENTS)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     results, status = {}, []
+    options = {"quick": quick, "engine": engine, "controllers": controllers,
+               "max_leaders": max_leaders, "workers": workers, "ray_address": ray_address,
+               "skip_missing": skip_missing}
+    bar = progress_bar(total=len(names), desc="reproduce", unit="experiment",
+                       quiet=None if progress is None else not progress)
     for name in names:
         t0 = time.perf_counter()
-        if progress:
-            progress(f"running {name} ...")
-        opts = {"quick": quick, "engine": engine, "controllers": controllers,
-                "max_leaders": max_leaders}
-        if name in catalog.SWEEPS:
-            opts.update(workers=workers, ray_address=ray_address)
+        bar.note(f"running {name} ...")
+        opts, dropped = catalog.split_options(name, options)
+        note = not_applied_note(name, dropped)
         try:
             results[name] = catalog.run(name, out / name, **opts)
             state = "ok"
@@ -97,10 +121,14 @@ def reproduce(out_dir, *, quick: bool = False, engine: str = "internal", workers
                              f"{type(exc).__name__}: {exc}", "traceback":
                              traceback.format_exc()}
             state = "failed"
+        if note:
+            results[name].setdefault("notes", []).append(note)
+            bar.note(f"note: {note}")
         wall = round(time.perf_counter() - t0, 2)
         status.append({"experiment": name, "wall_s": wall, "status": state})
-        if progress:
-            progress(f"  {name}: {state} in {wall} s")
+        bar.note(f"{name}: {state} in {wall} s")
+        bar.update()
+    bar.close()
     # experiments not run now but finished earlier in DIR stay on the page (marked)
     for name in catalog.EXPERIMENTS:
         prev = out / name / "metrics.json"

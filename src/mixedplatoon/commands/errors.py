@@ -1,0 +1,65 @@
+"""One-line errors for everything a user can cause: bad input, a missing optional extra, an
+output path that cannot be written. Bugs keep their traceback.
+
+Every command is a :class:`Command` (groups: :class:`Group`), whose ``invoke`` turns the
+package's named errors into ``Error: <one line>`` with exit code 2, so no command needs its
+own try/except. ``MIXEDPLATOON_DEBUG=1`` shows tracebacks for everything.
+"""
+
+from __future__ import annotations
+
+import os
+
+import click
+
+
+class InputError(click.ClickException):
+    """Bad input or environment: one line, exit code 2."""
+
+    exit_code = 2
+
+
+def one_line(text: object) -> str:
+    """A message on one line (an error must not spill over several)."""
+    return "; ".join(part.strip() for part in str(text).strip().splitlines() if part.strip())
+
+
+def input_error_message(exc: BaseException) -> str | None:
+    """The one-line message for an error caused by the user's input or environment, or None for
+    a bug.
+
+    Bad input: the package's own ValueError subclasses (DataError, TopologyError, ModuleError,
+    ...), a missing optional extra, and file-system errors that name a file."""
+    from mixedplatoon.extras import MissingExtraError, extra_for
+
+    extra = extra_for(exc)
+    if extra is not None:
+        if isinstance(exc, MissingExtraError) or "mixedplatoon[" in str(exc):
+            return one_line(exc)
+        return one_line(MissingExtraError(extra, detail=f"{type(exc).__name__}: {exc}"))
+    if isinstance(exc, ValueError) and type(exc).__module__.startswith("mixedplatoon."):
+        return one_line(exc.args[0] if isinstance(exc, KeyError) and exc.args else exc)
+    if isinstance(exc, OSError) and exc.filename is not None:
+        return one_line(f"{exc.filename}: {exc.strerror or exc}")
+    return None
+
+
+def debug() -> bool:
+    return bool(os.environ.get("MIXEDPLATOON_DEBUG"))
+
+
+class Command(click.Command):
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except (click.ClickException, click.exceptions.Exit, click.Abort):
+            raise
+        except Exception as exc:
+            msg = None if debug() else input_error_message(exc)
+            if msg is None:
+                raise
+            raise InputError(msg) from exc
+
+
+class Group(click.Group):
+    command_class = Command

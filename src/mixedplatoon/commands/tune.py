@@ -1,0 +1,43 @@
+"""`mixedplatoon tune-baselines`: grid search of the ctg / ctg-ff gains on the training split
+(mixedplatoon.baselines; docs/evaluate.md)."""
+
+from __future__ import annotations
+
+import click
+
+from mixedplatoon.commands.errors import Command
+from mixedplatoon.commands.options import OUT_FILE
+
+
+@click.command("tune-baselines", cls=Command)
+@click.option("--controllers", default="ctg,ctg-ff", show_default=True,
+              help="Comma list of the baselines to tune: ctg, ctg-ff.")
+@click.option("--out", "out_file", type=OUT_FILE, default=None,
+              help="Write the full result as JSON.")
+@click.option("--max-leaders", type=click.IntRange(min=1), default=None,
+              help="Use only the first N training leaders.")
+@click.option("--no-heldout-check", is_flag=True,
+              help="Do not report the tuned gains on the held-out split.")
+@click.option("--no-robust", is_flag=True,
+              help="Drop the lag 0.5 s + delay 0.2 s robustness constraint.")
+def command(controllers, out_file, max_leaders, no_heldout_check, no_robust):
+    """Tune the ctg / ctg-ff gains on the training split (never on the held-out split)."""
+    from mixedplatoon.baselines import format_tuning, training_profiles, tune
+
+    names = tuple(c.strip().lower() for c in controllers.split(",") if c.strip())
+    bad = [n for n in names if n not in ("ctg", "ctg-ff")]
+    if bad or not names:
+        raise click.BadParameter(f"{', '.join(bad) or 'nothing'}: tunable baselines are ctg "
+                                 "and ctg-ff", param_hint="--controllers")
+    result = tune(names, training_profiles(max_leaders), heldout_check=not no_heldout_check,
+                  robust=not no_robust)
+    click.echo(format_tuning(result))
+    for name, e in result["baselines"].items():
+        b = e["tuned"]
+        click.echo(f"{name}: tuned k_s={b['k_s']:g} k_v={b['k_v']:g} k_a={b['k_a']:g} "
+                   f"({e['wall_s']} s)")
+    if out_file:
+        from mixedplatoon.runner import atomic_write_json
+
+        atomic_write_json(out_file, result)
+        click.echo(f"wrote {out_file}")
