@@ -147,7 +147,7 @@ def ship(run_dirs):
 
     from mixedplatoon.controllers.registry import make_controller
     from mixedplatoon.controllers.rl import load_numpy_policy, modules_root
-    from mixedplatoon.runner import atomic_write_text
+    from mixedplatoon.fileio import atomic_write_text
 
     pl = training_leaders(min_duration_s=30.0)
     leaders = leader_profiles(pl)

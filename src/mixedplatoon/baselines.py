@@ -259,7 +259,7 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
         DV_SCALE_MPS,
         observation_size,
     )
-    from mixedplatoon.runner import atomic_write_bytes, atomic_write_text
+    from mixedplatoon.fileio import atomic_write_bytes, atomic_write_text
     from mixedplatoon.train.export import FORMAT
     from mixedplatoon.units import ACCEL_MAX_MPS2
 
@@ -319,7 +319,7 @@ def main(argv=None) -> int:
         print(f"{name}: tuned k_s={b['k_s']:g} k_v={b['k_v']:g} k_a={b['k_a']:g} "
               f"({e['wall_s']} s)")
     if args.out:
-        from mixedplatoon.runner import atomic_write_json
+        from mixedplatoon.fileio import atomic_write_json
 
         atomic_write_json(args.out, result)
         print(f"wrote {args.out}")

@@ -35,9 +35,9 @@ from mixedplatoon.controllers.rl import (
     load_numpy_policy,
 )
 from mixedplatoon.data.model import DataError, FieldPlatoon, VehicleTrack, leader_profiles
-from mixedplatoon.metrics import EXTRA_VEHICLE_KEYS, VEHICLE_KEYS, RunMetrics, evaluate, roles
+from mixedplatoon.metrics import EXTRA_VEHICLE_KEYS, VEHICLE_KEYS, RunMetrics, evaluate
 from mixedplatoon.metrics import reduction_pct as reduction
-from mixedplatoon.topology import TopologyError, strategy_partition
+from mixedplatoon.topology import TopologyError, strategy_partition, vehicle_roles
 from mixedplatoon.units import SAFE_TIME_GAP_S
 
 BASELINES = ("field", "idm", "ctg", "ctg-ff")
@@ -173,7 +173,7 @@ def pooled_share_below(metrics: RunMetrics, roles_kept=("cav", "hdv")) -> float 
 
 def _records(metrics: RunMetrics, topology) -> list[dict]:
     s = metrics.summary()
-    role = roles(topology)
+    role = vehicle_roles(topology)
     veh = metrics.vehicles
     out = []
     for i, r in enumerate(role):
@@ -442,12 +442,11 @@ def format_targets(rows: list[dict]) -> str:
 
 def write_result(out_dir, result: dict) -> Path:
     """DIR/metrics.json (module + all sections) and DIR/baseline_<name>.json, atomically."""
-    from mixedplatoon.experiments.common import _clean
-    from mixedplatoon.runner import atomic_write_json
+    from mixedplatoon.fileio import atomic_write_json, json_safe
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    clean = _clean(result)
+    clean = json_safe(result)
     files = {}
     for name, sec in clean["baselines"].items():
         path = out / f"baseline_{name}.json"

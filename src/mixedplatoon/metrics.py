@@ -21,9 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from mixedplatoon.fileio import json_safe
 from mixedplatoon.fuel import vt_micro
 from mixedplatoon.physics.rollout import Rollout
-from mixedplatoon.topology import decompose
+from mixedplatoon.topology import decompose, vehicle_roles
 from mixedplatoon.units import (
     COMFORT_WEIGHT,
     Q_SPACING,
@@ -67,11 +68,6 @@ MEAN_COLUMNS = (
 )
 # Columns whose platoon value is the minimum over followers.
 MIN_COLUMNS = ("min_speed_mps", "min_gap_m", "min_time_gap_s")
-
-
-def roles(topology: Sequence[int]) -> list[str]:
-    """Role of each vehicle 0..N: 'leader', then 'cav' (0) or 'hdv' (1)."""
-    return ["leader"] + ["cav" if t == 0 else "hdv" for t in topology]
 
 
 def reference_indices(topology: Sequence[int], reference: str | Sequence[int] = "platoon"):
@@ -182,18 +178,6 @@ def vehicle_metrics_arrays(
     }
 
 
-def _json_value(value):
-    """NaN / inf -> None, numpy scalars -> Python, so records pass json.dumps(allow_nan=False)."""
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
-
-
 @dataclass
 class RunMetrics:
     """Indexes of one rollout: ``vehicles`` has one row per (platoon, vehicle); ``platoons``
@@ -207,11 +191,11 @@ class RunMetrics:
         """Per-vehicle JSON records of one platoon (keys VEHICLE_KEYS + extras)."""
         rows = self.vehicles[self.vehicles["platoon"] == platoon]
         keys = VEHICLE_KEYS + EXTRA_VEHICLE_KEYS
-        return [{k: _json_value(row[k]) for k in keys} for _, row in rows.iterrows()]
+        return [{k: json_safe(row[k]) for k in keys} for _, row in rows.iterrows()]
 
     def platoon_record(self, platoon: int = 0) -> dict:
         row = self.platoons.loc[self.platoons["platoon"] == platoon].iloc[0]
-        return {k: _json_value(row[k]) for k in self.platoons.columns}
+        return {k: json_safe(row[k]) for k in self.platoons.columns}
 
     def summary(self, include_collided: bool = False) -> dict:
         """Aggregate over platoons. Collided platoons are counted and listed, and by default left
@@ -224,7 +208,7 @@ def evaluate(rollout: Rollout, reference: str | Sequence[int] = "platoon") -> Ru
     arrays = vehicle_metrics_arrays(rollout, reference)
     b, _, n_vehicles = rollout.speed.shape
     ids = list(rollout.leader_ids) if rollout.leader_ids else [str(i) for i in range(b)]
-    role = np.array(roles(rollout.topology))
+    role = np.array(vehicle_roles(rollout.topology))
     steps = np.asarray(rollout.valid_steps, dtype=np.int64)
     collided = np.asarray(rollout.collision_step) >= 0
     columns = {
@@ -295,13 +279,13 @@ def aggregate_platoons(metrics: RunMetrics, include_collided: bool = False) -> d
     skip = ("platoon", "leader_id", "collided", "collision_step")
     numeric = [c for c in plat.columns if c not in skip]
     with _quiet_nan_warnings():
-        means = {c: _json_value(np.nanmean(plat.loc[keep, c].to_numpy(float)))
+        means = {c: json_safe(np.nanmean(plat.loc[keep, c].to_numpy(float)))
                  if keep.any() else None for c in numeric}
         veh = metrics.vehicles[np.repeat(keep, len(metrics.vehicles) // max(len(plat), 1))]
         per_vehicle = {}
         for c in VEHICLE_KEYS[2:] + EXTRA_VEHICLE_KEYS:
             by_index = veh.groupby("index")[c].apply(lambda s: np.nanmean(s.to_numpy(float)))
-            per_vehicle[c] = [_json_value(x) for x in by_index.to_numpy()]
+            per_vehicle[c] = [json_safe(x) for x in by_index.to_numpy()]
     return {
         "n_platoons": int(len(plat)),
         "n_collided": int(collided.sum()),
@@ -333,10 +317,10 @@ def improvement_ratios(run: RunMetrics, reference: RunMetrics) -> dict:
     bad = a["collided"].to_numpy(bool) | r["collided"].to_numpy(bool)
     keep = ~bad
     return {
-        "travel_efficiency_pct": [_json_value(x) for x in travel],
-        "energy_efficiency_pct": [_json_value(x) for x in energy],
-        "mean_travel_efficiency_pct": _json_value(travel[keep].mean()) if keep.any() else None,
-        "mean_energy_efficiency_pct": _json_value(energy[keep].mean()) if keep.any() else None,
+        "travel_efficiency_pct": [json_safe(x) for x in travel],
+        "energy_efficiency_pct": [json_safe(x) for x in energy],
+        "mean_travel_efficiency_pct": json_safe(travel[keep].mean()) if keep.any() else None,
+        "mean_energy_efficiency_pct": json_safe(energy[keep].mean()) if keep.any() else None,
         "n_compared": int(keep.sum()),
         "excluded_collided": [str(x) for x in a.loc[bad, "leader_id"]],
     }

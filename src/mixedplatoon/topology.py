@@ -35,6 +35,11 @@ class Subsystem:
         return len(self.cavs)
 
 
+def vehicle_roles(topology: Sequence[int]) -> list[str]:
+    """Role of each vehicle 0..N: 'leader', then 'cav' (0) or 'hdv' (1)."""
+    return ["leader"] + ["cav" if t == CAV else "hdv" for t in topology]
+
+
 def parse_topology(topology: str | Sequence[int]) -> tuple[int, ...]:
     """Validate a topology and return it as a tuple of 0/1 ints."""
     if isinstance(topology, str):

@@ -77,7 +77,7 @@ def trajectories_frame(rollout, platoon: int = 0):
     import numpy as np
     import pandas as pd
 
-    from mixedplatoon.metrics import roles
+    from mixedplatoon.topology import vehicle_roles as roles
 
     n = int(rollout.n_samples[platoon])
     v_count = rollout.speed.shape[2]
@@ -157,9 +157,9 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
     from mixedplatoon.data.model import leader_profiles
     from mixedplatoon.data.synthetic import is_synthetic
     from mixedplatoon.engines import get_engine
+    from mixedplatoon.fileio import atomic_write_text
     from mixedplatoon.metrics import evaluate
     from mixedplatoon.physics.rollout import SimulationOptions
-    from mixedplatoon.report import atomic_write_text
     from mixedplatoon.topology import TopologyError, parse_topology
 
     try:
@@ -232,7 +232,7 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
     atomic_write_text(out_dir / "trajectories.csv", table.to_csv(index=False, float_format="%.10g"))
     written = ["metrics.json", "trajectories.csv"]
     if not no_figures:
-        from mixedplatoon.report.figures import plot_heatmaps, plot_traces
+        from mixedplatoon.plotting.rollouts import plot_heatmaps, plot_traces
 
         plot_heatmaps(rollout, out_dir / "heatmaps.png")
         plot_traces(rollout, out_dir / "traces.png")

@@ -36,6 +36,7 @@ from mixedplatoon.env.observation import check_variant, module_observation, obse
 from mixedplatoon.env.randomization import DomainRandomization, get_randomization
 from mixedplatoon.env.reward import RewardConfig, module_reward
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
+from mixedplatoon.seeding import splitmix64
 from mixedplatoon.units import (
     ACCEL_MAX_MPS2,
     ACCEL_MIN_MPS2,
@@ -47,17 +48,6 @@ from mixedplatoon.units import (
 )
 
 PAPER_EPISODE_STEPS = 218
-_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
-
-
-def splitmix64(x: np.ndarray) -> np.ndarray:
-    """SplitMix64 finaliser, element-wise on uint64 (wrapping arithmetic)."""
-    z = np.asarray(x, dtype=np.uint64).copy()
-    with np.errstate(over="ignore"):
-        z += np.uint64(0x9E3779B97F4A7C15)
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
 
 
 class ModuleCore:

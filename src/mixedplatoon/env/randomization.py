@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixedplatoon.seeding import splitmix64
+
 FAMILIES = ("lag_s", "delay_steps", "speed_noise_std", "position_noise_std", "packet_loss")
 _SALT = {name: np.uint64(0x9E3779B97F4A7C15 * (i + 3) & 0xFFFFFFFFFFFFFFFF)
          for i, name in enumerate(FAMILIES + ("mode", "nominal", "seed"))}
@@ -90,8 +92,6 @@ class DomainRandomization:
     def draw(self, h: np.ndarray) -> dict[str, np.ndarray]:
         """Conditions for episodes with hashes ``h`` (uint64, (n,)): arrays (n,) per family,
         plus ``seed`` (int64: the noise / loss generator's seed, SimulationOptions.seed)."""
-        from mixedplatoon.env.core import splitmix64
-
         h = np.asarray(h, dtype=np.uint64)
 
         def uniform(salt):

@@ -25,13 +25,13 @@ from mixedplatoon.controllers.registry import (
     controller_names,
     make_controller,
 )
+from mixedplatoon.fileio import atomic_write_json, atomic_write_text, json_safe
 from mixedplatoon.metrics import (
     RunMetrics,
     reduction_pct,  # noqa: F401  (re-exported)
 )
 from mixedplatoon.physics.idm import IDMParams, idm_preset
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
-from mixedplatoon.runner import atomic_write_json, atomic_write_text
 
 # Controllers every experiment tries, in table order ("idm": all followers HDV by IDM).
 DEFAULT_CONTROLLERS = ("rl", "rl0", "ctg", "ctg-ff", "acc", "cacc", "mpc")
@@ -173,10 +173,7 @@ def subset(leaders: LeaderProfiles, idx: Sequence[int]) -> LeaderProfiles:
 # ------------------------------------------------------------------------------ numbers
 def fnum(x) -> float | None:
     """JSON-safe float (NaN/inf -> None)."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
+    return None if x is None else json_safe(float(x))
 
 
 def t_interval(values, level: float = 0.95) -> dict:
@@ -228,25 +225,8 @@ def write_outputs(out_dir, name: str, result: dict, vehicles: pd.DataFrame | Non
         atomic_write_text(csv_path, vehicles.to_csv(index=False))
         result.setdefault("files", {})["vehicles_csv"] = csv_path.name
     result["experiment"] = name
-    atomic_write_json(out / "metrics.json", _clean(result))
+    atomic_write_json(out / "metrics.json", json_safe(result))
     return result
-
-
-def _clean(obj):
-    """Make a result JSON-safe: NaN/inf -> None, numpy -> Python."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return fnum(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def load_result(out_dir) -> dict:

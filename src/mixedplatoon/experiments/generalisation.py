@@ -108,7 +108,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
                     "field_rows": {n: {kk: v for kk, v in r.items() if kk != "_ref"}
                                    for n, r in field_rows.items()}}
 
-    from mixedplatoon.report.experiment_figures import plot_grouped_bars, plot_per_vehicle
+    from mixedplatoon.plotting.charts import plot_grouped_bars, plot_per_vehicle
 
     fig_dir = out / "figures"
     figs = []

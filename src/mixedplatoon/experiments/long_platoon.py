@@ -51,8 +51,8 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
         frames.append(C.vehicles_frame(name, m))
         one[name] = C.simulate(h, C.subset(lp, [show]), "0" * N_FOLLOWERS, name)
 
-    from mixedplatoon.report.experiment_figures import plot_heatmaps_fast as plot_heatmaps
-    from mixedplatoon.report.experiment_figures import plot_per_vehicle
+    from mixedplatoon.plotting.charts import plot_per_vehicle
+    from mixedplatoon.plotting.rollouts import plot_heatmaps_fast as plot_heatmaps
 
     fig_dir = out / "figures"
     figs = [plot_heatmaps(r, fig_dir / f"fig16_{name}.png",

@@ -110,7 +110,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
             head[f"{name}@{p:g}"] = {"travel_pct": C.t_interval(tr),
                                      "energy_pct": C.t_interval(en)}
 
-    from mixedplatoon.report.experiment_figures import plot_grouped_bars, plot_per_vehicle
+    from mixedplatoon.plotting.charts import plot_grouped_bars, plot_per_vehicle
 
     fig_dir = out / "figures"
     figs = []

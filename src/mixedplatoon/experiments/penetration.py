@@ -119,9 +119,9 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
                              ray_address)
     rows, _ = summarise(results, chunked, grid, rates, seeds, h, hdv, quick)
 
-    from mixedplatoon.report.experiment_figures import plot_ci
-    from mixedplatoon.report.experiment_figures import plot_heatmaps_fast as plot_heatmaps
-    from mixedplatoon.report.figures import plot_traces
+    from mixedplatoon.plotting.charts import plot_ci
+    from mixedplatoon.plotting.rollouts import plot_heatmaps_fast as plot_heatmaps
+    from mixedplatoon.plotting.rollouts import plot_traces
 
     fig_dir = out / "figures"
     figs = []

@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from mixedplatoon.experiments.common import _clean
 from mixedplatoon.experiments.common import fnum as _num
+from mixedplatoon.fileio import atomic_path, atomic_write_json, atomic_write_text, json_safe
 from mixedplatoon.physics.idm import IDM_PRESETS, IDMParams, idm_preset
 from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions
-from mixedplatoon.runner import CellStore, atomic_write_json, atomic_write_text, run_tasks
+from mixedplatoon.runner import CellStore, run_tasks
 from mixedplatoon.units import ACCEL_MIN_MPS2, DT_S, FREE_FLOW_SPEED_MPS
 
 NAME = "robustness"
@@ -566,7 +566,7 @@ def run(out_dir, *, quick: bool = False, controllers=None, conditions=None, safe
     if figures:
         result["figures"] = make_figures(result, out / "figures")
     result["wall_s"] = round(time.perf_counter() - t0, 2)
-    atomic_write_json(out / "metrics.json", _clean(result))
+    atomic_write_json(out / "metrics.json", json_safe(result))
     return result
 
 
@@ -582,7 +582,6 @@ def _rows_of(result: Mapping, topology: str) -> list[dict]:
 def _save(fig, path: Path) -> str:
     import matplotlib.pyplot as plt
 
-    from mixedplatoon.report import atomic_path
 
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")

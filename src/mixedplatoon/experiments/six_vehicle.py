@@ -68,7 +68,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
             dd = _dd_ft(runs[row["controller"]])
             row["dd_range_ft"] = [float(np.nanmin(dd)), float(np.nanmax(dd))]
 
-    from mixedplatoon.report.experiment_figures import plot_kinematics, plot_panels
+    from mixedplatoon.plotting.charts import plot_kinematics, plot_panels
 
     fig_dir = out / "figures"
     figs = []

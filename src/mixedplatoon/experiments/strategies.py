@@ -82,7 +82,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
                 for key in ("control_efficiency_cost", "running_cost"):
                     r[f"cooperative_reduction_{key}_pct"] = C.reduction_pct(coop[key], r[key])
 
-    from mixedplatoon.report.experiment_figures import plot_per_vehicle
+    from mixedplatoon.plotting.charts import plot_per_vehicle
 
     fig_dir = out / "figures"
     figs = []

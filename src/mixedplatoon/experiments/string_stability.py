@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mixedplatoon.fileio import json_safe
 from mixedplatoon.physics.idm import IDMParams, idm_equilibrium_gap, idm_preset
 from mixedplatoon.physics.rollout import Controller, LeaderProfiles, simulate
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, DT_S, TIME_GAP_S
@@ -388,10 +389,6 @@ def _nanmax(a) -> float:
     return float(np.nanmax(a)) if np.isfinite(a).any() else float("nan")
 
 
-def _json_float(x: float) -> float | None:
-    return x if np.isfinite(x) else None
-
-
 def _argmax_f(a, freqs) -> float:
     a = np.asarray(a, dtype=float)
     return float(freqs[int(np.nanargmax(a))]) if np.isfinite(a).any() else float("nan")
@@ -469,7 +466,7 @@ def plot_gains(results: Sequence[SweepResult], path, per_vehicle_path=None, dpi:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mixedplatoon.report import atomic_path
+    from mixedplatoon.fileio import atomic_path
 
     def save(fig, target):
         with atomic_path(target) as tmp:
@@ -525,7 +522,7 @@ def write_outputs(results: Sequence[SweepResult], out_dir, config: SweepConfig,
     """summary.csv, gains.csv, metrics.json (+ figures), each written atomically."""
     from pathlib import Path
 
-    from mixedplatoon.report import atomic_write_text
+    from mixedplatoon.fileio import atomic_write_text
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -542,8 +539,8 @@ def write_outputs(results: Sequence[SweepResult], out_dir, config: SweepConfig,
                 "name": r.name,
                 "kind": r.kind,
                 "string_stable": bool(_nanmax(r.masked("link")) <= 1 + config.tolerance),
-                "max_link_gain": _json_float(_nanmax(r.masked("link"))),
-                "max_gain_last_vehicle": _json_float(_nanmax(r.masked("gain")[:, -1])),
+                "max_link_gain": json_safe(_nanmax(r.masked("link"))),
+                "max_gain_last_vehicle": json_safe(_nanmax(r.masked("gain")[:, -1])),
                 "collided": r.collided,
                 "saturated": r.saturated,
                 "min_speed_mps": r.min_speed_mps,

@@ -69,7 +69,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
                      + (f" under {root}" if root else " (resources/modules/ does not exist)")
                      + ": nothing to plot")
     else:
-        from mixedplatoon.report.experiment_figures import plot_curves
+        from mixedplatoon.plotting.charts import plot_curves
 
         for group, sel in (("F2.5", [d for d in logs if d["energy_weight"] != 0]),
                            ("F0", [d for d in logs if d["energy_weight"] == 0])):

@@ -59,7 +59,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
     lead_comfort = field_m.platoons["leader_comfort_cost"].to_numpy(float)
     show = int(np.nanargmax(lead_comfort))
     fig_dir = out / "figures"
-    from mixedplatoon.report.experiment_figures import plot_grouped_bars, plot_kinematics
+    from mixedplatoon.plotting.charts import plot_grouped_bars, plot_kinematics
 
     p = pairs[show]
     series = {f"leader ({p.leader.vehicle_id})": _track(p.leader),

@@ -1,6 +1,2 @@
-"""Reports: figures (``report.figures``, matplotlib, imported lazily), the experiment pages, and
-atomic file output (re-exported from ``mixedplatoon.runner``)."""
-
-from mixedplatoon.runner import atomic_path, atomic_write_text
-
-__all__ = ["atomic_path", "atomic_write_text"]
+"""The report: one page over every experiment (``report.page``) and the reproduce run
+(``report.reproduce``). Figures are drawn by ``mixedplatoon.plotting``."""

@@ -10,7 +10,7 @@ import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-from mixedplatoon.runner import atomic_write_text
+from mixedplatoon.fileio import atomic_write_text
 
 # Known causes of differences, one fixed sentence per experiment (docs/spec.md §9, §6).
 KNOWN_CAUSES = {

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from mixedplatoon.experiments import catalog
-from mixedplatoon.runner import atomic_write_json
+from mixedplatoon.fileio import atomic_write_json
 
 
 def measure_latency(controllers, k: int = 5, steps: int = 300) -> list[dict]:

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mixedplatoon.runner import atomic_write_bytes
+from mixedplatoon.fileio import atomic_write_bytes
 
 FORMAT = "mixedplatoon-module-v1"
 _ACTIVATIONS = ("tanh", "relu")

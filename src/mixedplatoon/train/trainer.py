@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mixedplatoon.runner import atomic_write_text
+from mixedplatoon.fileio import atomic_write_text
 from mixedplatoon.train.presets import TrainPreset, get_preset
 
 CSV_FIELDS = ("episode", "timesteps", "env", "reward", "length", "collision", "wall_s")

@@ -4,6 +4,7 @@
   vehicle index on y (0 = platoon leader, at the bottom), time on x, colour bars with units.
 - ``plot_traces``: speed, acceleration and gap per vehicle over time, coloured by role
   (leader black, CAVs blue shades, HDVs orange shades).
+- ``plot_heatmaps_fast``: the heat maps drawn with imshow, for long runs.
 """
 
 from __future__ import annotations
@@ -18,18 +19,11 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
-from mixedplatoon.metrics import roles  # noqa: E402
 from mixedplatoon.physics.rollout import Rollout  # noqa: E402
-from mixedplatoon.report import atomic_path  # noqa: E402
+from mixedplatoon.plotting.save import save_figure  # noqa: E402
+from mixedplatoon.topology import vehicle_roles as roles  # noqa: E402
 
 ROLE_COLOURS = {"leader": "black", "cav": "tab:blue", "hdv": "tab:orange"}
-
-
-def _save(fig, path: str | os.PathLike, dpi: int) -> Path:
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
-    return Path(path)
 
 
 def _platoon_arrays(rollout: Rollout, platoon: int):
@@ -76,7 +70,7 @@ def plot_heatmaps(rollout: Rollout, path: str | os.PathLike, platoon: int = 0,
         _mark_collision(ax, rollout, platoon)
     axes[1].set_xlabel("time (s)")
     fig.suptitle(title or _default_title(rollout, platoon))
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def plot_traces(rollout: Rollout, path: str | os.PathLike, platoon: int = 0,
@@ -112,7 +106,7 @@ def plot_traces(rollout: Rollout, path: str | os.PathLike, platoon: int = 0,
                       "leader") for r in ("leader", "cav", "hdv") if r in role]
     axes[0].legend(handles=handles, loc="best", fontsize=8)
     fig.suptitle(title or _default_title(rollout, platoon))
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def _mark_collision(ax, rollout: Rollout, platoon: int) -> None:
@@ -128,3 +122,32 @@ def _default_title(rollout: Rollout, platoon: int) -> str:
     if int(rollout.collision_step[platoon]) >= 0:
         note = f"  COLLISION at t = {rollout.time_s[int(rollout.collision_step[platoon])]:.1f} s"
     return f"leader {leader}, topology {topo} (0 = CAV, 1 = HDV){note}"
+
+
+def plot_heatmaps_fast(rollout, path, platoon: int = 0, title: str = "", dpi: int = 100
+                       ) -> Path:
+    """Speed and acceleration over vehicle x time (Figs. 16 / 18) drawn with imshow (much
+    faster than plot_heatmaps' pcolormesh on long runs; same layout: vehicle 0
+    = leader at the bottom, time on x)."""
+    n = int(rollout.n_samples[platoon])
+    speed = rollout.speed[platoon, :n].T
+    accel = rollout.accel[platoon, : max(n - 1, 1)].T
+    v = speed.shape[0]
+    t_end = float(rollout.time_s[n - 1]) if n > 1 else 0.1
+    fig, axes = plt.subplots(2, 1, figsize=(9, 1.6 + 0.25 * v * 2), sharex=True)
+    lim = float(np.nanmax(np.abs(accel))) or 1.0
+    for ax, arr, cmap, lab, vmin, vmax in (
+            (axes[0], speed, "viridis", "speed (m/s)", 0.0, float(np.nanmax(speed)) or 1.0),
+            (axes[1], accel, "RdBu", "acceleration (m/s$^2$)", -lim, lim)):
+        im = ax.imshow(arr, aspect="auto", origin="lower", cmap=cmap, vmin=vmin, vmax=vmax,
+                       extent=(0.0, t_end, -0.5, v - 0.5), interpolation="nearest")
+        fig.colorbar(im, ax=ax, label=lab)
+        ax.set_ylabel("vehicle (0 = leader)")
+        step = int(rollout.collision_step[platoon])
+        if step >= 0:
+            ax.axvline(rollout.time_s[step], color="red", lw=1.2, ls="--")
+    axes[1].set_xlabel("time (s)")
+    topo = "".join(map(str, rollout.topology))
+    fig.suptitle(title or f"topology {topo} (0 = CAV, 1 = HDV)", fontsize=10)
+    fig.subplots_adjust(left=0.08, right=0.98, top=0.92, bottom=0.08, hspace=0.15)
+    return save_figure(fig, path, dpi, tight=False)

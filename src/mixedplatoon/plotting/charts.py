@@ -15,7 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mixedplatoon.report.figures import _save  # noqa: E402
+from mixedplatoon.plotting.save import save_figure  # noqa: E402
 from mixedplatoon.units import m_to_ft  # noqa: E402
 
 METRIC_LABELS = {
@@ -47,7 +47,7 @@ def plot_kinematics(time_s: np.ndarray, series: Mapping[str, Mapping[str, np.nda
     axes[2].set_xlabel("time (s)")
     axes[0].legend(fontsize=7, ncol=3)
     fig.suptitle(title)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def plot_panels(time_s: np.ndarray, panels: Mapping[str, np.ndarray], path, ylabel: str,
@@ -68,7 +68,7 @@ def plot_panels(time_s: np.ndarray, panels: Mapping[str, np.ndarray], path, ylab
     axes[0, 0].legend(fontsize=7, ncol=6)
     axes[-1, 0].set_xlabel("time (s)")
     fig.suptitle(title)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def plot_per_vehicle(rows: Mapping[str, Mapping[str, Sequence[float]]], keys: Sequence[str],
@@ -86,7 +86,7 @@ def plot_per_vehicle(rows: Mapping[str, Mapping[str, Sequence[float]]], keys: Se
         ax.grid(alpha=0.3)
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(title)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def plot_grouped_bars(groups: Mapping[str, Mapping[str, float | None]], path, ylabel: str,
@@ -116,7 +116,7 @@ def plot_grouped_bars(groups: Mapping[str, Mapping[str, float | None]], path, yl
     ax.grid(alpha=0.3, axis="y")
     ax.legend(fontsize=7, ncol=2)
     ax.set_title(title)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def plot_ci(x: Sequence[float], series: Mapping[str, Sequence[Mapping]], path, xlabel: str,
@@ -140,7 +140,7 @@ def plot_ci(x: Sequence[float], series: Mapping[str, Sequence[Mapping]], path, x
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     ax.set_title(title)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)
 
 
 def plot_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path, xlabel: str,
@@ -157,43 +157,4 @@ def plot_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path, xlabe
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     ax.set_title(title)
-    return _save(fig, path, dpi)
-
-
-def plot_heatmaps_fast(rollout, path, platoon: int = 0, title: str = "", dpi: int = 100
-                       ) -> Path:
-    """Speed and acceleration over vehicle x time (Figs. 16 / 18) drawn with imshow (much
-    faster than report.figures.plot_heatmaps' pcolormesh on long runs; same layout: vehicle 0
-    = leader at the bottom, time on x)."""
-    n = int(rollout.n_samples[platoon])
-    speed = rollout.speed[platoon, :n].T
-    accel = rollout.accel[platoon, : max(n - 1, 1)].T
-    v = speed.shape[0]
-    t_end = float(rollout.time_s[n - 1]) if n > 1 else 0.1
-    fig, axes = plt.subplots(2, 1, figsize=(9, 1.6 + 0.25 * v * 2), sharex=True)
-    lim = float(np.nanmax(np.abs(accel))) or 1.0
-    for ax, arr, cmap, lab, vmin, vmax in (
-            (axes[0], speed, "viridis", "speed (m/s)", 0.0, float(np.nanmax(speed)) or 1.0),
-            (axes[1], accel, "RdBu", "acceleration (m/s$^2$)", -lim, lim)):
-        im = ax.imshow(arr, aspect="auto", origin="lower", cmap=cmap, vmin=vmin, vmax=vmax,
-                       extent=(0.0, t_end, -0.5, v - 0.5), interpolation="nearest")
-        fig.colorbar(im, ax=ax, label=lab)
-        ax.set_ylabel("vehicle (0 = leader)")
-        step = int(rollout.collision_step[platoon])
-        if step >= 0:
-            ax.axvline(rollout.time_s[step], color="red", lw=1.2, ls="--")
-    axes[1].set_xlabel("time (s)")
-    topo = "".join(map(str, rollout.topology))
-    fig.suptitle(title or f"topology {topo} (0 = CAV, 1 = HDV)", fontsize=10)
-    fig.subplots_adjust(left=0.08, right=0.98, top=0.92, bottom=0.08, hspace=0.15)
-    return _save_plain(fig, path, dpi)
-
-
-def _save_plain(fig, path, dpi: int) -> Path:
-    """Save without bbox_inches='tight' (its text measuring dominates small figures)."""
-    from mixedplatoon.report import atomic_path
-
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi)
