@@ -1,6 +1,6 @@
 """Tuned linear baselines: grid search of the `ctg` / `ctg-ff` gains on the TRAINING split.
 
-The linear constant-time-gap law (controllers.linear.ConstantTimeGap, SPEC 6) is
+The linear constant-time-gap law (controllers.linear.ConstantTimeGap, docs/spec.md §6) is
 
     a_i = k_s dd_i + k_v dv_i (+ k_a a_{i-1})      (ctg; ctg-ff with k_a > 0)
 
@@ -258,7 +258,7 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
         DV_SCALE_MPS,
         observation_size,
     )
-    from mixedplatoon.runner import atomic_write_bytes, atomic_write_text
+    from mixedplatoon.fileio import atomic_write_bytes, atomic_write_text
     from mixedplatoon.train.export import FORMAT
     from mixedplatoon.units import ACCEL_MAX_MPS2
 

@@ -35,6 +35,11 @@ class Subsystem:
         return len(self.cavs)
 
 
+def vehicle_roles(topology: Sequence[int]) -> list[str]:
+    """Role of each vehicle 0..N: 'leader', then 'cav' (0) or 'hdv' (1)."""
+    return ["leader"] + ["cav" if t == CAV else "hdv" for t in topology]
+
+
 def parse_topology(topology: str | Sequence[int]) -> tuple[int, ...]:
     """Validate a topology and return it as a tuple of 0/1 ints."""
     if isinstance(topology, str):
@@ -106,7 +111,7 @@ def decompose(
     max_module: int = MAX_MODULE_SIZE,
     strategy: str | None = None,
 ) -> list[Subsystem]:
-    """Split a mixed platoon into subsystems, in platoon order (SPEC 5).
+    """Split a mixed platoon into subsystems, in platoon order (docs/spec.md §5).
 
     Each maximal run of consecutive CAVs is led by the vehicle right in front of it (an HDV or
     the platoon leader). A run longer than ``max_module`` is cut into modules of ``max_module``;

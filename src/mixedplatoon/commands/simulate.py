@@ -89,7 +89,7 @@ def _idm(preset: str):
         if preset.strip().lower() not in ("calibrated", "default"):
             raise
         note = (f"note: {exc}; falling back to the '{FALLBACK_IDM}' IDM preset "
-                "(SPEC 11 pooled fit on set A lane 2)")
+                "(docs/spec.md §11 pooled fit on set A lane 2)")
         return idm_preset(FALLBACK_IDM), FALLBACK_IDM, note
 
 
@@ -99,7 +99,7 @@ def trajectories_frame(rollout, platoon: int = 0):
     import numpy as np
     import pandas as pd
 
-    from mixedplatoon.metrics import roles
+    from mixedplatoon.topology import vehicle_roles as roles
 
     n = int(rollout.n_samples[platoon])
     v_count = rollout.speed.shape[2]
@@ -173,14 +173,14 @@ def format_table(records: list[dict]) -> str:
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration_s, lag_s,
             delay_s, noise_mps, position_noise_m, engine, no_figures):
-    """Simulate a mixed platoon behind a leader and score it (the paper's indexes)."""
+    """Simulate a mixed platoon behind a leader and score it (docs/spec.md §8 indexes)."""
     from mixedplatoon.controllers.registry import UnknownControllerError, make_controller
     from mixedplatoon.data.model import leader_profiles
     from mixedplatoon.data.synthetic import is_synthetic
     from mixedplatoon.engines import get_engine
+    from mixedplatoon.fileio import atomic_write_text
     from mixedplatoon.metrics import evaluate
     from mixedplatoon.physics.rollout import SimulationOptions
-    from mixedplatoon.report import atomic_write_text
 
     topo = topology
     try:
@@ -249,7 +249,7 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
     atomic_write_text(out_dir / "trajectories.csv", table.to_csv(index=False, float_format="%.10g"))
     written = ["metrics.json", "trajectories.csv"]
     if not no_figures:
-        from mixedplatoon.report.figures import plot_heatmaps, plot_traces
+        from mixedplatoon.plotting.rollouts import plot_heatmaps, plot_traces
 
         plot_heatmaps(rollout, out_dir / "heatmaps.png")
         plot_traces(rollout, out_dir / "traces.png")

@@ -37,7 +37,7 @@ def command(controllers, out_file, max_leaders, no_heldout_check, no_robust):
         click.echo(f"{name}: tuned k_s={b['k_s']:g} k_v={b['k_v']:g} k_a={b['k_a']:g} "
                    f"({e['wall_s']} s)")
     if out_file:
-        from mixedplatoon.runner import atomic_write_json
+        from mixedplatoon.fileio import atomic_write_json
 
         atomic_write_json(out_file, result)
         click.echo(f"wrote {out_file}")

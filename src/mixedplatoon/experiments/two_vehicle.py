@@ -4,7 +4,8 @@ Each held-out pair's leader drives one follower: the recorded human (field), an 
 (calibrated), or a CAV (rl = M_1, rl0 = M_1^0, ctg, ctg-ff, acc, cacc, mpc). Reductions of the
 follower's cumulative dampening ratio, comfort cost and energy against the recorded follower
 are computed from the means over the (non-collided) pairs: 100 (field - x) / field.
-Simulated followers start in equilibrium (SPEC 4); the recorded follower starts as recorded.
+Simulated followers start in equilibrium (docs/spec.md §4); the recorded follower starts as
+recorded.
 """
 
 from __future__ import annotations
@@ -58,7 +59,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
     lead_comfort = field_m.platoons["leader_comfort_cost"].to_numpy(float)
     show = int(np.nanargmax(lead_comfort))
     fig_dir = out / "figures"
-    from mixedplatoon.report.experiment_figures import plot_grouped_bars, plot_kinematics
+    from mixedplatoon.plotting.charts import plot_grouped_bars, plot_kinematics
 
     p = pairs[show]
     series = {f"leader ({p.leader.vehicle_id})": _track(p.leader),
