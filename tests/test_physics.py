@@ -87,7 +87,9 @@ def test_constant_leader_keeps_equilibrium():
     assert np.allclose(r.speed, 12.0, atol=1e-9)
     assert np.allclose(r.accel[:, :-1, 1:], 0.0, atol=1e-9)
     spacing0 = r.position[0, 0, 0] - r.position[0, 0, 1]
-    assert spacing0 == pytest.approx(12.0 * 1.0 + STANDSTILL_SPACING_M)
+    # the policy's 6 ft standstill bumper gap (21 ft - 15 ft) behind the 4.2 m leader
+    assert spacing0 == pytest.approx(12.0 * 1.0 + 6 * 0.3048 + 4.2)
+    assert r.gap[0, 0, 1] == pytest.approx(12.0 + STANDSTILL_SPACING_M - VEHICLE_LENGTH_M)
     # HDV 2 follows CAV 1 at IDM's equilibrium gap behind a 4.572 m vehicle
     gap2 = r.gap[0, 0, 2]
     assert gap2 == pytest.approx(idm_equilibrium_gap(12.0, SETA_LANE2_QUICKFIT))

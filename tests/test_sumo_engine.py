@@ -11,6 +11,7 @@ import pytest
 
 from mixedplatoon.controllers.linear import ConstantTimeGap
 from mixedplatoon.engines import get_engine
+from mixedplatoon.physics.equilibrium import InitialStateNote
 from mixedplatoon.physics.idm import (
     SETA_LANE2_QUICKFIT,
     TREIBER2000,
@@ -257,9 +258,29 @@ def test_bad_arguments(simulate_sumo):
         simulate_sumo(leaders, "01", None, TREIBER2000)
     with pytest.raises(ValueError, match="whole milliseconds, got dt = 0.00025"):
         simulate_sumo(leaders, "1", None, TREIBER2000, SimulationOptions(dt_s=0.00025))
-    with pytest.raises(ValueError, match="no IDM equilibrium"):
-        simulate_sumo(LeaderProfiles.from_speeds([np.full(10, 20.0)]), "1", None,
-                      SETA_LANE2_QUICKFIT)
+
+
+
+@pytest.mark.sumo
+def test_hdv_above_its_desired_speed_starts_at_the_fallback_like_internal(simulate_sumo):
+    """No IDM equilibrium at 20 m/s > v0 = 17.1 m/s: both engines start the HDV at
+    s0 + v T = 0.5 + 20 * 1.49 = 30.3 m and note it. Known limit: above its desired speed
+    SUMO brakes at most by decel b = 2.51 m/s^2 and stops at v0 (measured), where the project's
+    IDM brakes by its formula; the two agree while IDM's braking exceeds b and meet again."""
+    leaders = LeaderProfiles.from_speeds([np.full(100, 20.0)])
+    with pytest.warns(InitialStateNote, match="no equilibrium"):
+        rs = simulate_sumo(leaders, "1", None, SETA_LANE2_QUICKFIT)
+    with pytest.warns(InitialStateNote):
+        ri = simulate(leaders, "1", None, SETA_LANE2_QUICKFIT)
+    assert rs.gap[0, 0, 1] == pytest.approx(30.3, abs=1e-9)
+    assert ri.gap[0, 0, 1] == pytest.approx(30.3, abs=1e-9)
+    assert len(rs.extras["notes"]) == 1 and len(ri.extras["notes"]) == 1
+    assert ri.speed[0, 1, 1] < 20.0  # it slows towards v0
+    assert np.max(np.abs(rs.speed[0, :5] - ri.speed[0, :5])) < 1e-9
+    assert rs.accel[0, 4:-1, 1].min() == pytest.approx(-2.51)
+    assert rs.speed[0, 10:, 1].max() <= 17.1 + 1e-9
+    assert abs(rs.speed[0, -1, 1] - ri.speed[0, -1, 1]) < 0.01
+    assert rs.collision_step[0] == ri.collision_step[0] == -1
 
 
 def test_engine_registry_and_internal_engine():

@@ -5,6 +5,7 @@ it runs."""
 from __future__ import annotations
 
 import importlib
+import warnings
 
 import click
 
@@ -48,10 +49,21 @@ class LazyGroup(click.Group):
             formatter.write_dl(rows)
 
 
+def _format_note(message, category, filename, lineno, line=None) -> str:
+    """Documented fallbacks (physics.equilibrium.InitialStateNote) print as one 'note:' line."""
+    if category.__name__ == "InitialStateNote":
+        return f"note: {message}\n"
+    return _FORMAT_WARNING(message, category, filename, lineno, line)
+
+
+_FORMAT_WARNING = warnings.formatwarning
+
+
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="mixedplatoon")
 def main():
     """mixedplatoon: cooperative CAV control in mixed platoons (Shi et al.), on NGSIM data."""
+    warnings.formatwarning = _format_note
 
 
 if __name__ == "__main__":

@@ -50,6 +50,10 @@ class MilanesACC:
     def reset(self, n_platoons: int, topology) -> None:
         return None
 
+    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology) -> np.ndarray:
+        """Bumper gap (B, N) at which this law holds a steady speed: s0 + t_hw v."""
+        return self.min_gap_m + self.time_gap_s * np.asarray(speed_mps)
+
     def __call__(self, obs: Observation) -> np.ndarray:
         a = np.zeros_like(obs.speed)
         error = obs.gap[:, 1:] - self.min_gap_m - self.time_gap_s * obs.speed[:, 1:]

@@ -54,6 +54,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixedplatoon.physics.equilibrium import policy_gap_m
 from mixedplatoon.physics.rollout import Observation
 from mixedplatoon.topology import CAV, parse_topology
 from mixedplatoon.units import ACCEL_MIN_MPS2, DT_S, FREE_FLOW_SPEED_MPS, TIME_GAP_S
@@ -163,6 +164,14 @@ class SumoACC:
             e = e - sumo_dynamic_margin(v)
         return e
 
+    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology=None) -> np.ndarray:
+        """Bumper gap (B, N) where the spacing error e is 0 at a steady speed (a = 0)."""
+        v = np.asarray(speed_mps, dtype=float)
+        if self.spacing == "paper":  # e = dd + (tau* - t) v = 0
+            return policy_gap_m(v) - (TIME_GAP_S - self.time_gap_s) * v
+        gap = self.min_gap_m + self.time_gap_s * v
+        return gap + sumo_dynamic_margin(v) if self.dynamic_margin else gap
+
     def gap_control(self, e: np.ndarray, dv: np.ndarray, verr: np.ndarray) -> np.ndarray:
         """ACC gap-control acceleration (gap / collision-avoidance / gap-closing modes)."""
         gap_mode = (np.abs(e) < 0.2) & (np.abs(verr) < 0.1)
@@ -261,6 +270,14 @@ class SumoCACC:
         self._pred_cav = self._cav[:-1].copy()  # predecessor of follower i is vehicle i-1
         self._gap_mode = np.zeros((n_platoons, len(topo)), dtype=bool)
         self.acc.reset(n_platoons, topology)
+
+    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology) -> np.ndarray:
+        """Bumper gap (B, N) at a steady speed: the CACC law's behind a CAV, else the
+        embedded ACC's."""
+        v = np.asarray(speed_mps, dtype=float)
+        pred_cav = np.array([False] + [t == CAV for t in parse_topology(topology)])[:-1]
+        cacc = policy_gap_m(v) if self.spacing == "paper" else self.min_gap_m + self.time_gap_s * v
+        return np.where(pred_cav, cacc, self.acc.equilibrium_gap_m(v))
 
     def law(self, obs: Observation) -> np.ndarray:
         """(B, N) CACC accelerations of all followers; updates the hysteresis state."""

@@ -50,9 +50,11 @@ RAW_COLUMNS = (
 )
 RAW_REQUIRED = ("Vehicle_ID", "Frame_ID", "Local_Y", "v_Length", "v_Class", "v_Vel", "Lane_ID",
                 "Preceding")
-PLAIN_REQUIRED = ("time_s", "leader_position_m", "leader_speed_mps", "leader_length_m")
+PLAIN_REQUIRED = ("time_s", "leader_position_m", "leader_speed_mps")
 PLAIN_FOLLOWER = ("follower_position_m", "follower_speed_mps")
-PLAIN_OPTIONAL = ("leader_accel_mps2", "follower_accel_mps2", "follower_length_m")
+# lengths default to the simulated vehicle length l_v = 4.572 m when absent
+PLAIN_OPTIONAL = ("leader_length_m", "leader_accel_mps2", "follower_accel_mps2",
+                  "follower_length_m")
 
 
 @dataclass
@@ -379,7 +381,8 @@ def plain_records(path, min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> LoadRes
     stem = path.name.split(".")[0]
     _make_records(result, f"user:{stem}", "user", None, frames,
                   ("leader", c["leader_position_m"], c["leader_speed_mps"],
-                   c["leader_length_m"][0]), follower, _min_samples(min_segment_s))
+                   c["leader_length_m"][0] if "leader_length_m" in c else VEHICLE_LENGTH_M),
+                  follower, _min_samples(min_segment_s))
     if not result.records:
         raise DataError(f"{p}: no usable piece: {'; '.join(r for _, r in result.dropped)}")
     return result

@@ -41,6 +41,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from mixedplatoon.physics.equilibrium import predecessor_lengths_m
 from mixedplatoon.physics.idm import IDMParams
 from mixedplatoon.physics.rollout import (
     CavChannel,
@@ -59,6 +60,8 @@ from mixedplatoon.units import VEHICLE_LENGTH_M
 
 CAR_FOLLOW_MODELS = ("IDM", "Krauss")
 LANE_SPEED_MPS = 100.0  # road speed limit: above any desired speed, so it never binds
+# HDVs' physical top speed in SUMO: above v0, so an HDV may start faster than its desired speed
+SUMO_HDV_MAX_SPEED_MPS = 90.0
 ROAD_MARGIN_M = 200.0  # road beyond the leader's last position
 REAR_MARGIN_M = 10.0 + VEHICLE_LENGTH_M  # road behind the last follower's initial front bumper
 LEADER_REPLAY_TOL_M = 2e-12  # a leader further than this (+ 4 ulp) from its data position after
@@ -189,7 +192,7 @@ def _hdv_attrs(p: dict, model: str, opts: SimulationOptions) -> dict:
         "decel": p["comfort_decel_mps2"],
         "emergencyDecel": max(-opts.a_min_mps2, p["comfort_decel_mps2"]),
         "apparentDecel": p["comfort_decel_mps2"],
-        "maxSpeed": p["desired_speed_mps"],
+        "maxSpeed": SUMO_HDV_MAX_SPEED_MPS,  # physical; IDM v0 is desiredMaxSpeed
         "desiredMaxSpeed": p["desired_speed_mps"],
         "sigma": 0.0,
         "speedFactor": 1.0,
@@ -258,15 +261,13 @@ def simulate_sumo(
     dt = opts.dt_s
     if not (dt > 0 and abs(dt * 1000.0 - round(dt * 1000.0)) < 1e-9):
         raise ValueError(f"SUMO needs a step length in whole milliseconds, got dt = {dt} s")
-    lengths = np.empty((b, v_count))
-    lengths[:, 0] = np.nan
-    lengths[:, 1] = leaders.length_m
-    lengths[:, 2:] = VEHICLE_LENGTH_M
+    lengths = predecessor_lengths_m(leaders.length_m, n_f)  # lengths[:, i + 1]: vehicle i's
     _check_bounds(hdv_params, car_follow_model, opts)
 
     # Initial equilibrium, exactly as the internal engine.
     v0 = leaders.speed_mps[:, 0]
-    spacing0 = initial_spacings(v0, topo, hdv_params, leaders.length_m)
+    notes: list[str] = []
+    spacing0 = initial_spacings(v0, topo, hdv_params, leaders.length_m, cav_controller, notes)
     position0 = np.empty((b, v_count))
     position0[:, 0] = leaders.position_m[:, 0]
     position0[:, 1:] = position0[:, :1] - np.cumsum(spacing0, axis=1)
@@ -336,6 +337,9 @@ def simulate_sumo(
             "--collision.action", "warn",
             "--collision.mingap-factor", "0",
             "--time-to-teleport", "-1",
+            # an HDV may start above its desired speed (no IDM equilibrium there, see
+            # physics.equilibrium): a warning, not a refusal, for that departure speed
+            "--ignore-route-errors", "true",
             "--no-step-log", "true",
             "--no-warnings", "true",
             "--seed", str(int(opts.seed)),
@@ -346,11 +350,13 @@ def simulate_sumo(
         else:
             libsumo.start([_binary("sumo"), *args])
         try:
-            return _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
-                        flat_ids, leader_ids, cav_ids, cav_cols, b,
-                        v_count, horizon, car_follow_model)
+            rollout = _run(libsumo, leaders, topo, cav_controller, opts, record, lengths,
+                           offset, flat_ids, leader_ids, cav_ids, cav_cols, b,
+                           v_count, horizon, car_follow_model)
         finally:
             libsumo.close()
+    rollout.extras["notes"] = notes
+    return rollout
 
 
 def _bounded_next_speed(speed, cmd, opts: SimulationOptions):

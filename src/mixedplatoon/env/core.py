@@ -9,9 +9,9 @@ environments wrap this class, so their semantics are identical by construction.
 Episodes (SPEC 6): sub-environment b, episode e draws its leader and a start sample from a
 counter-based hash of (seed_b, e) (SplitMix64), so episode contents do not depend on how many
 sub-environments run beside it. Followers start in equilibrium (v_i = v_leader(0),
-d_i = v_i tau* + l_i, accel 0). An episode ends on collision (some gap <= 0: terminated) or at
-the end of its segment (``episode_steps`` transitions, or the leader's end when None:
-truncated).
+d_i = v_i tau* + l_i + (l_pred - l_v), accel 0). An episode ends on collision (some gap <= 0:
+terminated) or at the end of its segment (``episode_steps`` transitions, or the leader's end
+when None: truncated).
 
 Domain randomisation (option ``randomization``, env.randomization; off by default): per
 episode and sub-environment a condition (actuator lag, V2X delay, speed / position noise,
@@ -34,6 +34,7 @@ from mixedplatoon.env.leaders import LeaderError, LeaderPool
 from mixedplatoon.env.observation import check_variant, module_observation, observation_size
 from mixedplatoon.env.randomization import DomainRandomization, get_randomization
 from mixedplatoon.env.reward import RewardConfig, module_reward
+from mixedplatoon.physics.equilibrium import spacing_error_m
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
 from mixedplatoon.units import (
     ACCEL_MAX_MPS2,
@@ -222,7 +223,11 @@ class ModuleCore:
         v0 = pool.speed_mps[leader, offset]
         spacing = v0 * TIME_GAP_S + STANDSTILL_SPACING_M
         self.x[rows, 0] = pool.position_m[leader, offset]
-        self.x[rows, 1:] = self.x[rows, :1] - spacing[:, None] * np.arange(1, self.k + 1)
+        # the policy spacing behind each predecessor (physics.equilibrium): a leader longer
+        # than l_v pushes every CAV back by the difference (exactly 0.0 for l_v)
+        excess = pool.length_m[leader] - VEHICLE_LENGTH_M
+        self.x[rows, 1:] = (self.x[rows, :1] - spacing[:, None] * np.arange(1, self.k + 1)) \
+            - excess[:, None]
         self.v[rows] = v0[:, None]
         self.a[rows] = 0.0
         self.a[rows, 0] = pool.accel_mps2[leader, offset]
@@ -315,7 +320,7 @@ class ModuleCore:
         spacing = x[:, :-1] - x[:, 1:]
         gap = spacing - self.lengths
         dv = v[:, :-1] - v[:, 1:]
-        dd = spacing - (v[:, 1:] * TIME_GAP_S + STANDSTILL_SPACING_M)
+        dd = spacing_error_m(spacing, v[:, 1:], self.lengths)
         return gap, dv, dd
 
     def seen_state(self):

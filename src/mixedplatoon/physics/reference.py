@@ -54,7 +54,7 @@ def reference_rollout(
     for i in range(1, n + 1):
         pred_len = leader_length if i == 1 else VEHICLE_LENGTH_M
         if topology[i - 1] == 0:
-            spacing = v[i] * TIME_GAP_S + STANDSTILL_SPACING_M
+            spacing = v[i] * TIME_GAP_S + STANDSTILL_SPACING_M + (pred_len - VEHICLE_LENGTH_M)
         else:
             spacing = (s0 + v[i] * T) / math.sqrt(1 - (v[i] / v0) ** delta) + pred_len
         x.append(x[i - 1] - spacing)
@@ -76,7 +76,9 @@ def reference_rollout(
                 )
                 cmd = am * (1 - (v[i] / v0) ** delta - (s_star / max(gap, 1e-3)) ** 2)
             else:
-                dd = (x[i - 1] - x[i]) - (v[i] * TIME_GAP_S + STANDSTILL_SPACING_M)
+                # the policy keeps the 6 ft standstill bumper gap behind any predecessor length
+                dd = (x[i - 1] - x[i]) - (v[i] * TIME_GAP_S + STANDSTILL_SPACING_M) - (
+                    pred_len - VEHICLE_LENGTH_M)
                 cmd = ks * dd + kv * (v[i - 1] - v[i]) + ka * a[i - 1]
             cmd = min(max(cmd, a_min), a_max)
             cmd = max(cmd, -v[i] / dt)

@@ -13,12 +13,8 @@ from typing import Protocol
 
 import numpy as np
 
-from mixedplatoon.physics.idm import (
-    MIN_GAP_EPS_M,
-    IDMParams,
-    idm_acceleration,
-    idm_equilibrium_gap,
-)
+from mixedplatoon.physics.equilibrium import initial_spacings, predecessor_lengths_m
+from mixedplatoon.physics.idm import MIN_GAP_EPS_M, IDMParams, idm_acceleration
 from mixedplatoon.physics.kinematics import MAX_VEHICLE_SPEED_MPS, first_order_lag
 from mixedplatoon.units import (
     ACCEL_MAX_MPS2,
@@ -171,26 +167,6 @@ class Rollout:
         return np.where(self.collision_step >= 0, np.minimum(self.collision_step, end), end)
 
 
-def initial_spacings(
-    speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDMParams, leader_length_m: np.ndarray
-) -> np.ndarray:
-    """Front-to-front spacings (B, N) of each follower at the initial equilibrium (SPEC 4)."""
-    n = len(topology)
-    b = speed0_mps.shape[0]
-    spacing = np.empty((b, n))
-    is_cav = np.array([t == 0 for t in topology])
-    cav_spacing = speed0_mps * TIME_GAP_S + STANDSTILL_SPACING_M
-    hdv_gap = np.broadcast_to(
-        idm_equilibrium_gap(speed0_mps[:, None], _params_for(hdv, b, n + 1, slice(1, None))),
-        (b, n),
-    )
-    pred_length = np.concatenate(
-        [leader_length_m[:, None], np.full((b, n - 1), VEHICLE_LENGTH_M)], 1
-    )
-    spacing[:] = np.where(is_cav[None, :], cav_spacing[:, None], hdv_gap + pred_length)
-    return spacing
-
-
 def _params_for(params: IDMParams, b: int, v: int, cols) -> IDMParams:
     """Broadcast IDM parameters to (B, V) and take columns ``cols``.
 
@@ -223,6 +199,9 @@ class _Workspace:
 
     def __init__(self, b: int, v_count: int, lengths: np.ndarray):
         self.lengths = lengths
+        # dd's correction for predecessors longer or shorter than l_v (physics.equilibrium)
+        self.length_excess = lengths[:, 1:] - VEHICLE_LENGTH_M
+        self.any_excess = bool(np.any(self.length_excess != 0.0))
         self.obs = Observation(0, *(_vehicle_major(b, v_count) for _ in range(7)))
         for name in ("spacing", "gap", "dv", "dd"):
             getattr(self.obs, name)[:, 0] = np.nan
@@ -242,6 +221,8 @@ class _Workspace:
         np.multiply(speed[:, 1:], TIME_GAP_S, out=o.dd[:, 1:])
         o.dd[:, 1:] += STANDSTILL_SPACING_M
         np.subtract(o.spacing[:, 1:], o.dd[:, 1:], out=o.dd[:, 1:])
+        if self.any_excess:
+            o.dd[:, 1:] -= self.length_excess
         return o
 
 
@@ -379,8 +360,9 @@ def simulate(
 
     HDVs follow IDM with ``hdv_params`` (floats, or arrays per follower / per (platoon,
     vehicle)); CAVs follow ``cav_controller``, which receives an Observation whose arrays are
-    only valid during the call (copy what you keep). Followers start in equilibrium at the
-    leader's initial speed (SPEC 4). With ``record=False`` only the final state and collisions
+    only valid during the call (copy what you keep). Followers start at the leader's initial
+    speed, each in its own model's equilibrium (physics.equilibrium; fallback notes in
+    ``rollout.extras["notes"]``). With ``record=False`` only the final state and collisions
     are kept (for throughput benchmarks).
     """
     from mixedplatoon.topology import parse_topology
@@ -396,16 +378,14 @@ def simulate(
     any_cav, all_cav = bool(is_cav.any()), bool(is_cav[1:].all())
     cav_f = is_cav[1:]  # over followers
     dt = opts.dt_s
-    lengths = _vehicle_major(b, v_count)
-    lengths[:, 0] = np.nan
-    lengths[:, 1] = leaders.length_m
-    lengths[:, 2:] = VEHICLE_LENGTH_M
+    lengths = predecessor_lengths_m(leaders.length_m, n_f)
     scalar_idm = all(np.ndim(getattr(hdv_params, f)) == 0 for f in hdv_params.__dict__)
     hdv = hdv_params if scalar_idm else _params_for(hdv_params, b, v_count, slice(1, None))
 
     # Initial equilibrium.
     v0 = leaders.speed_mps[:, 0]
-    spacing0 = initial_spacings(v0, topo, hdv_params, leaders.length_m)
+    notes: list[str] = []
+    spacing0 = initial_spacings(v0, topo, hdv_params, leaders.length_m, cav_controller, notes)
     position = _vehicle_major(b, v_count)
     position[:, 0] = leaders.position_m[:, 0]
     position[:, 1:] = position[:, :1] - np.cumsum(spacing0, axis=1)
@@ -472,4 +452,4 @@ def simulate(
 
     final_gap = None if record else ws.observe(position, speed, accel, horizon - 1).gap
     return finish_rollout((rec_x, rec_v, rec_a, rec_g), (position, speed, accel, final_gap),
-                          leaders, collision, topo, record, dt)
+                          leaders, collision, topo, record, dt, {"notes": notes})

@@ -1,0 +1,112 @@
+"""Vehicle lengths, the CAV spacing policy and the initial equilibrium of a platoon (docs/spec.md).
+
+Positions are front bumpers. Follower i's predecessor is vehicle i-1, so its bumper gap is
+``x[i-1] - x[i] - length[i-1]``: the leader's length comes from the data (set B's
+leader_length, raw NGSIM v_Length, set A's preceding_length, the plain CSV's leader_length_m),
+the simulated followers are ``VEHICLE_LENGTH_M`` long.
+
+Spacing policy of the paper (eq. 2) for 15 ft vehicles: d* = v tau* + l_i front to front, i.e.
+a standstill bumper gap of l_i - l_v = 6 ft. Behind a predecessor of another length the policy
+keeps that bumper gap: d* = v tau* + l_i + (l_pred - l_v). For l_pred = l_v the correction is
+exactly 0.0, so the paper's numbers are unchanged bit for bit.
+
+Initial state: every follower at the leader's initial speed, each in its own model's
+equilibrium: a CAV at its controller's ``equilibrium_gap_m`` if it has one (else the policy
+above), an HDV at IDM's equilibrium gap s_e(v). IDM has no equilibrium at v >= v0 (it slows
+down at any gap). Fallback there: the HDV starts at IDM's desired gap at zero approach rate,
+s* = s0 + v T, and slows towards v0 as it would at any gap; an ``InitialStateNote`` warning
+says so, and the notes are returned, not raised.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+
+from mixedplatoon.physics.idm import IDMParams
+from mixedplatoon.units import STANDSTILL_SPACING_M, TIME_GAP_S, VEHICLE_LENGTH_M
+
+
+class InitialStateNote(UserWarning):
+    """A documented fallback in the initial state (e.g. no HDV equilibrium at that speed)."""
+
+
+def predecessor_lengths_m(leader_length_m: np.ndarray, n_followers: int,
+                          follower_length_m: float = VEHICLE_LENGTH_M) -> np.ndarray:
+    """(B, V) length of each vehicle's predecessor (m), stored vehicle-major; column 0 is NaN
+    (the platoon leader has none), column 1 the leader's length, the rest the followers'."""
+    b = np.asarray(leader_length_m).shape[0]
+    out = np.zeros((n_followers + 1, b)).T
+    out[:, 0] = np.nan
+    out[:, 1] = leader_length_m
+    out[:, 2:] = follower_length_m
+    return out
+
+
+def policy_spacing_m(speed_mps, predecessor_length_m):
+    """Front-to-front spacing of the paper's policy behind a predecessor of that length:
+    v tau* + l_i + (l_pred - l_v) (module docstring)."""
+    return (np.multiply(speed_mps, TIME_GAP_S) + STANDSTILL_SPACING_M) \
+        + (np.asarray(predecessor_length_m) - VEHICLE_LENGTH_M)
+
+
+def policy_gap_m(speed_mps):
+    """Bumper gap of the paper's policy behind any predecessor: v tau* + (l_i - l_v)."""
+    return np.multiply(speed_mps, TIME_GAP_S) + (STANDSTILL_SPACING_M - VEHICLE_LENGTH_M)
+
+
+def spacing_error_m(spacing_m, speed_mps, predecessor_length_m):
+    """dd = d - d*(v, l_pred) (eq. 3 with the length-aware policy), in the order of floating-point
+    operations that leaves it bit-identical to d - (v tau* + l_i) for l_pred = l_v."""
+    return (spacing_m - (np.multiply(speed_mps, TIME_GAP_S) + STANDSTILL_SPACING_M)) \
+        - (np.asarray(predecessor_length_m) - VEHICLE_LENGTH_M)
+
+
+def idm_initial_gap_m(speed_mps: np.ndarray, params: IDMParams) -> tuple[np.ndarray, np.ndarray]:
+    """IDM's equilibrium bumper gap s_e(v) = (s0 + v T) / sqrt(1 - (v/v0)^delta), and where it
+    does not exist (v >= v0) the fallback s0 + v T; returns (gap, fallback mask)."""
+    v = np.asarray(speed_mps, dtype=float)
+    ratio = 1.0 - (v / params.desired_speed_mps) ** params.delta
+    desired = params.min_gap_m + v * params.time_gap_s
+    none = ratio <= 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        gap = np.where(none, desired, desired / np.sqrt(np.where(none, 1.0, ratio)))
+    return gap, np.broadcast_to(none, gap.shape)
+
+
+def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDMParams,
+                     leader_length_m: np.ndarray, cav_controller=None,
+                     notes: list[str] | None = None) -> np.ndarray:
+    """Front-to-front spacings (B, N) of the followers at the initial equilibrium (module
+    docstring). ``hdv``: IDM parameters already broadcast to (B, N) where they are arrays.
+    ``cav_controller``: its ``equilibrium_gap_m(speed (B, N), topology) -> (B, N)`` bumper
+    gaps are used for the CAV columns when it has that method. Fallback notes are warned and
+    appended to ``notes``."""
+    n = len(topology)
+    b = speed0_mps.shape[0]
+    speed = np.broadcast_to(np.asarray(speed0_mps, dtype=float)[:, None], (b, n))
+    pred_len = predecessor_lengths_m(leader_length_m, n)[:, 1:]
+    is_cav = np.array([t == 0 for t in topology])
+    spacing = np.empty((b, n))
+    if is_cav.any():
+        own = getattr(cav_controller, "equilibrium_gap_m", None)
+        cav = (own(speed, tuple(topology)) + pred_len) if own is not None \
+            else policy_spacing_m(speed, pred_len)
+        spacing[:] = cav
+    if not is_cav.all():
+        gap, fallback = idm_initial_gap_m(speed, hdv)
+        hdv_cols = ~is_cav
+        spacing[:, hdv_cols] = (gap + pred_len)[:, hdv_cols]
+        hit = fallback[:, hdv_cols]
+        if hit.any():
+            v_hit = speed[:, hdv_cols][hit]
+            v0 = np.broadcast_to(np.asarray(hdv.desired_speed_mps, dtype=float),
+                                 (b, n))[:, hdv_cols][hit]
+            note = (f"{int(hit.sum())} HDV(s) start at {v_hit.max():.2f} m/s, at or above "
+                    f"the IDM desired speed {v0.min():.2f} m/s, where IDM has no equilibrium: "
+                    "they start at IDM's desired gap s0 + v T instead and slow towards v0")
+            warnings.warn(note, InitialStateNote, stacklevel=3)
+            if notes is not None:
+                notes.append(note)
+    return spacing
