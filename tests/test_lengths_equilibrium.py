@@ -201,3 +201,16 @@ def test_raw_ngsim_v_length_reaches_the_leader(tmp_path):
     p = load_raw_ngsim(tmp_path / "raw.csv", cars_only=False)[0]
     assert p.leader.length_m == pytest.approx(75.0 * FT)
     assert p.followers[0].length_m == pytest.approx(15.0 * FT)
+
+
+def test_gipps_above_its_desired_speed_starts_at_its_equilibrium_at_v():
+    from mixedplatoon.physics.hdv import GippsParams
+
+    p = GippsParams(desired_speed_mps=20.0, max_accel_mps2=1.7, comfort_decel_mps2=3.0,
+                    leader_decel_estimate_mps2=3.5, min_gap_m=2.0, reaction_time_s=1.0)
+    leaders = LeaderProfiles.from_speeds([np.full(50, 25.0)])
+    with pytest.warns(InitialStateNote, match="Gipps desired speed 20.00"):
+        r = simulate(leaders, "1", None, p)
+    # s0 + 1.5 V tau + V^2 (1/b - 1/b_hat) / 2 at V = 20 m/s
+    assert r.gap[0, 0, 1] == pytest.approx(2.0 + 30.0 + 200.0 * (1 / 3.0 - 1 / 3.5))
+    assert r.collision_step[0] == -1

@@ -12,10 +12,12 @@ exactly 0.0, so the paper's numbers are unchanged bit for bit.
 
 Initial state: every follower at the leader's initial speed, each in its own model's
 equilibrium: a CAV at its controller's ``equilibrium_gap_m`` if it has one (else the policy
-above), an HDV at IDM's equilibrium gap s_e(v). IDM has no equilibrium at v >= v0 (it slows
-down at any gap). Fallback there: the HDV starts at IDM's desired gap at zero approach rate,
-s* = s0 + v T, and slows towards v0 as it would at any gap; an ``InitialStateNote`` warning
-says so, and the notes are returned, not raised.
+above), an HDV at its car-following model's equilibrium gap (IDM: s_e(v); physics.hdv models:
+their ``equilibrium_gap``). Fallbacks where the model has none at that speed (it slows down
+at any gap), each with an ``InitialStateNote`` warning and a returned note, never a refusal:
+- IDM and HDM (v >= v0): IDM's desired gap at zero approach rate, s* = s0 + v T;
+- other models with a desired speed (Gipps, v > V): their equilibrium gap at V;
+and the HDV then slows towards its desired speed as it would at any gap.
 """
 
 from __future__ import annotations
@@ -75,11 +77,29 @@ def idm_initial_gap_m(speed_mps: np.ndarray, params: IDMParams) -> tuple[np.ndar
     return gap, np.broadcast_to(none, gap.shape)
 
 
+def hdv_initial_gap_m(speed_mps: np.ndarray, params) -> tuple[np.ndarray, np.ndarray]:
+    """(gap, fallback mask) (B, N) of HDVs at ``speed_mps`` (B, N) for any HDV parameter set,
+    with the module docstring's fallbacks; a model with neither raises its own ValueError."""
+    from mixedplatoon.physics.hdv.base import per_follower
+    from mixedplatoon.physics.hdv.registry import equilibrium_gap
+
+    b, n = speed_mps.shape
+    if isinstance(params, IDMParams):
+        return idm_initial_gap_m(speed_mps, params)
+    per = type(params)(**per_follower(params, b, n))
+    if hasattr(per, "idm"):  # HDM: IDM's equilibrium (and fallback)
+        return idm_initial_gap_m(speed_mps, per.idm())
+    v0 = getattr(per, "desired_speed_mps", None)
+    capped = speed_mps if v0 is None else np.minimum(speed_mps, v0)
+    gap = np.broadcast_to(equilibrium_gap(per, capped), (b, n))
+    return gap, capped < speed_mps
+
+
 def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDMParams,
                      leader_length_m: np.ndarray, cav_controller=None,
                      notes: list[str] | None = None) -> np.ndarray:
     """Front-to-front spacings (B, N) of the followers at the initial equilibrium (module
-    docstring). ``hdv``: IDM parameters already broadcast to (B, N) where they are arrays.
+    docstring). ``hdv``: IDMParams or a physics.hdv parameter set (floats or per follower).
     ``cav_controller``: its ``equilibrium_gap_m(speed (B, N), topology) -> (B, N)`` bumper
     gaps are used for the CAV columns when it has that method. Fallback notes are warned and
     appended to ``notes``."""
@@ -95,7 +115,7 @@ def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDM
             else policy_spacing_m(speed, pred_len)
         spacing[:] = cav
     if not is_cav.all():
-        gap, fallback = idm_initial_gap_m(speed, hdv)
+        gap, fallback = hdv_initial_gap_m(speed, hdv)
         hdv_cols = ~is_cav
         spacing[:, hdv_cols] = (gap + pred_len)[:, hdv_cols]
         hit = fallback[:, hdv_cols]
@@ -103,9 +123,13 @@ def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDM
             v_hit = speed[:, hdv_cols][hit]
             v0 = np.broadcast_to(np.asarray(hdv.desired_speed_mps, dtype=float),
                                  (b, n))[:, hdv_cols][hit]
+            idm_like = isinstance(hdv, IDMParams) or hasattr(hdv, "idm")
+            model = "IDM" if idm_like else type(hdv).__name__.removesuffix("Params")
+            where = "IDM's desired gap s0 + v T" if idm_like else \
+                "the equilibrium gap at the desired speed"
             note = (f"{int(hit.sum())} HDV(s) start at {v_hit.max():.2f} m/s, at or above "
-                    f"the IDM desired speed {v0.min():.2f} m/s, where IDM has no equilibrium: "
-                    "they start at IDM's desired gap s0 + v T instead and slow towards v0")
+                    f"the {model} desired speed {v0.min():.2f} m/s, where {model} has no "
+                    f"equilibrium: they start at {where} instead and slow towards it")
             warnings.warn(note, InitialStateNote, stacklevel=3)
             if notes is not None:
                 notes.append(note)

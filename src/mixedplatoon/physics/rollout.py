@@ -14,6 +14,7 @@ from typing import Protocol
 import numpy as np
 
 from mixedplatoon.physics.equilibrium import initial_spacings, predecessor_lengths_m
+from mixedplatoon.physics.hdv.registry import make_stepper
 from mixedplatoon.physics.idm import MIN_GAP_EPS_M, IDMParams, idm_acceleration
 from mixedplatoon.physics.kinematics import MAX_VEHICLE_SPEED_MPS, first_order_lag
 from mixedplatoon.units import (
@@ -352,16 +353,17 @@ def simulate(
     leaders: LeaderProfiles,
     topology: Sequence[int] | str,
     cav_controller: Controller | None,
-    hdv_params: IDMParams,
+    hdv_params,
     options: SimulationOptions | None = None,
     record: bool = True,
 ) -> Rollout:
     """Run B platoons behind their leaders over the leaders' common horizon.
 
-    HDVs follow IDM with ``hdv_params`` (floats, or arrays per follower / per (platoon,
-    vehicle)); CAVs follow ``cav_controller``, which receives an Observation whose arrays are
-    only valid during the call (copy what you keep). Followers start at the leader's initial
-    speed, each in its own model's equilibrium (physics.equilibrium; fallback notes in
+    HDVs follow the car-following model of ``hdv_params`` (IDMParams or a physics.hdv
+    parameter set; floats, or arrays per follower / per (platoon, vehicle)); CAVs follow
+    ``cav_controller``, which receives an Observation whose arrays are only valid during the
+    call (copy what you keep). Followers start at the leader's initial speed, each in its own
+    model's equilibrium (physics.equilibrium, docs/spec.md §4; fallback notes in
     ``rollout.extras["notes"]``). With ``record=False`` only the final state and collisions
     are kept (for throughput benchmarks).
     """
@@ -379,8 +381,12 @@ def simulate(
     cav_f = is_cav[1:]  # over followers
     dt = opts.dt_s
     lengths = predecessor_lengths_m(leaders.length_m, n_f)
-    scalar_idm = all(np.ndim(getattr(hdv_params, f)) == 0 for f in hdv_params.__dict__)
-    hdv = hdv_params if scalar_idm else _params_for(hdv_params, b, v_count, slice(1, None))
+    # IDM keeps its in-place kernel; the other HDV models (physics.hdv) are batched steppers
+    idm_hdv = isinstance(hdv_params, IDMParams)
+    scalar_idm = idm_hdv and all(np.ndim(getattr(hdv_params, f)) == 0 for f in hdv_params.__dict__)
+    hdv = hdv_params if scalar_idm or not idm_hdv else _params_for(hdv_params, b, v_count,
+                                                                   slice(1, None))
+    hdv_step = None if idm_hdv else make_stepper(hdv_params, b, n_f, dt, (opts.seed, 0x48))
 
     # Initial equilibrium.
     v0 = leaders.speed_mps[:, 0]
@@ -418,14 +424,17 @@ def simulate(
             break
         fspeed = speed[:, 1:]
         if not all_cav:
-            _idm_into(cmd, tmp, fspeed, gap_now[:, 1:], obs.dv[:, 1:], hdv, scalar_idm)
+            if hdv_step is None:
+                _idm_into(cmd, tmp, fspeed, gap_now[:, 1:], obs.dv[:, 1:], hdv, scalar_idm)
+            else:
+                cmd[:] = hdv_step(speed, gap_now, obs.dv, accel, t)
         if any_cav:
             cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
             if all_cav:
                 cmd[:] = cav_cmd[:, 1:]
             else:
                 np.copyto(cmd, cav_cmd[:, 1:], where=cav_f)
-        # bounds (SPEC 4): [a_min, a_max], and 0 <= v + a dt <= v_max
+        # bounds (docs/spec.md §4): [a_min, a_max], and 0 <= v + a dt <= v_max
         np.clip(cmd, opts.a_min_mps2, opts.a_max_mps2, out=cmd)
         np.multiply(fspeed, -1.0 / dt, out=tmp)
         np.maximum(cmd, tmp, out=cmd)
