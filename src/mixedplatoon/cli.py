@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import warnings
 
 import click
 
@@ -92,12 +93,23 @@ class LazyGroup(click.Group):
             formatter.write_dl(rows)
 
 
+def _format_note(message, category, filename, lineno, line=None) -> str:
+    """Documented fallbacks (physics.equilibrium.InitialStateNote) print as one 'note:' line."""
+    if category.__name__ == "InitialStateNote":
+        return f"note: {message}\n"
+    return _FORMAT_WARNING(message, category, filename, lineno, line)
+
+
+_FORMAT_WARNING = warnings.formatwarning
+
+
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="mixedplatoon")
 @click.option("-q", "--quiet", is_flag=True,
               help="No progress bars or progress lines (results and errors still print).")
 def main(quiet: bool = False):
     """mixedplatoon: cooperative CAV control in mixed platoons (Shi et al.), on NGSIM data."""
+    warnings.formatwarning = _format_note
     from mixedplatoon.progress import set_quiet
 
     if quiet:
