@@ -39,7 +39,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("experiments",),
     ("evaluation", "report"),
     ("commands",),
-    ("cli", "__main__", ""),
+    ("cli", ""),
+    ("__main__",),  # `python -m mixedplatoon` runs the cli
 )
 
 # What each unit holds (README's layout section is printed from this and LAYERS).
