@@ -25,13 +25,13 @@ from mixedplatoon.controllers.registry import (
     controller_names,
     make_controller,
 )
+from mixedplatoon.fileio import atomic_write_json, atomic_write_text, json_safe
 from mixedplatoon.metrics import (
     RunMetrics,
     reduction_pct,  # noqa: F401  (re-exported)
 )
 from mixedplatoon.physics.idm import IDMParams, idm_preset
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
-from mixedplatoon.runner import atomic_write_json, atomic_write_text
 
 # Controllers every experiment tries, in table order ("idm": all followers HDV by IDM).
 DEFAULT_CONTROLLERS = ("rl", "rl0", "ctg", "ctg-ff", "acc", "cacc", "mpc")
@@ -90,12 +90,15 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | str | None = None
-                 ) -> Harness:
-    """A Harness: validates names, probes each controller once, records skipped ones."""
-    from mixedplatoon.engines import get_engine
+def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | str | None = None,
+                 *, skip_missing: bool = False) -> Harness:
+    """A Harness: validates names, probes each controller once.
 
-    get_engine(engine)  # validates the name
+    A controller that cannot be built (missing or corrupt module file, bad settings) is an
+    ExperimentError; with ``skip_missing`` it is skipped with a recorded note instead."""
+    from mixedplatoon.engines import check_engine
+
+    check_engine(engine)  # the name, and for SUMO that it is installed
     names = check_controllers(controllers)
     params = idm_preset(hdv or "calibrated") if not isinstance(hdv, IDMParams) else hdv
     h = Harness(names, engine=engine, hdv=params)
@@ -110,8 +113,14 @@ def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | st
             probe = make_controller(n)
             for k in range(1, 6):  # loads every module size an experiment may need
                 probe.reset(1, (0,) * k)
-        except Exception as exc:  # noqa: BLE001 - recorded, never silent
-            h.skipped[n] = f"{n}: could not be built: {type(exc).__name__}: {exc}"
+        except Exception as exc:  # noqa: BLE001 - an error, or recorded with skip_missing
+            why = f"{n}: could not be built: {type(exc).__name__}: {exc}"
+            if not skip_missing:
+                if isinstance(exc, ValueError | OSError):
+                    raise ExperimentError(
+                        f"controller {why} (--skip-missing skips it with a note)") from exc
+                raise
+            h.skipped[n] = why
             h.note(f"skipped {h.skipped[n]}")
             continue
         avail.append(n)
@@ -173,10 +182,7 @@ def subset(leaders: LeaderProfiles, idx: Sequence[int]) -> LeaderProfiles:
 # ------------------------------------------------------------------------------ numbers
 def fnum(x) -> float | None:
     """JSON-safe float (NaN/inf -> None)."""
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
+    return None if x is None else json_safe(float(x))
 
 
 def t_interval(values, level: float = 0.95) -> dict:
@@ -228,25 +234,8 @@ def write_outputs(out_dir, name: str, result: dict, vehicles: pd.DataFrame | Non
         atomic_write_text(csv_path, vehicles.to_csv(index=False))
         result.setdefault("files", {})["vehicles_csv"] = csv_path.name
     result["experiment"] = name
-    atomic_write_json(out / "metrics.json", _clean(result))
+    atomic_write_json(out / "metrics.json", json_safe(result))
     return result
-
-
-def _clean(obj):
-    """Make a result JSON-safe: NaN/inf -> None, numpy -> Python."""
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return fnum(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def load_result(out_dir) -> dict:

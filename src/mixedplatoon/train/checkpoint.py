@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mixedplatoon.runner import atomic_write_text
+from mixedplatoon.fileio import atomic_write_text
 from mixedplatoon.train.build import core_of, torch_single_thread, vecnorm
 
 CHECKPOINT_FORMAT = 2

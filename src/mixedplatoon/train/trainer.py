@@ -29,7 +29,7 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from mixedplatoon.runner import atomic_write_text
+from mixedplatoon.fileio import atomic_write_text
 from mixedplatoon.train.build import build_venv, core_of, make_model, torch_single_thread, vecnorm
 from mixedplatoon.train.checkpoint import (
     CheckpointError,
