@@ -1,7 +1,7 @@
 """Pure CAV platoon vs IDM HDV platoon, 15 followers (paper Figs. 16-17).
 
-The rl controller decomposes 15 CAVs into M_5 x 3 (SPEC 5). The figures use one held-out leader
-with frequent acceleration / deceleration (largest acceleration std; the paper picks a leader
+The rl controller decomposes 15 CAVs into M_5 x 3 (docs/spec.md §5). The figures use one held-out
+leader with frequent acceleration / deceleration (largest acceleration std; the paper picks a leader
 with disturbances and a short standstill); the table covers every held-out leader (>= 50 s).
 Per vehicle: mean speed, minimum speed and mean fuel (Fig. 17); heat maps of speed and
 acceleration over vehicle x time (Fig. 16).
@@ -24,11 +24,12 @@ TITLE = "Pure CAV platoon vs IDM HDV platoon, 15 followers (Figs. 16-17)"
 N_FOLLOWERS = 15
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
-        controllers=None, max_leaders: int | None = None, hdv=None, **_ignored) -> dict:
+def run(out_dir, *, quick: bool = False, engine: str = "internal",
+        controllers=None, max_leaders: int | None = None, hdv=None,
+        skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
-    h = C.make_harness(controllers, engine, hdv)
+    h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
     leaders = C.limit(heldout_leaders(50.0), C.quick_sizes(quick, max_leaders, 4))
     lp = leader_profiles(leaders)
     show = int(np.argmax([np.std(p.leader.accel_mps2) for p in leaders]))
@@ -51,8 +52,8 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
         frames.append(C.vehicles_frame(name, m))
         one[name] = C.simulate(h, C.subset(lp, [show]), "0" * N_FOLLOWERS, name)
 
-    from mixedplatoon.report.experiment_figures import plot_heatmaps_fast as plot_heatmaps
-    from mixedplatoon.report.experiment_figures import plot_per_vehicle
+    from mixedplatoon.plotting.charts import plot_per_vehicle
+    from mixedplatoon.plotting.rollouts import plot_heatmaps_fast as plot_heatmaps
 
     fig_dir = out / "figures"
     figs = [plot_heatmaps(r, fig_dir / f"fig16_{name}.png",

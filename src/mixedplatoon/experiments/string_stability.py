@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mixedplatoon.fileio import json_safe
 from mixedplatoon.physics.idm import IDMParams, idm_equilibrium_gap, idm_preset
 from mixedplatoon.physics.rollout import Controller, LeaderProfiles, simulate
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, DT_S, TIME_GAP_S
@@ -295,8 +296,8 @@ def resolve_spec(spec: ControllerSpec, idm_fallback: bool = True
             except FileNotFoundError as exc:
                 if not idm_fallback or preset not in ("calibrated", "default"):
                     raise
-                notes.append(f"{exc}; used the '{FALLBACK_IDM}' preset (SPEC 11 pooled fit on "
-                             "set A lane 2) instead")
+                notes.append(f"{exc}; used the '{FALLBACK_IDM}' preset (docs/spec.md §11.1 "
+                             "pooled fit on set A lane 2) instead")
                 return "hdv", idm_preset(FALLBACK_IDM), notes
         from mixedplatoon.controllers.registry import make_controller
 
@@ -388,10 +389,6 @@ def _nanmax(a) -> float:
     return float(np.nanmax(a)) if np.isfinite(a).any() else float("nan")
 
 
-def _json_float(x: float) -> float | None:
-    return x if np.isfinite(x) else None
-
-
 def _argmax_f(a, freqs) -> float:
     a = np.asarray(a, dtype=float)
     return float(freqs[int(np.nanargmax(a))]) if np.isfinite(a).any() else float("nan")
@@ -469,7 +466,7 @@ def plot_gains(results: Sequence[SweepResult], path, per_vehicle_path=None, dpi:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from mixedplatoon.report import atomic_path
+    from mixedplatoon.fileio import atomic_path
 
     def save(fig, target):
         with atomic_path(target) as tmp:
@@ -525,7 +522,7 @@ def write_outputs(results: Sequence[SweepResult], out_dir, config: SweepConfig,
     """summary.csv, gains.csv, metrics.json (+ figures), each written atomically."""
     from pathlib import Path
 
-    from mixedplatoon.report import atomic_write_text
+    from mixedplatoon.fileio import atomic_write_text
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -542,8 +539,8 @@ def write_outputs(results: Sequence[SweepResult], out_dir, config: SweepConfig,
                 "name": r.name,
                 "kind": r.kind,
                 "string_stable": bool(_nanmax(r.masked("link")) <= 1 + config.tolerance),
-                "max_link_gain": _json_float(_nanmax(r.masked("link"))),
-                "max_gain_last_vehicle": _json_float(_nanmax(r.masked("gain")[:, -1])),
+                "max_link_gain": json_safe(_nanmax(r.masked("link"))),
+                "max_gain_last_vehicle": json_safe(_nanmax(r.masked("gain")[:, -1])),
                 "collided": r.collided,
                 "saturated": r.saturated,
                 "min_speed_mps": r.min_speed_mps,
@@ -571,13 +568,19 @@ REPORT_CONTROLLERS = ("rl", "ctg", "ctg-ff", "acc", "cacc", "mpc", "idm")
 TITLE = "String stability in the frequency domain (head-to-tail gain per vehicle)"
 
 
-def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5, engine="internal",
-        **_ignored) -> dict:
-    """The report's string-stability section: sweeps of the registry controllers (RL modules
-    included) and the IDM platoon; writes the sweep files and an experiment-style metrics.json.
+def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5,
+        speed_mps: float = 10.0, f_min_hz: float = 0.01, f_max_hz: float = 1.0,
+        n_frequencies: int | None = None, speed_amplitude_mps: float = 0.1,
+        accel_amplitude_mps2: float = 0.05, warmup_s: float = 150.0,
+        tolerance: float = DEFAULT_TOLERANCE, safety: bool = False, figures: bool = True,
+        skip_missing: bool = False) -> dict:
+    """The string-stability study: sweeps of the registry controllers (RL modules included) and
+    the IDM platoon; writes the sweep files and an experiment-style metrics.json.
 
-    Controllers that cannot be built (e.g. RL modules not shipped) are skipped with a note. The
-    sweep uses the internal engine only (``engine`` is accepted for a uniform interface).
+    It runs on the internal engine only (a frequency sweep is a property of the control law).
+    ``safety`` adds each CAV controller wrapped in the SafetyFilter, labelled '<name>+safety'.
+    ``n_frequencies`` defaults to 25 (quick: 8). A controller that cannot be built is an error,
+    or with ``skip_missing`` skipped with a note.
     """
     import time
     from pathlib import Path
@@ -590,15 +593,32 @@ def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5, e
     wanted = [c.strip().lower() for c in (controllers or REPORT_CONTROLLERS)
               if c.strip() and c.strip().lower() != "field"]
     cav_names = [c for c in wanted if not c.startswith("idm")]
-    if quick:
+    if quick and controllers is None:
         cav_names = [c for c in cav_names if c != "mpc"]  # the QP sweep takes minutes
-    harness = common.make_harness(cav_names)
-    specs = [n for n in cav_names if n in harness.available] + [c for c in wanted
-                                                                 if c.startswith("idm")]
-    config = SweepConfig(n_followers=followers, n_frequencies=8 if quick else 25)
+    harness = common.make_harness(cav_names, skip_missing=skip_missing)
+    specs: dict[str, ControllerSpec] = {}
+    for name in cav_names:
+        if name not in harness.available:
+            continue
+        specs[name] = name
+        if safety:
+            from mixedplatoon.controllers.registry import make_controller
+            from mixedplatoon.controllers.safety import SafetyFilter
+
+            specs[f"{name}+safety"] = SafetyFilter(make_controller(name))
+    specs.update({c: c for c in wanted if c.startswith("idm")})
+    try:
+        config = SweepConfig(f_min_hz=f_min_hz, f_max_hz=f_max_hz,
+                             n_frequencies=n_frequencies or (8 if quick else 25),
+                             n_followers=followers, speed_mps=speed_mps,
+                             speed_amplitude_mps=speed_amplitude_mps,
+                             accel_amplitude_mps2=accel_amplitude_mps2, warmup_s=warmup_s,
+                             ramp_s=min(60.0, warmup_s), tolerance=tolerance)
+    except ValueError as exc:
+        raise common.ExperimentError(f"string stability: {exc}") from exc
     results = run_sweeps(specs, config)
     out = Path(out_dir)
-    files = write_outputs(results, out / "sweep", config, figures=True)
+    files = write_outputs(results, out / "sweep", config, figures=figures)
     table = summary_table(results, config.tolerance)
     rows = table[table["vehicle"] == followers].to_dict(orient="records")
     notes = list(harness.notes) + [
@@ -607,7 +627,7 @@ def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5, e
         "on sin/cos at the forcing frequency; string stable iff every link gain <= 1 + "
         f"{config.tolerance}",
     ]
-    if quick and "mpc" in wanted:
+    if quick and controllers is None and "mpc" in wanted:
         notes.append("quick mode: mpc left out of the sweep (several minutes)")
     by_name = {r["controller"]: r for r in rows}
     rl = by_name.get("rl")
