@@ -127,8 +127,9 @@ PAPER_TABLE1 = TrainPreset(
     name="paper-table1",
     episodes=PAPER_EPISODES,
     guided_start=True,
-    notes="Shi et al. Table 1 + Sec. 3.3 as printed; GAE lambda 0.95 (docs/spec.md §3); network size "
-    "not given by the paper: 64x64 tanh. Does not learn (collides), see docs/training.md",
+    notes="Shi et al. Table 1 + Sec. 3.3 as printed; GAE lambda 0.95 (docs/spec.md §3); "
+    "network size not given by the paper: 64x64 tanh. Does not learn (collides), see "
+    "docs/training.md",
 )
 
 # The paper's reward (eq. 15-19), state, action and Table-1 constants (clip, gamma, lambda,
