@@ -35,13 +35,10 @@ from mixedplatoon.controllers.linear import ConstantTimeGap  # noqa: E402
 from mixedplatoon.controllers.milanes import SumoACC, SumoCACC  # noqa: E402
 from mixedplatoon.controllers.mpc import MPCController  # noqa: E402
 from mixedplatoon.controllers.rl import ModuleController  # noqa: E402
+from mixedplatoon.engines.internal import simulate  # noqa: E402
 from mixedplatoon.physics.idm import TREIBER2000  # noqa: E402
-from mixedplatoon.physics.rollout import (  # noqa: E402
-    LeaderProfiles,
-    Observation,
-    _copy_obs,
-    simulate,
-)
+from mixedplatoon.physics.observe import copy_observation  # noqa: E402
+from mixedplatoon.physics.rollout import LeaderProfiles, Observation  # noqa: E402
 
 WARMUP = 20
 
@@ -81,7 +78,7 @@ def record_states(k: int, n_steps: int) -> list[Observation]:
 
     class Recorder(ConstantTimeGap):
         def __call__(self, obs):
-            states.append(_copy_obs(obs))
+            states.append(copy_observation(obs))
             return super().__call__(obs)
 
     simulate(LeaderProfiles.from_speeds([leader_speeds(n_steps)]), "0" * k, Recorder(), TREIBER2000)

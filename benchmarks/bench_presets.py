@@ -25,9 +25,9 @@ import numpy as np
 from mixedplatoon import units
 from mixedplatoon.controllers.linear import ConstantTimeGap
 from mixedplatoon.data import leader_profiles, training_leaders
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.fuel import vt_micro
 from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.rollout import simulate
 from mixedplatoon.topology import Subsystem
 from mixedplatoon.train.export import load_policy
 from mixedplatoon.train.guided import PolicyController

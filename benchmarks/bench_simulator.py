@@ -19,9 +19,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 import numpy as np  # noqa: E402
 
 from mixedplatoon.controllers.linear import ConstantTimeGap  # noqa: E402
+from mixedplatoon.engines.internal import simulate  # noqa: E402
 from mixedplatoon.physics.idm import SETA_LANE2_QUICKFIT  # noqa: E402
 from mixedplatoon.physics.reference import reference_rollout  # noqa: E402
-from mixedplatoon.physics.rollout import LeaderProfiles, simulate  # noqa: E402
+from mixedplatoon.physics.rollout import LeaderProfiles  # noqa: E402
 
 TOPOLOGY = "010110100101101"  # 15 followers: 16 vehicles with the leader
 

@@ -19,6 +19,7 @@ import time
 import numpy as np
 
 from mixedplatoon.controllers.linear import ConstantTimeGap
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.engines.sumo import simulate_sumo
 from mixedplatoon.physics.idm import (
     SETA_LANE2_QUICKFIT,
@@ -28,7 +29,7 @@ from mixedplatoon.physics.idm import (
     idm_equilibrium_gap,
 )
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
-from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles
 
 TOPOLOGY = "011010011101001"  # 15 followers: 8 HDVs, 7 CAVs
 

@@ -16,9 +16,9 @@ from mixedplatoon.baselines import (
 from mixedplatoon.controllers.linear import ConstantTimeGap
 from mixedplatoon.data import leader_profiles, training_leaders
 from mixedplatoon.data.shipped import split_of
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.metrics import evaluate
 from mixedplatoon.physics.idm import idm_preset
-from mixedplatoon.physics.rollout import simulate
 
 TRAIN = training_leaders(30.0)[:4]
 

@@ -19,8 +19,9 @@ from mixedplatoon.calibration import (
 )
 from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
 from mixedplatoon.data.records import consistent_track
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.physics.idm import IDMParams, idm_preset
-from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles
 
 TRUE = IDMParams(20.0, 1.2, 2.5, 1.5, 2.0, 4.0)
 

@@ -214,14 +214,14 @@ def test_check_env_passes(k):
 
 
 def test_module_observation_layout_and_platoon_adapter():
-    from mixedplatoon.physics.rollout import _observe
+    from mixedplatoon.physics.observe import observe_platoon
     from mixedplatoon.topology import Subsystem
 
     pos = np.array([[100.0, 80.0, 55.0, 30.0]])
     spd = np.array([[10.0, 11.0, 9.0, 8.0]])
     acc = np.array([[0.5, 0.1, -0.2, 0.3]])
     lengths = np.array([[np.nan, 4.0, 4.572, 4.572]])
-    po = _observe(pos, spd, acc, lengths)
+    po = observe_platoon(pos, spd, acc, lengths)
     sub = Subsystem(leader=1, cavs=(2, 3))
     got = observation_from_platoon(po, sub, "v2")
     gap2 = 80.0 - 55.0 - 4.572

@@ -9,6 +9,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.env.action import ActionSpec, command_from_platoon
 from mixedplatoon.env.core import ModuleCore
 from mixedplatoon.env.leaders import synthetic_profiles
@@ -21,7 +22,7 @@ from mixedplatoon.env.randomization import (
 )
 from mixedplatoon.env.reward import RewardConfig
 from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles
 from mixedplatoon.topology import decompose
 from mixedplatoon.train.presets import get_preset
 

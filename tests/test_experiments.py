@@ -18,12 +18,12 @@ from mixedplatoon.controllers.registry import (
     register,
 )
 from mixedplatoon.data import chains, heldout_leaders, leader_profiles
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments.field import field_rollout
 from mixedplatoon.fuel import vt_micro
 from mixedplatoon.metrics import evaluate
 from mixedplatoon.physics.idm import idm_preset
-from mixedplatoon.physics.rollout import simulate
 from mixedplatoon.topology import TopologyError, decompose
 from mixedplatoon.units import m_to_ft
 

@@ -10,11 +10,11 @@ import pytest
 from mixedplatoon.controllers.linear import ConstantTimeGap
 from mixedplatoon.controllers.registry import CTG_TUNED_GAINS
 from mixedplatoon.data import heldout_leaders, leader_profiles
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.experiments import orders, penetration
 from mixedplatoon.experiments import sweep as S
 from mixedplatoon.metrics import evaluate
 from mixedplatoon.physics.idm import idm_preset
-from mixedplatoon.physics.rollout import simulate
 from mixedplatoon.topology import TopologyError, make_topology
 
 OPTS = dict(controllers="ctg", max_leaders=2, seeds=[0, 1], rates=(0.0, 0.4, 1.0),

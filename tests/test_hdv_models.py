@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.physics.hdv import (
     FVDParams,
     GippsParams,
@@ -23,7 +24,7 @@ from mixedplatoon.physics.hdv.fvd import fvd_acceleration
 from mixedplatoon.physics.hdv.gipps import gipps_speed
 from mixedplatoon.physics.hdv.hdm import hdm_acceleration
 from mixedplatoon.physics.idm import TREIBER2000, IDMParams, idm_acceleration
-from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, DT_S, VEHICLE_LENGTH_M
 
 GIPPS = GippsParams(18.0, 1.5, 3.0, 3.3, 2.0, 0.8)

@@ -19,9 +19,10 @@ from mixedplatoon.controllers.milanes import SumoACC, SumoCACC, sumo_dynamic_mar
 from mixedplatoon.data import load_any, resolve_leaders
 from mixedplatoon.data.model import leader_profiles
 from mixedplatoon.engines import get_engine
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.physics.equilibrium import InitialStateNote, idm_initial_gap_m
 from mixedplatoon.physics.idm import SETA_LANE2_QUICKFIT as IDM
-from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles
 
 FT = 0.3048
 L_V = 15 * FT

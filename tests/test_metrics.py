@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from mixedplatoon.controllers.linear import ConstantTimeGap
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.fuel import vt_micro
 from mixedplatoon.metrics import (
     VEHICLE_KEYS,
@@ -17,7 +18,7 @@ from mixedplatoon.metrics import (
     vehicle_metrics_arrays,
 )
 from mixedplatoon.physics.idm import TREIBER2000
-from mixedplatoon.physics.rollout import LeaderProfiles, Rollout, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
 
 FT = 0.3048
 L_V = 4.572

@@ -11,8 +11,10 @@ from mixedplatoon.controllers.milanes import (
     safe_follow_speed,
     sumo_dynamic_margin,
 )
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.physics.idm import TREIBER2000
-from mixedplatoon.physics.rollout import LeaderProfiles, _observe, simulate
+from mixedplatoon.physics.observe import observe_platoon
+from mixedplatoon.physics.rollout import LeaderProfiles
 from mixedplatoon.units import STANDSTILL_SPACING_M, VEHICLE_LENGTH_M
 
 L = VEHICLE_LENGTH_M
@@ -28,7 +30,7 @@ def obs_from_gaps(speeds, gaps, accels=None):
     lengths = np.full((1, n), L)
     lengths[0, 0] = np.nan
     a = np.zeros(n) if accels is None else np.asarray(accels, float)
-    return _observe(x[None], speeds[None], a[None], lengths)
+    return observe_platoon(x[None], speeds[None], a[None], lengths)
 
 
 def run(ctrl, topology, obs):
@@ -88,7 +90,7 @@ def test_acc_batched_and_hdv_columns_zero():
     acc = no_override(SumoACC)
     o1 = obs_from_gaps([21.0, 20.0, 20.0], [30.0, 25.0])
     o2 = obs_from_gaps([19.0, 20.0, 18.0], [15.0, 40.0])
-    both = _observe(
+    both = observe_platoon(
         np.vstack([o1.position, o2.position]),
         np.vstack([o1.speed, o2.speed]),
         np.vstack([o1.accel, o2.accel]),

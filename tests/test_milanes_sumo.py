@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from mixedplatoon.controllers.milanes import SumoACC, SumoCACC, sumo_dynamic_margin
-from mixedplatoon.physics.rollout import _observe
+from mixedplatoon.physics.observe import observe_platoon
 from mixedplatoon.units import FREE_FLOW_SPEED_MPS, VEHICLE_LENGTH_M
 
 SCRIPT = textwrap.dedent(
@@ -120,7 +120,7 @@ def _commands(run):
     acc.reset(1, "000")
     mine = np.empty((len(x) - 1, 3))
     for t in range(len(x) - 1):
-        obs = _observe(x[t][None], v[t][None], a[t][None], lengths)
+        obs = observe_platoon(x[t][None], v[t][None], a[t][None], lengths)
         mine[t, :2] = cacc(obs)[0, 1:3]
         mine[t, 2] = acc(obs)[0, 3]
     sumo = np.diff(v, axis=0)[:, 1:] / 0.1

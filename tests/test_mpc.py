@@ -5,8 +5,10 @@ import pytest
 from scipy.optimize import minimize
 
 from mixedplatoon.controllers.mpc import MPCController, make_mpc
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.physics.idm import TREIBER2000
-from mixedplatoon.physics.rollout import LeaderProfiles, _observe, simulate
+from mixedplatoon.physics.observe import observe_platoon
+from mixedplatoon.physics.rollout import LeaderProfiles
 from mixedplatoon.topology import Subsystem, decompose
 from mixedplatoon.units import (
     ACCEL_MAX_MPS2,
@@ -28,7 +30,7 @@ def obs_from_gaps(speeds, gaps, accels=None):
     lengths = np.full((1, len(speeds)), L)
     lengths[0, 0] = np.nan
     a = np.zeros(len(speeds)) if accels is None else np.asarray(accels, float)
-    return _observe(x[None], speeds[None], a[None], lengths)
+    return observe_platoon(x[None], speeds[None], a[None], lengths)
 
 
 def eq_gap(v):
@@ -225,7 +227,7 @@ def test_batch_equals_single_platoons():
         mpc.reset(1, "00")
         singles.append(mpc(obs_from_gaps(speeds, gaps))[0])
     o = [obs_from_gaps(s, g) for s, g in states]
-    both = _observe(
+    both = observe_platoon(
         np.vstack([x.position for x in o]),
         np.vstack([x.speed for x in o]),
         np.vstack([x.accel for x in o]),

@@ -6,6 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mixedplatoon.controllers.linear import ConstantTimeGap
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.physics.idm import (
     SETA_LANE2_QUICKFIT,
     TREIBER2000,
@@ -16,7 +17,7 @@ from mixedplatoon.physics.idm import (
 )
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration, first_order_lag
 from mixedplatoon.physics.reference import reference_rollout
-from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions
 from mixedplatoon.units import ACCEL_MIN_MPS2, STANDSTILL_SPACING_M, VEHICLE_LENGTH_M
 
 

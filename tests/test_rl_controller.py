@@ -15,12 +15,12 @@ from mixedplatoon.controllers.rl import (
     module_path,
 )
 from mixedplatoon.controllers.safety import safe_acceleration_bound
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.env.action import ActionError, ActionSpec, module_command
 from mixedplatoon.env.core import ModuleCore
 from mixedplatoon.env.leaders import synthetic_profiles
 from mixedplatoon.env.reward import RewardConfig
 from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.rollout import simulate
 from mixedplatoon.train.export import load_policy, save_module
 from mixedplatoon.train.presets import DEFAULT
 from mixedplatoon.train.trainer import build_venv, make_model

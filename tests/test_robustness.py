@@ -13,9 +13,10 @@ from mixedplatoon.controllers import registry
 from mixedplatoon.controllers.linear import ConstantTimeGap
 from mixedplatoon.data import leader_profiles
 from mixedplatoon.data.synthetic import synthetic_leader
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.experiments import robustness as R
 from mixedplatoon.physics.idm import idm_preset
-from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions
 from mixedplatoon.units import ACCEL_MIN_MPS2, DT_S, FREE_FLOW_SPEED_MPS
 
 CAL = idm_preset("calibrated")

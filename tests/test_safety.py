@@ -14,9 +14,10 @@ from mixedplatoon.controllers.safety import (
     safe_acceleration_bound,
     safety_value,
 )
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.physics.idm import SETA_LANE2_QUICKFIT, IDMParams
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
-from mixedplatoon.physics.rollout import LeaderProfiles, Observation, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles, Observation
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, DT_S
 
 B_DEC = -ACCEL_MIN_MPS2

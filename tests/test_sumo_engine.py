@@ -11,6 +11,7 @@ import pytest
 
 from mixedplatoon.controllers.linear import ConstantTimeGap
 from mixedplatoon.engines import get_engine
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.physics.equilibrium import InitialStateNote
 from mixedplatoon.physics.idm import (
     SETA_LANE2_QUICKFIT,
@@ -22,7 +23,7 @@ from mixedplatoon.physics.idm import (
     idm_preset,
 )
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
-from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions
 from mixedplatoon.units import ACCEL_MIN_MPS2, DT_S
 
 POS_TOL_M = 5e-12  # one follower, 3000 steps, ~4 km (measured <= 1.4e-12)

@@ -103,9 +103,9 @@ def robust_options():
 def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
                 n_cavs: int = N_CAVS, hdv=None, options=None) -> list[dict]:
     """Metrics of each gain triple over all leaders of ``lp`` (one batched run per chunk)."""
+    from mixedplatoon.engines.internal import simulate
     from mixedplatoon.metrics import evaluate
     from mixedplatoon.physics.idm import idm_preset
-    from mixedplatoon.physics.rollout import simulate
 
     hdv = hdv if hdv is not None else idm_preset("calibrated")
     nb = lp.n_platoons

@@ -18,7 +18,7 @@ Mapping (docs/spec.md §4, §11):
   (one IDM sub-step), sigma 0, speedFactor 1, speedDev 0, emergencyDecel = max(-a_min, b)
   (SUMO's clamp of the braking = the internal engine's a_min clip whenever b <= -a_min);
 - leader and CAVs: speedMode 0 and setSpeed(v') every step, v' = the leader's next speed, or
-  max(0, v + a dt) with the CAV's bounded command a (kinematics.bound_acceleration), so SUMO's
+  max(0, v + a dt) from the CAV's command by kinematics.bounded_ballistic_step, so SUMO's
   ballistic update x' = x + (v + v') dt / 2 equals the internal one. A leader that ends a step
   off its profile's position (rounding drift, or positions that are not the ballistic integral
   of the speeds) is put back by moveTo.
@@ -41,20 +41,17 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from mixedplatoon.physics.equilibrium import predecessor_lengths_m
-from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.rollout import (
-    CavChannel,
+from mixedplatoon.physics.channel import CavChannel
+from mixedplatoon.physics.equilibrium import initial_spacings, predecessor_lengths_m
+from mixedplatoon.physics.idm import IDMParams, idm_params_by_vehicle
+from mixedplatoon.physics.kinematics import bounded_ballistic_step
+from mixedplatoon.physics.observe import ObservationBuffers, observe_platoon
+from mixedplatoon.physics.rollout import finish_rollout, initial_positions, mark_collisions
+from mixedplatoon.physics.rollout_types import (
     Controller,
     LeaderProfiles,
     Rollout,
     SimulationOptions,
-    _observe,
-    _params_for,
-    _Workspace,
-    finish_rollout,
-    initial_spacings,
-    mark_collisions,
 )
 from mixedplatoon.units import VEHICLE_LENGTH_M
 
@@ -269,14 +266,13 @@ def simulate_sumo(
     notes: list[str] = []
     spacing0 = initial_spacings(v0, topo, hdv_params, leaders.length_m, cav_controller, notes)
     position0 = np.empty((b, v_count))
-    position0[:, 0] = leaders.position_m[:, 0]
-    position0[:, 1:] = position0[:, :1] - np.cumsum(spacing0, axis=1)
+    initial_positions(leaders, spacing0, position0)
 
     # SUMO lane coordinate = x - offset (per platoon); the road covers every trajectory.
     offset = position0[:, -1] - REAR_MARGIN_M
     road_length = float(np.max(leaders.position_m.max(axis=1) - offset)) + ROAD_MARGIN_M
 
-    full = _params_for(hdv_params, b, v_count, slice(None))
+    full = idm_params_by_vehicle(hdv_params, b, v_count, slice(None))
     per_vehicle = any(np.ndim(getattr(full, f.name)) for f in fields(IDMParams))
 
     def hdv_values(pb: int, i: int) -> dict:
@@ -359,16 +355,6 @@ def simulate_sumo(
     return rollout
 
 
-def _bounded_next_speed(speed, cmd, opts: SimulationOptions):
-    """v' = max(0, v + a dt) with a the command bounded as in docs/spec.md §4 (kinematics.
-    bound_acceleration), in the internal engine's order of floating-point operations."""
-    dt = opts.dt_s
-    a = np.clip(cmd, opts.a_min_mps2, opts.a_max_mps2)
-    a = np.maximum(a, speed * (-1.0 / dt))
-    a = np.minimum(a, (opts.max_speed_mps - speed) * (1.0 / dt))
-    return np.maximum(a * dt + speed, 0.0)
-
-
 def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
          flat_ids, leader_ids, cav_ids, cav_cols, b, v_count, horizon, model) -> Rollout:
     veh = libsumo.vehicle
@@ -398,7 +384,7 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
         cav_controller.reset(b, topo)
     # the internal engine's observation buffers and CAV channel (noise, delay, loss, lag):
     # controllers see exactly what they see internally
-    ws = _Workspace(b, v_count, lengths)
+    ws = ObservationBuffers(b, v_count, lengths)
     channel = CavChannel(opts, b, v_count, lengths)
 
     shape = (b, horizon, v_count) if record else (b, 1, v_count)
@@ -422,7 +408,9 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
             break
         if cav_cols.size:
             cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
-            v_next = _bounded_next_speed(speed[:, cav_cols], cav_cmd[:, cav_cols], opts)
+            # the one bounded ballistic step; SUMO's own ballistic update then gives x'
+            _, v_next, _ = bounded_ballistic_step(position[:, cav_cols], speed[:, cav_cols],
+                                                  cav_cmd[:, cav_cols], opts.bounds())
             for vid, vn in zip(cav_ids, v_next.ravel().tolist(), strict=True):
                 set_speed(vid, vn)
         for vid, vn in zip(leader_ids, leader_next[t], strict=True):
@@ -444,7 +432,7 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
         accel[:] = new_accel
         accel[:, 0] = leaders.accel_mps2[:, t + 1]
 
-    final_gap = None if record else _observe(position, speed, accel, lengths).gap
+    final_gap = None if record else observe_platoon(position, speed, accel, lengths).gap
     return finish_rollout((rec_x, rec_v, rec_a, rec_g), (position, speed, accel, final_gap),
                           leaders, collision, topo, record, dt,
                           {"engine": "sumo", "car_follow_model": model, "leader_moves": moves})

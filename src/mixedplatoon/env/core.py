@@ -1,7 +1,7 @@
 """The batched core of the module environments: B independent subsystems in one numpy step.
 
 Subsystem = the module leader (a recorded trajectory replayed exactly, physics.rollout style)
-followed by k CAVs moved by physics.kinematics.bound_acceleration + ballistic_step
+followed by k CAVs moved by the one bounded ballistic step, physics.kinematics
 (docs/spec.md §4).
 The policy output becomes accelerations through env.action.module_command (action variant
 'direct' or 'residual-ctgff'). Both the single gymnasium environment (B = 1) and the vector
@@ -17,13 +17,13 @@ when None: truncated).
 Domain randomisation (option ``randomization``, env.randomization; off by default): per
 episode and sub-environment a condition (actuator lag, V2X delay, speed / position noise,
 packet loss) is drawn from the same hash, and the CAVs observe and act through it with the
-semantics of physics.rollout.CavChannel: noise on every position and speed they observe
-(speeds floored at 0), the observation delayed by whole steps, the last message held when a
-packet is lost (never at the episode's first step), and the exact first-order lag on the
-command before the simulator's bounds. The policy's observation and the residual prior see
-that message; reward, collisions and the leader use the true state. Noise and loss come from
-a numpy Generator seeded per episode and drawn in CavChannel's order at reset, so
-``simulate`` with ``episode_options(row)`` reproduces the episode.
+semantics of physics.channel (its ``receive`` is the message path here too): noise on every
+position and speed they observe (speeds floored at 0), the observation delayed by whole
+steps, the last message held when a packet is lost (never at the episode's first step), and
+the exact first-order lag on the command before the simulator's bounds. The policy's
+observation and the residual prior see that message; reward, collisions and the leader use the
+true state. Noise and loss come from a numpy Generator seeded per episode and drawn in
+CavChannel's order at reset, so ``simulate`` with ``episode_options(row)`` reproduces the episode.
 """
 
 from __future__ import annotations
@@ -35,12 +35,11 @@ from mixedplatoon.env.leaders import LeaderError, LeaderPool
 from mixedplatoon.env.observation import check_variant, module_observation, observation_size
 from mixedplatoon.env.randomization import DomainRandomization, get_randomization
 from mixedplatoon.env.reward import RewardConfig, module_reward
+from mixedplatoon.physics.channel import receive
 from mixedplatoon.physics.equilibrium import spacing_error_m
-from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
+from mixedplatoon.physics.kinematics import bounded_ballistic_step, lag_factor, lagged_command
 from mixedplatoon.seeding import splitmix64
 from mixedplatoon.units import (
-    ACCEL_MAX_MPS2,
-    ACCEL_MIN_MPS2,
     DT_S,
     MAX_MODULE_SIZE,
     STANDSTILL_SPACING_M,
@@ -242,9 +241,7 @@ class ModuleCore:
         d = self.randomization.draw(h)
         lag = d["lag_s"]
         self.dr_lag[rows] = lag
-        with np.errstate(divide="ignore"):
-            self.dr_alpha[rows, 0] = np.where(lag > 0, 1.0 - np.exp(-DT_S / np.where(
-                lag > 0, lag, 1.0)), 1.0)
+        self.dr_alpha[rows, 0] = lag_factor(lag, DT_S)
         self.dr_delay[rows] = d["delay_steps"]
         self.dr_speed_std[rows] = d["speed_noise_std"]
         self.dr_pos_std[rows] = d["position_noise_std"]
@@ -279,17 +276,10 @@ class ModuleCore:
     def _receive(self, rows: np.ndarray) -> None:
         """The message the CAVs of ``rows`` hold at their current step (noise, delay, loss)."""
         t = self.t[rows]
-        m = self.hist_x.shape[1]
-        slot = t % m
-        self.hist_x[rows, slot] = self.x[rows] + self.noise_x[rows, t]
-        self.hist_v[rows, slot] = np.maximum(0.0, self.v[rows] + self.noise_v[rows, t])
-        self.hist_a[rows, slot] = self.a[rows]
-        msg = np.maximum(t - self.dr_delay[rows], 0) % m
         arrived = (t == 0) | (self.loss_u[rows, t] >= self.dr_loss[rows])
-        r = rows[arrived]
-        self.seen_x[r] = self.hist_x[r, msg[arrived]]
-        self.seen_v[r] = self.hist_v[r, msg[arrived]]
-        self.seen_a[r] = self.hist_a[r, msg[arrived]]
+        receive((self.hist_x, self.hist_v, self.hist_a), (self.seen_x, self.seen_v, self.seen_a),
+                rows, t, self.x[rows], self.v[rows], self.a[rows], self.noise_x[rows, t],
+                self.noise_v[rows, t], self.dr_delay[rows], arrived)
 
     def episode_options(self, row: int = 0):
         """The current episode's condition of sub-environment ``row`` as SimulationOptions."""
@@ -346,14 +336,13 @@ class ModuleCore:
         else:
             cmd = out
         if self.randomization is not None:
-            lagged = self.actual + self.dr_alpha * (cmd - self.actual)
+            lagged = lagged_command(self.actual, cmd, self.dr_alpha)
             self.actual[...] = np.where(self.dr_lag[:, None] > 0, lagged, cmd)
             cmd = self.actual.copy()
         cfg = self.reward_cfg
         pool = self.pool
         v_prev = self.v[:, 1:].copy()
-        bounded = bound_acceleration(v_prev, cmd, DT_S, ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)
-        x_new, v_new, a_eff = ballistic_step(self.x[:, 1:], v_prev, bounded, DT_S)
+        x_new, v_new, a_eff = bounded_ballistic_step(self.x[:, 1:], v_prev, cmd)
         col = self.offset + self.t
         lead_a = pool.accel_mps2[self.leader, col]  # acts from t to t+1
         self.x[:, 0] = pool.position_m[self.leader, col + 1]

@@ -26,9 +26,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.fileio import json_safe
 from mixedplatoon.physics.idm import IDMParams, idm_equilibrium_gap, idm_preset
-from mixedplatoon.physics.rollout import Controller, LeaderProfiles, simulate
+from mixedplatoon.physics.rollout import Controller, LeaderProfiles
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, DT_S, TIME_GAP_S
 
 FALLBACK_IDM = "seta-lane2-quickfit"

@@ -130,3 +130,53 @@ def heterogeneous(params: IDMParams, shape, rel_std: float = 0.1, seed: int = 0)
         else:
             values[f.name] = base * rng.lognormal(0.0, sigma, size=shape)
     return replace(params, **values)
+
+
+def idm_params_by_vehicle(params: IDMParams, b: int, v: int, cols) -> IDMParams:
+    """Broadcast IDM parameters to (B, V) and take columns ``cols``.
+
+    Array-valued parameters are per follower: shape (N,) or (B, N) with N = V - 1 followers
+    (the leader column is filled with the first follower's value and never used).
+    """
+    out = {}
+    for name, value in params.__dict__.items():
+        arr = np.asarray(value, dtype=float)
+        if arr.ndim == 0:
+            out[name] = float(arr)
+            continue
+        if arr.shape[-1] != v - 1 or arr.ndim > 2 or (arr.ndim == 2 and arr.shape[0] not in (1, b)):
+            raise ValueError(
+                f"IDM parameter {name} has shape {arr.shape}: use a float, one value per "
+                f"follower ({v - 1},) or per platoon and follower ({b}, {v - 1})"
+            )
+        arr = np.broadcast_to(arr, (b, v - 1))
+        out[name] = np.concatenate([arr[:, :1], arr], axis=1)[:, cols]
+    return IDMParams(**out)
+
+
+def idm_acceleration_into(out, tmp, speed, gap, dv, p: IDMParams, scalar: bool):
+    """IDM acceleration for all followers into ``out`` (dv = v_pred - v), in place; ``tmp`` is
+    scratch. ``scalar``: every parameter is a float (then no temporary array is made)."""
+    if not scalar:
+        out[:] = idm_acceleration(speed, gap, speed + dv, p)
+        return out
+    v0, T, s0 = float(p.desired_speed_mps), float(p.time_gap_s), float(p.min_gap_m)
+    am, b, delta = float(p.max_accel_mps2), float(p.comfort_decel_mps2), float(p.delta)
+    # s* = s0 + max(0, v (T + (v - v_pred) / (2 sqrt(a b))))
+    np.multiply(dv, -0.5 / np.sqrt(am * b), out=tmp)
+    tmp += T
+    tmp *= speed
+    np.maximum(tmp, 0.0, out=tmp)
+    tmp += s0
+    np.divide(tmp, np.maximum(gap, MIN_GAP_EPS_M, out=out), out=tmp)
+    tmp *= tmp  # (s*/s)^2
+    np.multiply(speed, 1.0 / v0, out=out)
+    if delta == 4.0:
+        out *= out
+        out *= out
+    else:
+        np.power(out, delta, out=out)
+    out += tmp
+    np.subtract(1.0, out, out=out)
+    out *= am
+    return out

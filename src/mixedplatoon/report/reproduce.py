@@ -22,8 +22,9 @@ from mixedplatoon.fileio import atomic_write_json
 def measure_latency(controllers, k: int = 5, steps: int = 300) -> list[dict]:
     """Per-call latency of each available controller inside a real rollout: k CAVs behind a
     sinusoidal leader, one platoon (controller.__call__ timed with perf_counter_ns)."""
+    from mixedplatoon.engines.internal import simulate
     from mixedplatoon.experiments import common as C
-    from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+    from mixedplatoon.physics.rollout import LeaderProfiles
 
     t = np.arange(steps) * 0.1
     leaders = LeaderProfiles.from_speeds([10.0 + 2.0 * np.sin(2 * np.pi * t / 20.0)])

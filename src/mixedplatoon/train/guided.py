@@ -9,11 +9,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.env.action import command_from_platoon
 from mixedplatoon.env.leaders import LeaderPool
 from mixedplatoon.env.observation import observation_from_platoon
 from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles
 from mixedplatoon.topology import Subsystem
 
 
