@@ -13,6 +13,8 @@ COMMANDS: dict[str, tuple[str, str, str]] = {
     "data": ("mixedplatoon.commands.data", "command", "Field data: summary, list, export."),
     "simulate": ("mixedplatoon.commands.simulate", "command",
                  "Simulate a mixed platoon behind a leader and score it."),
+    "calibrate": ("mixedplatoon.commands.calibrate", "group",
+                  "HDV models: fit on the training pairs (fit), validate on held-out data."),
     "calibrate-idm": ("mixedplatoon.commands.calibrate", "command",
                       "Fit IDM to the recorded followers of the training split."),
     "string-stability": ("mixedplatoon.commands.string_stability", "command",

@@ -61,3 +61,77 @@ def command(source, seed, maxiter, popsize, tol, no_polish, out, dry_run, as_jso
     click.echo(f"held-out pairs: {len(held)}")
     if path is not None:
         click.echo(f"wrote {path}")
+
+
+# ------------------------------------------------------------------ `mixedplatoon calibrate`
+MODEL_CHOICES = ("idm", "gipps", "hdm", "fvd")
+
+
+@click.group("calibrate")
+def group():
+    """HDV car-following models: fit on the training pairs, validate on the held-out split."""
+
+
+@group.command("fit")
+@click.option("--model", "models", multiple=True, type=click.Choice(MODEL_CHOICES),
+              help="Model(s) to fit (default: all).")
+@click.option("--generations", type=int, default=120, show_default=True)
+@click.option("--members", type=int, default=24, show_default=True,
+              help="DE population per fit (per driver for the population).")
+@click.option("--seed", type=int, default=42, show_default=True)
+@click.option("--no-drivers", is_flag=True, help="Skip the per-driver population fits.")
+@click.option("--out-dir", type=click.Path(file_okay=False), default=None,
+              help="Where to write <model>.json (default: the package's resources/hdv/).")
+def fit_command(models, generations, members, seed, no_drivers, out_dir):
+    """Global and per-driver fits of each model on the training pairs (set A), the reaction
+    time chosen by the training rule (docs/hdv_models.md); writes resources/hdv/<model>.json."""
+    from pathlib import Path
+
+    from mixedplatoon.calibration.rule import calibrate_model, split_data
+    from mixedplatoon.runner import atomic_write_json
+
+    out = Path(out_dir) if out_dir else Path(__file__).resolve().parent.parent / "resources" / "hdv"
+    train = split_data("train")
+    for model in models or MODEL_CHOICES:
+        data = calibrate_model(model, train, generations, members, seed, not no_drivers,
+                               log=click.echo)
+        path = atomic_write_json(out / f"{model}.json", data)
+        click.echo(f"{model}: chosen {data['rule']['chosen']}, train RMSE "
+                   f"{data['train_rmse_m']:.3f} m; wrote {path}")
+
+
+@group.command("validate")
+@click.option("--hdv", "specs", multiple=True,
+              help="model[:preset] rows (default: every model's calibrated set).")
+@click.option("--out-dir", type=click.Path(file_okay=False), default=None,
+              help="Write validation.json and dr_by_position.png here.")
+@click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
+def validate_command(specs, out_dir, as_json):
+    """Held-out pairs and chains (set A, 5 s trimmed at each end), one row per model: per-link
+    DR, cumulative DR by chain position beside the field (chains per position), stop-and-go
+    band power ratio, gap/speed RMSE, and 15-HDV platoons behind every held-out leader."""
+    from pathlib import Path
+
+    from mixedplatoon.calibration.validate import plot_dr_by_position, table_lines, validate
+    from mixedplatoon.physics.hdv.base import HDVModelError
+    from mixedplatoon.runner import atomic_write_json
+
+    try:
+        result = validate(specs or None)
+    except HDVModelError as exc:
+        raise click.UsageError(str(exc)) from None
+    if as_json:
+        click.echo(json.dumps(result, indent=1))
+    else:
+        click.echo(f"held-out set A: {result['n_pairs']} pairs, {result['n_chains']} chains, "
+                   f"{result['n_leaders_long_platoon']} leaders >= 30 s for the 15-HDV platoon")
+        for line in table_lines(result):
+            click.echo(line)
+    if out_dir:
+        d = Path(out_dir)
+        atomic_write_json(d / "validation.json", result)
+        plot_dr_by_position(result, d / "dr_by_position.png")
+        click.echo(f"wrote {d / 'validation.json'} and {d / 'dr_by_position.png'}")
+
+
+group.add_command(command, "idm")

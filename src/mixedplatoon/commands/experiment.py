@@ -25,6 +25,11 @@ def _common(f):
                           "mpc; IDM HDVs and the field always run)."),
         click.option("--max-leaders", type=click.IntRange(min=1), default=None, hidden=True,
                      help="Test-only: cap the number of leaders."),
+        click.option("--hdv-model", default=None,
+                     help="HDV car-following model: idm, gipps, hdm, fvd (default: the "
+                          "validated default, docs/hdv_models.md)."),
+        click.option("--hdv-params", default=None,
+                     help="Named parameter set of the HDV model (default: calibrated)."),
     ]
     for o in reversed(opts):
         f = o(f)
@@ -66,6 +71,12 @@ def _run(name: str, **kw) -> None:
         kw["seeds"] = parse_range(kw["seeds"])
     if kw.get("strategies") is not None:
         kw["strategies"] = [s for s in kw["strategies"].split(",") if s.strip()]
+    from mixedplatoon.physics.hdv.registry import hdv_spec_from_options
+
+    try:
+        kw["hdv"] = hdv_spec_from_options(kw.pop("hdv_model", None), kw.pop("hdv_params", None))
+    except ValueError as exc:
+        raise click.UsageError(str(exc)) from None
     kw = {k: v for k, v in kw.items() if v is not None or k in ("controllers",)}
     out = kw.pop("out_dir_")
     try:

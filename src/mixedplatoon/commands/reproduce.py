@@ -26,18 +26,25 @@ import click
                    "section (default: measure a small table here).")
 @click.option("--max-leaders", type=click.IntRange(min=1), default=None, hidden=True,
               help="Test-only: cap the number of leaders of every experiment.")
+@click.option("--hdv-model", default=None,
+              help="HDV car-following model of every experiment: idm, gipps, hdm, fvd (default: "
+                   "the validated default, docs/hdv_models.md).")
+@click.option("--hdv-params", default=None,
+              help="Named parameter set of the HDV model (default: calibrated).")
 def command(out_dir, quick, engine, ray_address, workers, controllers, only, latency_json,
-            max_leaders):
+            max_leaders, hdv_model, hdv_params):
     """Run the paper's experiments (Sec. 4) and write one self-contained HTML page."""
     from mixedplatoon.controllers.registry import UnknownControllerError
+    from mixedplatoon.physics.hdv.registry import hdv_spec_from_options
     from mixedplatoon.report.reproduce import reproduce
 
     names = [n for n in only.split(",") if n.strip()] if only else None
     try:
+        hdv = hdv_spec_from_options(hdv_model, hdv_params)
         summary = reproduce(out_dir, quick=quick, engine=engine, workers=workers,
                             ray_address=ray_address, controllers=controllers,
                             max_leaders=max_leaders, only=names, latency_json=latency_json,
-                            progress=click.echo)
+                            progress=click.echo, hdv=hdv)
     except (UnknownControllerError, ValueError) as exc:
         raise click.UsageError(str(exc)) from exc
     click.echo(f"report: {summary['report']}  (total {summary['total_wall_s']} s)")

@@ -125,10 +125,15 @@ def format_table(records: list[dict]) -> str:
 @click.option("--cav-controller", "controller", default="acc", show_default=True,
               help=f"CAV controller: {', '.join(controller_names())} "
                    "(mixedplatoon.controllers.registry).")
-@click.option("--idm", "idm_name", default="calibrated", show_default=True,
+@click.option("--idm", "idm_name", default=None,
               type=click.Choice(IDM_PRESETS, case_sensitive=False),
-              help="IDM preset of the HDVs; without the calibrated file it falls back to "
-                   f"{FALLBACK_IDM} and says so.")
+              help="HDVs by IDM with this preset (same as --hdv-model idm --hdv-params P); "
+                   f"without the calibrated file it falls back to {FALLBACK_IDM} and says so.")
+@click.option("--hdv-model", default=None,
+              help="HDV car-following model: idm, gipps, hdm, fvd (default: the validated "
+                   "default, docs/hdv_models.md).")
+@click.option("--hdv-params", default="calibrated", show_default=True,
+              help="Named parameter set of --hdv-model (calibrated or a literature set).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, path_type=Path),
               help="Output directory (created).")
 @click.option("--seed", default=0, show_default=True, type=int,
@@ -150,8 +155,8 @@ def format_table(records: list[dict]) -> str:
               type=click.Choice(["internal", "sumo"], case_sensitive=False),
               help="Simulator: the internal batched engine or Eclipse SUMO (extra `sumo`).")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
-def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration_s, lag_s,
-            delay_steps, noise_mps, position_noise_m, engine, no_figures):
+def command(topology, leader_spec, controller, idm_name, hdv_model, hdv_params, out_dir, seed,
+            duration_s, lag_s, delay_steps, noise_mps, position_noise_m, engine, no_figures):
     """Simulate a mixed platoon behind a leader and score it (docs/spec.md §8 indexes)."""
     from mixedplatoon.controllers.registry import UnknownControllerError, make_controller
     from mixedplatoon.data.model import leader_profiles
@@ -187,7 +192,19 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
         raise click.BadParameter(f"leader {platoon.id} has fewer than 2 samples",
                                  param_hint="--leader")
 
-    hdv, idm_used, note = _idm(idm_name)
+    from mixedplatoon.physics.hdv import DEFAULT_MODEL, HDVModelError, hdv_preset, model_of
+    from mixedplatoon.physics.hdv.base import params_to_dict
+
+    note = None
+    model = (hdv_model or ("idm" if idm_name else DEFAULT_MODEL)).strip().lower()
+    if model == "idm":
+        hdv, idm_used, note = _idm(idm_name or hdv_params)
+        hdv_used = idm_used
+    else:
+        try:
+            hdv, hdv_used, idm_used = hdv_preset(model, hdv_params), hdv_params, None
+        except HDVModelError as exc:
+            raise click.BadParameter(str(exc), param_hint="--hdv-model/--hdv-params") from None
     if note:
         click.echo(note, err=True)
     options = SimulationOptions(actuator_lag_s=lag_s, v2x_delay_steps=delay_steps,
@@ -210,8 +227,11 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
         "leader": platoon.id,
         "leader_spec": leader_spec,
         "controller": controller.strip().lower(),
+        "hdv_model": model_of(hdv).name,
+        "hdv_preset": hdv_used,
+        "hdv_params": params_to_dict(hdv),
         "idm_preset": idm_used,
-        "idm_params": hdv.to_dict(),
+        "idm_params": hdv.to_dict() if idm_used else None,
         "seed": seed,
         "engine": engine.lower(),
         "dt_s": float(leaders.dt_s),
@@ -241,7 +261,8 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
     n_cav = topo.count(0)
     click.echo(f"leader {platoon.id}: {platoon.duration_s:.1f} s, topology "
                f"{payload['topology']} ({n_cav} CAV, {len(topo) - n_cav} HDV), CAV controller "
-               f"{payload['controller']}{'' if n_cav else ' (unused)'}, IDM {idm_used}")
+               f"{payload['controller']}{'' if n_cav else ' (unused)'}, HDV "
+               f"{payload['hdv_model']} {hdv_used}")
     click.echo(format_table(records))
     status = (f"COLLISION at t = {payload['collision_time_s']:.1f} s (indexes cover the "
               f"{payload['valid_steps']} steps before it)" if collided else "no collision")

@@ -22,6 +22,11 @@ Mapping (docs/spec.md §4, §11):
   ballistic update x' = x + (v + v') dt / 2 equals the internal one. A leader that ends a step
   off its profile's position (rounding drift, or positions that are not the ballistic integral
   of the speeds) is put back by moveTo.
+- HDVs of the other models of physics.hdv (Gipps, HDM, FVD): SUMO's models are not the same
+  equations (Krauss is Gipps-like but not Gipps 1981 with its delay line), so these HDVs are
+  moved like the CAVs: speedMode 0 and setSpeed(v') every step, with the command of the
+  project's batched stepper on the platoon state SUMO reports (``car_follow_model`` is then
+  "project" in ``rollout.extras``).
 """
 
 from __future__ import annotations
@@ -41,6 +46,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from mixedplatoon.physics.hdv.registry import make_stepper
 from mixedplatoon.physics.idm import IDMParams
 from mixedplatoon.physics.rollout import (
     CavChannel,
@@ -245,6 +251,9 @@ def simulate_sumo(
         )
     libsumo = _import_libsumo()
     opts = options or SimulationOptions()
+    project_hdv = not isinstance(hdv_params, IDMParams)  # moved by physics.hdv via libsumo
+    if project_hdv:
+        car_follow_model = "project"
     topo = parse_topology(topology)
     n_f = len(topo)
     b, horizon = leaders.speed_mps.shape
@@ -262,7 +271,8 @@ def simulate_sumo(
     lengths[:, 0] = np.nan
     lengths[:, 1] = leaders.length_m
     lengths[:, 2:] = VEHICLE_LENGTH_M
-    _check_bounds(hdv_params, car_follow_model, opts)
+    if not project_hdv:
+        _check_bounds(hdv_params, car_follow_model, opts)
 
     # Initial equilibrium, exactly as the internal engine.
     v0 = leaders.speed_mps[:, 0]
@@ -275,8 +285,10 @@ def simulate_sumo(
     offset = position0[:, -1] - REAR_MARGIN_M
     road_length = float(np.max(leaders.position_m.max(axis=1) - offset)) + ROAD_MARGIN_M
 
-    full = _params_for(hdv_params, b, v_count, slice(None))
-    per_vehicle = any(np.ndim(getattr(full, f.name)) for f in fields(IDMParams))
+    full = None if project_hdv else _params_for(hdv_params, b, v_count, slice(None))
+    per_vehicle = not project_hdv and any(np.ndim(getattr(full, f.name))
+                                          for f in fields(IDMParams))
+    hdv_step = make_stepper(hdv_params, b, n_f, dt, (opts.seed, 0x48)) if project_hdv else None
 
     def hdv_values(pb: int, i: int) -> dict:
         return {
@@ -291,6 +303,8 @@ def simulate_sumo(
     leader_ids = [row[0] for row in ids]
     cav_ids = [row[i] for row in ids for i in np.flatnonzero(is_cav)]
     cav_cols = np.flatnonzero(is_cav)
+    hdv_cols = np.flatnonzero(is_hdv) if project_hdv else np.zeros(0, dtype=np.int64)
+    hdv_ids = [row[i] for row in ids for i in hdv_cols]
 
     with tempfile.TemporaryDirectory(prefix="mixedplatoon-sumo-") as tmp:
         directory = Path(tmp)
@@ -305,15 +319,15 @@ def simulate_sumo(
                                     {"length": float(leaders.length_m[pb]), **common}))
             lines.append(f'  <route id="r{pb}" edges="e{pb}"/>')
         lines.append(_vtype_xml("cav", "Krauss", {"length": VEHICLE_LENGTH_M, **common}))
-        if not per_vehicle and is_hdv.any():
+        if not per_vehicle and is_hdv.any() and not project_hdv:
             lines.append(_vtype_xml("hdv", car_follow_model,
                                     _hdv_attrs(hdv_values(0, 1), car_follow_model, opts)))
         for pb in range(b):
             for i in range(v_count):
                 if i == 0:
                     vtype = f"lead{pb}"
-                elif is_cav[i]:
-                    vtype = "cav"
+                elif is_cav[i] or project_hdv:
+                    vtype = "cav"  # moved by setSpeed every step
                 elif per_vehicle:
                     vtype = f"hdv{pb}_{i}"
                     lines.append(_vtype_xml(vtype, car_follow_model,
@@ -348,7 +362,7 @@ def simulate_sumo(
         try:
             return _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
                         flat_ids, leader_ids, cav_ids, cav_cols, b,
-                        v_count, horizon, car_follow_model)
+                        v_count, horizon, car_follow_model, (hdv_step, hdv_ids, hdv_cols))
         finally:
             libsumo.close()
 
@@ -364,7 +378,9 @@ def _bounded_next_speed(speed, cmd, opts: SimulationOptions):
 
 
 def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
-         flat_ids, leader_ids, cav_ids, cav_cols, b, v_count, horizon, model) -> Rollout:
+         flat_ids, leader_ids, cav_ids, cav_cols, b, v_count, horizon, model,
+         project_hdvs=(None, (), ())) -> Rollout:
+    hdv_step, hdv_ids, hdv_cols = project_hdvs
     veh = libsumo.vehicle
     dt = opts.dt_s
     n = len(flat_ids)
@@ -373,7 +389,7 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
     missing = [vid for vid in flat_ids if vid not in present]
     if missing:
         raise RuntimeError(f"SUMO did not insert vehicles {missing[:5]} at their initial state")
-    for vid in leader_ids + cav_ids:
+    for vid in leader_ids + cav_ids + list(hdv_ids):
         veh.setSpeedMode(vid, 0)
         veh.setLaneChangeMode(vid, 0)
     get_pos, get_speed, set_speed = veh.getLanePosition, veh.getSpeed, veh.setSpeed
@@ -418,6 +434,11 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
             cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
             v_next = _bounded_next_speed(speed[:, cav_cols], cav_cmd[:, cav_cols], opts)
             for vid, vn in zip(cav_ids, v_next.ravel().tolist(), strict=True):
+                set_speed(vid, vn)
+        if hdv_step is not None and len(hdv_ids):
+            hdv_cmd = hdv_step(speed, gap_now, obs.dv, accel, t)[:, hdv_cols - 1]
+            v_next = _bounded_next_speed(speed[:, hdv_cols], hdv_cmd, opts)
+            for vid, vn in zip(hdv_ids, v_next.ravel().tolist(), strict=True):
                 set_speed(vid, vn)
         for vid, vn in zip(leader_ids, leader_next[t], strict=True):
             set_speed(vid, vn)

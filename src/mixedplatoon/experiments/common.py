@@ -29,7 +29,7 @@ from mixedplatoon.metrics import (
     RunMetrics,
     reduction_pct,  # noqa: F401  (re-exported)
 )
-from mixedplatoon.physics.idm import IDMParams, idm_preset
+from mixedplatoon.physics.hdv.registry import resolve_hdv
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
 from mixedplatoon.runner import atomic_write_json, atomic_write_text
 
@@ -58,7 +58,7 @@ class Harness:
 
     controllers: tuple[str, ...]
     engine: str = "internal"
-    hdv: IDMParams = field(default_factory=lambda: idm_preset("calibrated"))
+    hdv: object = field(default_factory=resolve_hdv)  # a physics.hdv parameter set
     notes: list[str] = field(default_factory=list)
     available: tuple[str, ...] = ()
     skipped: dict[str, str] = field(default_factory=dict)
@@ -90,14 +90,13 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | str | None = None
-                 ) -> Harness:
+def make_harness(controllers=None, engine: str = "internal", hdv=None) -> Harness:
     """A Harness: validates names, probes each controller once, records skipped ones."""
     from mixedplatoon.engines import get_engine
 
     get_engine(engine)  # validates the name
     names = check_controllers(controllers)
-    params = idm_preset(hdv or "calibrated") if not isinstance(hdv, IDMParams) else hdv
+    params = resolve_hdv(hdv)  # None: the default HDV; 'model[:preset]'; or a parameter set
     h = Harness(names, engine=engine, hdv=params)
     avail = []
     for n in names:

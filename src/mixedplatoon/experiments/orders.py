@@ -20,6 +20,7 @@ from mixedplatoon.data import heldout_leaders
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments import sweep as S
 from mixedplatoon.experiments.penetration import N_FOLLOWERS
+from mixedplatoon.physics.hdv.registry import hdv_spec
 from mixedplatoon.topology import ORDERS, TopologyError, make_topology
 
 NAME = "orders"
@@ -32,7 +33,7 @@ PAPER = {"cav_first_vs_hdv_first_travel_pct_at_47": 2.74,
 def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
         controllers=None, max_leaders: int | None = None, rates=RATES, orders=ORDERS,
         seeds=None, workers: int = 1, ray_address: str | None = None,
-        leaders_per_cell: int = 16, hdv: str = "calibrated", figures: bool = True,
+        leaders_per_cell: int = 16, hdv: str | None = None, figures: bool = True,
         **_ignored) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
@@ -40,6 +41,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
     bad = [o for o in orders if o not in ORDERS]
     if bad:
         raise TopologyError(f"unknown order(s) {bad}: use {', '.join(ORDERS)}")
+    hdv = hdv_spec(hdv)  # canonical 'model:preset', part of every cell key
     h = C.make_harness(controllers, engine, hdv)
     rates = tuple(float(r) for r in rates)
     seeds = tuple(seeds) if seeds is not None else (

@@ -19,6 +19,7 @@ import pandas as pd
 from mixedplatoon.data import heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments import sweep as S
+from mixedplatoon.physics.hdv.registry import hdv_spec
 from mixedplatoon.topology import check_penetration, make_topology
 
 NAME = "penetration"
@@ -105,10 +106,11 @@ def summarise(results, chunked, grid, rates, seeds, h: C.Harness, hdv: str, quic
 def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
         controllers=None, max_leaders: int | None = None, rates=RATES, seeds=None,
         topologies=None, workers: int = 1, ray_address: str | None = None,
-        leaders_per_cell: int = 16, hdv: str = "calibrated", figures: bool = True,
+        leaders_per_cell: int = 16, hdv: str | None = None, figures: bool = True,
         **_ignored) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
+    hdv = hdv_spec(hdv)  # canonical 'model:preset', part of every cell key
     h = C.make_harness(controllers, engine, hdv)
     rates = tuple(float(r) for r in rates)
     seeds = tuple(seeds) if seeds is not None else (

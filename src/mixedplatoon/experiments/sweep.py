@@ -48,7 +48,7 @@ def sweep_cell(v: int, controller: str, topology: str, leaders: list, engine: st
     from mixedplatoon.experiments import common as C
     from mixedplatoon.metrics import evaluate
 
-    h = C.Harness((controller,), engine=engine, hdv=C.idm_preset(hdv))
+    h = C.Harness((controller,), engine=engine, hdv=C.resolve_hdv(hdv))
     lp = leader_profiles(resolve_leaders(",".join(leaders)))
     name = None if set(topology) == {"1"} else controller
     r = C.simulate(h, lp, topology, name)

@@ -69,7 +69,7 @@ def data_counts() -> list[dict]:
 
 def reproduce(out_dir, *, quick: bool = False, engine: str = "internal", workers: int = 1,
               ray_address: str | None = None, controllers=None, max_leaders: int | None = None,
-              only=None, latency_json=None, progress=None) -> dict:
+              only=None, latency_json=None, progress=None, hdv: str | None = None) -> dict:
     """Run the experiments (all, or ``only``) and write DIR/report.html; returns a summary."""
     from mixedplatoon.experiments.common import check_controllers
     from mixedplatoon.report import page
@@ -86,7 +86,7 @@ def reproduce(out_dir, *, quick: bool = False, engine: str = "internal", workers
         if progress:
             progress(f"running {name} ...")
         opts = {"quick": quick, "engine": engine, "controllers": controllers,
-                "max_leaders": max_leaders}
+                "max_leaders": max_leaders, "hdv": hdv}
         if name in catalog.SWEEPS:
             opts.update(workers=workers, ray_address=ray_address)
         try:

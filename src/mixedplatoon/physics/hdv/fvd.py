@@ -53,17 +53,18 @@ def fvd_acceleration(speed_mps: float, gap_m: float, leader_speed_mps: float,
             + float(p.relative_speed_gain_per_s) * (leader_speed_mps - speed_mps))
 
 
+# Above V1 + V2 no gap holds the speed: the start is then the gap where V(s) is this share of
+# V1 + V2, and the driver slows towards it.
+MAX_EQUILIBRIUM_SHARE = 0.99
+
+
 def equilibrium_gap(speed_mps, p: FVDParams):
-    """Gap with V(s) = v: s = (artanh((v - V1) / V2) + C2) / C1, floored at 0 (if V(0) > v the
-    model cannot hold v at any gap: then it stands closest, at s = 0, which never happens for
-    v > 0 with V(0) <= 0)."""
+    """Gap with V(s) = v: s = (artanh((v - V1) / V2) + C2) / C1, floored at 0 (see
+    MAX_EQUILIBRIUM_SHARE above V1 + V2)."""
     v = np.asarray(speed_mps, dtype=float)
-    x = (v - p.speed_offset_mps) / p.speed_amplitude_mps
-    if np.any(x >= 1.0):
-        raise ValueError(f"no FVD equilibrium at speed {v.max():.2f} m/s >= V1 + V2 = "
-                         f"{np.min(p.speed_offset_mps + p.speed_amplitude_mps):.2f} m/s")
-    return np.maximum((np.arctanh(np.maximum(x, -1 + 1e-12)) + p.gap_offset)
-                      / p.gap_scale_per_m, 0.0)
+    x = np.clip((v - p.speed_offset_mps) / p.speed_amplitude_mps, -MAX_EQUILIBRIUM_SHARE,
+                MAX_EQUILIBRIUM_SHARE)
+    return np.maximum((np.arctanh(x) + p.gap_offset) / p.gap_scale_per_m, 0.0)
 
 
 class FVDStepper:

@@ -71,11 +71,9 @@ def gipps_speed_batched(v, gap, v_lead, c: dict):
 
 def equilibrium_gap(speed_mps, p: GippsParams):
     """Bumper gap at which Gipps holds speed v behind a leader at v:
-    s_e = s0 + 1.5 v tau + v^2 (1/b - 1/b_hat) / 2 (v_dec = v), for v <= V."""
+    s_e = s0 + 1.5 v tau + v^2 (1/b - 1/b_hat) / 2 (v_dec = v). Above the desired speed V no
+    gap holds v (v_acc < v); the same gap is then the start, and the driver slows towards V."""
     v = np.asarray(speed_mps, dtype=float)
-    if np.any(v > np.min(p.desired_speed_mps) + 1e-9):
-        raise ValueError(f"no Gipps equilibrium at speed {v.max():.2f} m/s above the desired "
-                         f"speed {np.min(p.desired_speed_mps):.2f} m/s")
     gap = (p.min_gap_m + 1.5 * v * p.reaction_time_s
            + 0.5 * v * v * (1.0 / p.comfort_decel_mps2 - 1.0 / p.leader_decel_estimate_mps2))
     if np.any(gap <= 0):

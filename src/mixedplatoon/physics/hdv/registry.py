@@ -28,6 +28,7 @@ from mixedplatoon.physics.idm import IDM_PRESETS, IDMParams, idm_preset
 # available as `idm:calibrated`).
 DEFAULT_MODEL = "idm"
 DEFAULT_PRESET = "calibrated"
+DEFAULT_SPEC = f"{DEFAULT_MODEL}:{DEFAULT_PRESET}"
 
 
 @dataclass(frozen=True)
@@ -160,6 +161,24 @@ def resolve_hdv(spec=None):
         return hdv_preset("idm", text)
     raise HDVModelError(f"unknown HDV {spec!r}: use model[:preset] with model one of "
                         f"{', '.join(MODELS)}, or an IDM preset ({', '.join(IDM_PRESETS)})")
+
+
+def hdv_spec(spec: str | None = None) -> str:
+    """A spec string in canonical 'model:preset' form (None: the default HDV); validated."""
+    if spec is None:
+        return DEFAULT_SPEC
+    resolve_hdv(spec)
+    model, _, preset = spec.strip().lower().partition(":")
+    if model not in MODELS:
+        return f"idm:{model}"
+    return f"{model}:{preset or 'calibrated'}"
+
+
+def hdv_spec_from_options(model: str | None, preset: str | None) -> str | None:
+    """The spec of --hdv-model / --hdv-params (None when neither is given)."""
+    if model is None and preset is None:
+        return None
+    return hdv_spec(f"{model or DEFAULT_MODEL}:{preset or DEFAULT_PRESET}")
 
 
 def describe(params) -> str:

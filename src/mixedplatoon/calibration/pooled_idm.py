@@ -196,7 +196,7 @@ def result_json(result: CalibrationResult, heldout_rmse_m: float | None,
 
 def write_calibrated(data: dict, path=None) -> Path:
     if path is None:
-        path = Path(__file__).resolve().parent / "resources" / "idm_calibrated.json"
+        path = Path(__file__).resolve().parent.parent / "resources" / "idm_calibrated.json"
     path = Path(path)
     path.write_text(json.dumps(data, indent=1) + "\n")
     return path

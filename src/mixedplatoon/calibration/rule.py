@@ -1,0 +1,163 @@
+"""Fitting every HDV model on the training split and choosing its reaction time (and other
+one-per-platoon settings) by a documented rule that sees training data only.
+
+Rule (docs/hdv_models.md): for each candidate setting (a grid of reaction times, and for HDM
+the anticipation depth), fit the remaining parameters globally on the training pairs (gap RMSE,
+calibration.fit). Then, on the training split only (records trimmed as in calibration.field):
+  - admissible: zero collisions and a dampening ratio of vehicle 15 below MAX_DR_LAST in
+    15-vehicle all-HDV platoons behind every training leader (>= 30 s): a wave may not grow
+    more than that over 15 vehicles, the training chains show no growth along positions 1-4;
+  - score: |mean per-link DR - field's| + mean over chain positions 2-4 of |cumulative DR -
+    field's| on the training pairs and chains;
+the admissible candidate with the lowest score is chosen (lowest gap RMSE if none is
+admissible, flagged). Gap RMSE alone barely separates reaction times. Per-driver fits at the
+chosen setting give the population.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from mixedplatoon.calibration import field
+from mixedplatoon.calibration.fit import FIT_BOUNDS, fit_drivers, fit_global, pooled_rmse
+from mixedplatoon.physics.hdv.registry import get_model, hdv_preset
+
+SOURCE = "A"
+MAX_DR_LAST = 2.0
+SCORE_POSITIONS = (2, 3, 4)
+SETTINGS: dict[str, list[dict]] = {
+    "idm": [{}],
+    "fvd": [{}],
+    "gipps": [{"reaction_time_s": t} for t in (0.6, 0.9, 1.2, 1.5)],
+    "hdm": [{"reaction_time_s": t, "anticipated_vehicles": n}
+            for t in (0.2, 0.4, 0.6, 0.8) for n in (1, 3)],
+}
+# settings that change a single follower's behaviour (so the pair fit); the rest only matter
+# in platoons (anticipation depth)
+PAIR_KEYS = ("reaction_time_s",)
+
+
+@dataclass
+class SplitData:
+    pairs: list
+    chains: list
+    leaders: list
+    split: str
+
+
+def split_data(split: str, source: str = SOURCE) -> SplitData:
+    from mixedplatoon.data.shipped import chains, shipped_platoons
+
+    pairs = field.trim_all(shipped_platoons(split, source))
+    ch = field.trim_all(chains(split, source))
+    leaders = field.trim_all(shipped_platoons(split, source, 30.0))
+    return SplitData(pairs, ch, leaders, split)
+
+
+def field_summary(data: SplitData) -> dict:
+    links = field.field_links(data.pairs)
+    return {"dr_link": float(links.dr.mean()), "dr_link_median": float(np.median(links.dr)),
+            "dr_link_iqr": [float(q) for q in np.percentile(links.dr, [25, 75])],
+            "band_ratio": float(links.band_ratio.mean()),
+            "chain": {k: list(v) for k, v in field.field_chains(data.chains).items()}}
+
+
+def model_summary(params, data: SplitData) -> dict:
+    links = field.model_links(data.pairs, params)
+    longp = field.long_platoon(data.leaders, params)
+    return {"dr_link": float(links.dr.mean()), "band_ratio": float(links.band_ratio.mean()),
+            "gap_rmse_m": links.gap_rmse_m, "speed_rmse_mps": links.speed_rmse_mps,
+            "chain": {k: list(v) for k, v in field.model_chains(data.chains, params).items()},
+            "long_platoon": {"dr_last": longp.dr_last, "min_gap_m": longp.min_gap_m,
+                             "collisions": longp.collisions, "n_platoons": longp.n_platoons}}
+
+
+def rule_score(model: dict, fld: dict) -> tuple[float, bool]:
+    score = abs(model["dr_link"] - fld["dr_link"]) + float(np.mean(
+        [abs(model["chain"][k][0] - fld["chain"][k][0]) for k in SCORE_POSITIONS]))
+    lp = model["long_platoon"]
+    return score, bool(lp["collisions"] == 0 and lp["dr_last"] < MAX_DR_LAST)
+
+
+def _with(params, **kw):
+    return type(params)(**{f.name: kw.get(f.name, getattr(params, f.name))
+                           for f in fields(params)})
+
+
+def calibrate_model(model: str, train: SplitData, generations: int = 120, members: int = 24,
+                    seed: int = 42, drivers: bool = True, log=print) -> dict:
+    """The JSON of resources/hdv/<model>.json: chosen global set, the rule's table, population."""
+    m = get_model(model)
+    fld = field_summary(train)
+    candidates, fits = [], {}
+    for setting in SETTINGS[m.name]:
+        pair_key = tuple((k, setting[k]) for k in PAIR_KEYS if k in setting)
+        if m.name == "idm":  # IDM's global set stays the historic pooled fit (idm_calibrated)
+            params = hdv_preset("idm", "calibrated")
+            rmse, secs = pooled_rmse(train.pairs, params), 0.0
+        else:
+            if pair_key not in fits:
+                fits[pair_key] = fit_global(train.pairs, m.name, fixed=dict(pair_key),
+                                            generations=generations, members=members, seed=seed)
+            res = fits[pair_key]
+            params = _with(res.params[0], **setting)
+            rmse, secs = float(res.rmse_m[0]), res.seconds
+        summary = model_summary(params, train)
+        score, ok = rule_score(summary, fld)
+        candidates.append({"setting": setting, "params": _plain(params), "train_fit_rmse_m": rmse,
+                           "train": summary, "score": score, "admissible": ok,
+                           "fit_seconds": round(secs, 1)})
+        log(f"{m.name} {setting}: fit RMSE {rmse:.3f} m, DR link {summary['dr_link']:.3f}, "
+            f"chain 2-4 " + "/".join(f"{summary['chain'][k][0]:.2f}" for k in SCORE_POSITIONS)
+            + f", DR15 {summary['long_platoon']['dr_last']:.2f}, collisions "
+            f"{summary['long_platoon']['collisions']}, score {score:.3f}"
+            + ("" if ok else " (not admissible)"))
+    admissible = [c for c in candidates if c["admissible"]]
+    chosen = (min(admissible, key=lambda c: c["score"]) if admissible
+              else min(candidates, key=lambda c: c["train_fit_rmse_m"]))
+    params = get_model(m.name).params_type(**chosen["params"])
+    out = {
+        "model": m.name, "title": m.title, "params": chosen["params"],
+        "objective": "pooled bumper-gap RMSE (m) over all samples of the training pairs",
+        "bounds": {k: list(v) for k, v in FIT_BOUNDS[m.name].items()},
+        "source": SOURCE, "split": "train (resources/split.json)",
+        "end_trim_s": field.END_TRIM_S, "n_pairs": len(train.pairs),
+        "train_rmse_m": chosen["train_fit_rmse_m"],
+        "optimizer": {"method": "vectorised DE current-to-best/1/bin (calibration.fit)",
+                      "generations": generations, "members": members, "seed": seed},
+        "rule": {"text": __doc__.split("Rule (docs/hdv_models.md):")[1].strip(),
+                 "max_dr_last": MAX_DR_LAST, "field_train": fld, "candidates": candidates,
+                 "chosen": chosen["setting"], "any_admissible": bool(admissible)},
+    }
+    if drivers:
+        fixed = {k: v for k, v in chosen["params"].items() if k not in FIT_BOUNDS[m.name]}
+        pop = fit_drivers(train.pairs, m.name, fixed=fixed, generations=generations,
+                          members=members, seed=seed)
+        out["population"] = {
+            "driver_ids": [g[0] for g in pop.group_ids],
+            "params": {n: [float(getattr(p, n)) for p in pop.params] for n in pop.fitted},
+            "fixed": _plain_dict(fixed),
+            "train_rmse_m": [float(r) for r in pop.rmse_m],
+            "seconds": round(pop.seconds, 1),
+        }
+        log(f"{m.name}: {len(pop.params)} per-driver fits, median RMSE "
+            f"{np.median(pop.rmse_m):.3f} m, {pop.seconds:.0f} s")
+    return out
+
+
+def _plain(params) -> dict:
+    return _plain_dict({f.name: getattr(params, f.name) for f in fields(params)})
+
+
+def _plain_dict(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, (bool, np.bool_)):
+            out[k] = bool(v)
+        elif k == "anticipated_vehicles":
+            out[k] = int(v)
+        else:
+            out[k] = float(np.asarray(v).ravel()[0])
+    return out

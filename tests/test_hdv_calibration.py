@@ -1,0 +1,101 @@
+"""Calibration of every HDV model (calibration.fit): known parameters recovered from synthetic
+followers made by the project's rollout, per-driver fits vectorised over drivers, the field
+metrics by hand, and the bad-input errors of the commands."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mixedplatoon.calibration import field
+from mixedplatoon.calibration.fit import fit_drivers, fit_global, pooled_rmse
+from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
+from mixedplatoon.data.records import consistent_track
+from mixedplatoon.physics.hdv import FVDParams, GippsParams, HDMParams
+from mixedplatoon.physics.idm import IDMParams
+from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+
+SEED_PER_DRIVER = 7
+TRUE = {
+    "idm": IDMParams(20.0, 1.2, 2.5, 1.5, 2.0, 4.0),
+    "gipps": GippsParams(18.0, 1.5, 3.0, 3.5, 2.0, 0.8),
+    "hdm": HDMParams(20.0, 1.2, 2.5, 1.5, 2.0, 4.0, reaction_time_s=0.4,
+                     temporal_anticipation=True),
+    "fvd": FVDParams(8.0, 9.0, 0.1, 1.4, 0.6, 0.4),
+}
+
+
+def rollout_pairs(params, n_pairs=6, n=500, seed=3) -> list[FieldPlatoon]:
+    """Followers made by the rollout (topology '1') behind varied oscillating leaders; a
+    parameter set with (n_pairs, 1) arrays gives each pair its own driver."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * 0.1
+    speeds = [np.clip(rng.uniform(6, 14) + rng.uniform(2, 5) * np.sin(
+        2 * np.pi * t / rng.uniform(12, 30) + rng.uniform(0, 6)), 0.5, None)
+        for _ in range(n_pairs)]
+    lp = LeaderProfiles.from_speeds(speeds, initial_positions_m=rng.uniform(0, 100, n_pairs),
+                                    lengths_m=rng.uniform(4, 5, n_pairs))
+    ro = simulate(lp, "1", None, params)
+    return [FieldPlatoon(f"syn:{b}", "user", (
+        consistent_track("L", lp.position_m[b, 0], lp.speed_mps[b], lp.length_m[b]),
+        VehicleTrack("F", ro.position[b, :, 1], ro.speed[b, :, 1],
+                     np.r_[np.diff(ro.speed[b, :, 1]) / 0.1, 0.0], 4.572)))
+        for b in range(n_pairs)]
+
+
+@pytest.mark.parametrize("model", list(TRUE))
+def test_global_fit_recovers_known_parameters(model):
+    true = TRUE[model]
+    pairs = rollout_pairs(true)
+    assert pooled_rmse(pairs, true) < 1e-8  # the fit's simulator is the rollout's
+    fixed = {"reaction_time_s": true.reaction_time_s} if hasattr(true, "reaction_time_s") else {}
+    res = fit_global(pairs, model, fixed=fixed, generations=150, members=24, seed=1)
+    got = res.params[0]
+    rel = {n: getattr(got, n) / getattr(true, n) - 1 for n in res.fitted}
+    assert all(abs(r) < 0.05 for r in rel.values()), rel
+    assert res.rmse_m[0] < 0.05
+
+
+def test_per_driver_fits_recover_each_driver():
+    """Three drivers with their own braking and margin, fitted at once. In these congested
+    pairs a driver rarely reaches free flow, so V and a are not identified (any large V fits);
+    b, b_hat and s0 are, and must come back within 5 %."""
+    b = np.array([[2.5], [3.0], [3.5]])
+    s0 = np.array([[1.5], [2.0], [2.5]])
+    true = GippsParams(30.0, 1.6, b, b + 0.5, s0, 0.8)
+    pairs = rollout_pairs(true, n_pairs=3, n=600, seed=int(SEED_PER_DRIVER))
+    res = fit_drivers(pairs, "gipps", fixed={"reaction_time_s": 0.8}, generations=100,
+                      members=40, seed=2)
+    assert [g[0] for g in res.group_ids] == ["syn:0", "syn:1", "syn:2"]
+    for d, p in enumerate(res.params):
+        assert res.rmse_m[d] < 0.01
+        for name, want in (("comfort_decel_mps2", b), ("leader_decel_estimate_mps2", b + 0.5),
+                           ("min_gap_m", s0)):
+            assert getattr(p, name) == pytest.approx(float(want[d, 0]), rel=0.05), (d, name)
+
+
+def test_field_metrics_by_hand():
+    t = np.arange(400) * 0.1
+    lead_v = 10 + np.sin(2 * np.pi * 0.05 * t)
+    # a follower whose speed wave is 1.5x the leader's: DR 1.5, band power ratio 2.25
+    fol_v = 10 + 1.5 * np.sin(2 * np.pi * 0.05 * t)
+    p = FieldPlatoon("x", "user", (consistent_track("L", 100.0, lead_v, 4.5),
+                                   consistent_track("F", 70.0, fol_v, 4.5)))
+    f = field.field_links([p])
+    assert f.dr[0] == pytest.approx(1.5, rel=1e-9)
+    assert f.band_ratio[0] == pytest.approx(2.25, rel=1e-9)
+    trimmed = field.trim(p, 5.0)
+    assert trimmed.n_samples == 300 and trimmed.leader.speed_mps[0] == lead_v[50]
+    chains = field.field_chains([p, p], positions=(1, 2))
+    assert chains == {1: (pytest.approx(1.5), 2)}
+
+
+def test_validate_command_bad_hdv_is_a_named_error():
+    from click.testing import CliRunner
+
+    from mixedplatoon.commands.calibrate import group
+
+    r = CliRunner().invoke(group, ["validate", "--hdv", "krauss:calibrated"])
+    assert r.exit_code == 2 and "unknown HDV model 'krauss'" in r.output
+    r = CliRunner().invoke(group, ["validate", "--hdv", "gipps:nope"])
+    assert r.exit_code == 2 and "unknown gipps preset 'nope'" in r.output
