@@ -34,7 +34,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
         controllers=None, max_leaders: int | None = None, rates=RATES, orders=ORDERS,
         seeds=None, workers: int = 1, ray_address: str | None = None,
         leaders_per_cell: int = 16, hdv: str | None = None, figures: bool = True,
-        **_ignored) -> dict:
+        skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
     orders = tuple(o.strip().lower() for o in orders)
@@ -42,7 +42,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
     if bad:
         raise TopologyError(f"unknown order(s) {bad}: use {', '.join(ORDERS)}")
     hdv = hdv_spec(hdv)  # canonical 'model:preset', part of every cell key
-    h = C.make_harness(controllers, engine, hdv)
+    h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
     rates = tuple(float(r) for r in rates)
     seeds = tuple(seeds) if seeds is not None else (
         tuple(range(seed, seed + 2)) if quick else tuple(range(seed, seed + 5)))
@@ -112,7 +112,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
             head[f"{name}@{p:g}"] = {"travel_pct": C.t_interval(tr),
                                      "energy_pct": C.t_interval(en)}
 
-    from mixedplatoon.report.experiment_figures import plot_grouped_bars, plot_per_vehicle
+    from mixedplatoon.plotting.charts import plot_grouped_bars, plot_per_vehicle
 
     fig_dir = out / "figures"
     figs = []

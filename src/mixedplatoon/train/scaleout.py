@@ -20,7 +20,7 @@ def train_task(k: int, seed: int, energy_weight: float, preset: str, out_root: s
     import torch
 
     from mixedplatoon.train.presets import get_preset
-    from mixedplatoon.train.trainer import latest_checkpoint, train_module
+    from mixedplatoon.train.trainer import train_module
 
     torch.set_num_threads(1)
     p = get_preset(preset).override(n_envs=n_envs)
@@ -31,7 +31,7 @@ def train_task(k: int, seed: int, energy_weight: float, preset: str, out_root: s
         lead = synthetic_profiles(32, max(400, p.episode_steps + 1), seed=seed)
     out = Path(out_root) / run_dir_name(k, energy_weight, seed)
     res = train_module(k, out, p, energy_weight, leaders=lead, timesteps=timesteps, seed=seed,
-                       resume=latest_checkpoint(out) is not None, progress=False)
+                       resume=(out / "config.json").exists(), progress=False)
     return {"k": k, "seed": seed, "energy_weight": energy_weight, "preset": p.name,
             "run_dir": str(out), "timesteps": res.timesteps, "episodes": res.episodes,
             "final_reward": res.final_reward, "wall_time_s": res.wall_time_s,
@@ -48,6 +48,16 @@ def train_grid(modules, seeds, out_root, *, energy_weight: float = 2.5, preset: 
     tasks = [{"k": int(k), "seed": int(s), "energy_weight": float(energy_weight),
               "preset": preset, "out_root": str(out_root), "timesteps": timesteps,
               "n_envs": n_envs, "leaders": leaders} for k in modules for s in seeds]
-    store = CellStore(Path(out_root) / "cells")
+    store = CellStore(Path(out_root) / "cells", validate=training_problem)
     return run_tasks(train_task, tasks, workers=workers, ray_address=ray_address, store=store,
-                     desc="trainings", progress=progress)
+                     desc="trainings", progress=progress, unit="training")
+
+
+def training_problem(result) -> str | None:
+    """Why a stored training cell cannot be used (None: it can)."""
+    if not isinstance(result, dict) or not {"k", "seed", "module_path"} <= set(result):
+        return "it is not a training result"
+    module = result["module_path"]
+    if module and not Path(module).is_file():
+        return f"its module {module} is gone"
+    return None
