@@ -25,21 +25,23 @@ PACKAGE_DIR = Path(__file__).resolve().parent.parent
 
 # Bottom first. Units are dotted prefixes below the package ("" is the package's __init__).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("units", "fileio", "seeding", "progress", "extras", "devtools", "resources"),
+    ("units", "fileio", "seeding", "progress", "extras", "devtools", "resources",
+     "worker_lifetime"),
     ("runner", "fuel", "topology"),
     ("physics",),
     ("data", "plotting"),
     ("data.shipped",),
     ("data.__init__", "data.build_slice"),
-    ("metrics", "calibration", "module"),
+    ("metrics", "module"),
     ("controllers", "engines"),
-    ("env",),
+    ("env", "calibration"),
     ("train",),
     ("baselines",),
     ("experiments",),
     ("evaluation", "report"),
     ("commands",),
-    ("cli", "__main__", ""),
+    ("cli", ""),
+    ("__main__",),  # `python -m mixedplatoon` runs the cli
 )
 
 # What each unit holds (README's layout section is printed from this and LAYERS).
@@ -51,6 +53,7 @@ ROLES: dict[str, str] = {
     "extras": "messages for missing optional extras",
     "devtools": "this import-graph check",
     "resources": "shipped data slice, split, calibrated IDM, trained modules",
+    "worker_lifetime": "pool and Ray workers that end with their parent (kill -9 included)",
     "runner": "process pool / Ray tasks, resumable cell store",
     "fuel": "VT-Micro fuel (ml/s)",
     "topology": "topologies, decomposition into subsystems, orders",
@@ -61,7 +64,7 @@ ROLES: dict[str, str] = {
     "data.__init__": "the data package's public names",
     "data.build_slice": "rebuilds the shipped slice from the source files",
     "metrics": "evaluation indexes (docs/spec.md §8)",
-    "calibration": "IDM fit on the recorded followers",
+    "calibration": "HDV model fits on the recorded followers, their field validation",
     "module": "the M_k contract: observation, action law, safety cap",
     "controllers": "rl (shipped modules), ctg, ACC/CACC, MPC, safety filter, registry",
     "engines": "internal (numpy) and SUMO simulators, one signature",

@@ -30,7 +30,7 @@ from mixedplatoon.metrics import (
     RunMetrics,
     reduction_pct,  # noqa: F401  (re-exported)
 )
-from mixedplatoon.physics.idm import IDMParams, idm_preset
+from mixedplatoon.physics.hdv.registry import resolve_hdv
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
 
 # Controllers every experiment tries, in table order ("idm": all followers HDV by IDM).
@@ -58,7 +58,7 @@ class Harness:
 
     controllers: tuple[str, ...]
     engine: str = "internal"
-    hdv: IDMParams = field(default_factory=lambda: idm_preset("calibrated"))
+    hdv: object = field(default_factory=resolve_hdv)  # a physics.hdv parameter set
     notes: list[str] = field(default_factory=list)
     available: tuple[str, ...] = ()
     skipped: dict[str, str] = field(default_factory=dict)
@@ -90,14 +90,17 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | str | None = None
-                 ) -> Harness:
-    """A Harness: validates names, probes each controller once, records skipped ones."""
-    from mixedplatoon.engines import get_engine
+def make_harness(controllers=None, engine: str = "internal", hdv=None,
+                 *, skip_missing: bool = False) -> Harness:
+    """A Harness: validates names, probes each controller once.
 
-    get_engine(engine)  # validates the name
+    A controller that cannot be built (missing or corrupt module file, bad settings) is an
+    ExperimentError; with ``skip_missing`` it is skipped with a recorded note instead."""
+    from mixedplatoon.engines import check_engine
+
+    check_engine(engine)  # the name, and for SUMO that it is installed
     names = check_controllers(controllers)
-    params = idm_preset(hdv or "calibrated") if not isinstance(hdv, IDMParams) else hdv
+    params = resolve_hdv(hdv)  # None: the default HDV; 'model[:preset]'; or a parameter set
     h = Harness(names, engine=engine, hdv=params)
     avail = []
     for n in names:
@@ -110,8 +113,14 @@ def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | st
             probe = make_controller(n)
             for k in range(1, 6):  # loads every module size an experiment may need
                 probe.reset(1, (0,) * k)
-        except Exception as exc:  # noqa: BLE001 - recorded, never silent
-            h.skipped[n] = f"{n}: could not be built: {type(exc).__name__}: {exc}"
+        except Exception as exc:  # noqa: BLE001 - an error, or recorded with skip_missing
+            why = f"{n}: could not be built: {type(exc).__name__}: {exc}"
+            if not skip_missing:
+                if isinstance(exc, ValueError | OSError):
+                    raise ExperimentError(
+                        f"controller {why} (--skip-missing skips it with a note)") from exc
+                raise
+            h.skipped[n] = why
             h.note(f"skipped {h.skipped[n]}")
             continue
         avail.append(n)
