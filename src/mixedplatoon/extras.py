@@ -19,21 +19,26 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "onnx": "onnx",
     "onnxruntime": "onnx",
 }
-EXTRA_PURPOSE = {
-    "rl": "training (PyTorch, Stable-Baselines3)",
-    "sumo": "the SUMO engine (eclipse-sumo, libsumo)",
-    "ray": "Ray scale-out",
-    "onnx": "ONNX export (onnx, onnxruntime)",
+EXTRA_PACKAGES = {
+    "rl": "torch, stable-baselines3",
+    "sumo": "eclipse-sumo, libsumo",
+    "ray": "ray",
+    "onnx": "onnx, onnxruntime",
 }
 
 
 class MissingExtraError(ImportError):
-    """An optional extra that the asked-for work needs is not installed."""
+    """Optional extras that the asked-for work needs are not installed."""
 
-    def __init__(self, extra: str, what: str = "this command", detail: str = ""):
-        self.extra = extra
-        msg = (f"{what} needs the `{extra}` extra ({EXTRA_PURPOSE.get(extra, extra)}): "
-               f"pip install 'mixedplatoon[{extra}]'")
+    def __init__(self, extra: str | tuple[str, ...], what: str = "this command",
+                 detail: str = ""):
+        extras = (extra,) if isinstance(extra, str) else tuple(extra)
+        self.extra = extras[0]
+        self.extras = extras
+        names = " and ".join(f"`{e}`" for e in extras)
+        packages = "; ".join(EXTRA_PACKAGES.get(e, e) for e in extras)
+        msg = (f"{what} needs the {names} extra{'s' if len(extras) > 1 else ''} ({packages}): "
+               f"pip install 'mixedplatoon[{','.join(extras)}]'")
         super().__init__(msg + (f" ({detail})" if detail else ""))
 
 
@@ -53,14 +58,19 @@ def extra_for(exc: BaseException) -> str | None:
     return None
 
 
-def require(module: str, what: str) -> None:
-    """Import ``module`` or raise MissingExtraError naming its extra."""
+def require(*modules: str, what: str) -> None:
+    """Import each module, or raise one MissingExtraError naming every missing extra."""
     import importlib
 
-    try:
-        importlib.import_module(module)
-    except ImportError as exc:
-        extra = EXTRA_OF_MODULE.get(module.split(".")[0])
-        if extra is None:
-            raise
-        raise MissingExtraError(extra, what) from exc
+    missing: list[str] = []
+    for module in modules:
+        try:
+            importlib.import_module(module)
+        except ImportError:
+            extra = EXTRA_OF_MODULE.get(module.split(".")[0])
+            if extra is None:
+                raise
+            if extra not in missing:
+                missing.append(extra)
+    if missing:
+        raise MissingExtraError(tuple(missing), what)

@@ -13,7 +13,12 @@ import inspect
 import click
 
 from mixedplatoon.commands.errors import Command, Group
-from mixedplatoon.commands.options import INT_RANGE, engine_option, out_option
+from mixedplatoon.commands.options import (
+    INT_RANGE,
+    engine_option,
+    out_option,
+    ray_address_option,
+)
 from mixedplatoon.experiments.catalog import EXPERIMENTS, SWEEPS
 from mixedplatoon.physics.idm import IDM_PRESETS
 
@@ -70,10 +75,7 @@ OPTIONS = {
     "workers": lambda n: click.option("--workers", type=click.IntRange(min=1), default=1,
                                       show_default=True,
                                       help="Local worker processes for the sweep cells."),
-    "ray_address": lambda n: click.option(
-        "--ray-address", default=None,
-        help="Run cells as Ray tasks on this cluster ('auto', 'ray://h:p', 'local'); needs the "
-             "`ray` extra."),
+    "ray_address": lambda n: ray_address_option(),
     "leaders_per_cell": lambda n: click.option("--leaders-per-cell", type=click.IntRange(min=1),
                                                default=None,
                                                help="Leaders batched in one cell [default: 16]."),

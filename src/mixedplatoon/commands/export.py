@@ -202,6 +202,9 @@ def command(module_k, energy_weight, preset, module_file, fmt, out_file, include
 
     if module_file is None and module_k is None:
         raise click.UsageError("give --module K (shipped module) or --module-file PATH")
+    from mixedplatoon.extras import require
+
+    require("torch", "onnx", "onnxruntime", what="export")
     try:
         k = parse_module_size(module_k) if module_k is not None else None
         path = module_file if module_file is not None else module_path(k, energy_weight, preset)

@@ -125,6 +125,20 @@ class Topology(click.ParamType):
 TOPOLOGY = Topology()
 
 
+def _check_ray(ctx, param, value):
+    if value:
+        from mixedplatoon.extras import require
+
+        require("ray", what="--ray-address")  # before any work or folder
+    return value
+
+
+def ray_address_option(help_text: str = "Run the cells as Ray tasks on this cluster ('auto', "
+                                        "'ray://host:port', or 'local' to start one here); "
+                                        "needs the `ray` extra."):
+    return click.option("--ray-address", default=None, callback=_check_ray, help=help_text)
+
+
 def controllers_list(text: str | None) -> list[str] | None:
     if text is None:
         return None

@@ -8,16 +8,19 @@ from __future__ import annotations
 import click
 
 from mixedplatoon.commands.errors import Command
-from mixedplatoon.commands.options import engine_option, out_option, skip_missing_option
+from mixedplatoon.commands.options import (
+    engine_option,
+    out_option,
+    ray_address_option,
+    skip_missing_option,
+)
 
 
 @click.command(name="reproduce", cls=Command)
 @out_option("Output directory (one folder per experiment, report.html).")
 @click.option("--quick", is_flag=True, help="Few leaders / seeds: the whole run in minutes.")
 @engine_option()
-@click.option("--ray-address", default=None,
-              help="Run the sweep cells as Ray tasks on this cluster ('auto', 'ray://h:p'); "
-                   "needs the `ray` extra.")
+@ray_address_option()
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Local worker processes for the sweep cells.")
 @click.option("--controllers", default=None,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from mixedplatoon.commands.errors import Command
-from mixedplatoon.commands.options import out_option
+from mixedplatoon.commands.options import out_option, ray_address_option
 
 
 @click.command(name="train", cls=Command)
@@ -17,9 +17,8 @@ from mixedplatoon.commands.options import out_option
               help="Several training seeds, e.g. 0-9: one training each (scale-out).")
 @click.option("--workers", type=click.IntRange(1), default=1, show_default=True,
               help="Scale-out: local processes running trainings at once.")
-@click.option("--ray-address", default=None,
-              help="Scale-out: run the trainings as Ray tasks on this cluster ('auto', "
-                   "'ray://host:port', or 'local' to start one here); needs the `ray` extra.")
+@ray_address_option("Scale-out: run the trainings as Ray tasks on this cluster ('auto', "
+                    "'ray://host:port', or 'local' to start one here); needs the `ray` extra.")
 @click.option("--energy-weight", "-F", type=float, default=2.5, show_default=True,
               help="F in the reward: 2.5 for models M_k, 0 for M_k^0.")
 @click.option("--preset", default="default",
@@ -55,10 +54,8 @@ def command(k, modules, seeds, workers, ray_address, energy_weight, preset, out_
     from mixedplatoon.extras import require
     from mixedplatoon.progress import is_quiet
 
-    require("torch", "train")  # before any work: a one-line error naming the `rl` extra
-    require("stable_baselines3", "train")
-    if ray_address:
-        require("ray", "--ray-address")
+    # before any work: a one-line error naming the missing extras
+    require("torch", "stable_baselines3", *(("ray",) if ray_address else ()), what="train")
     if progress is None:
         progress = not is_quiet()
     from mixedplatoon.runner import parse_range
