@@ -25,7 +25,8 @@ PACKAGE_DIR = Path(__file__).resolve().parent.parent
 
 # Bottom first. Units are dotted prefixes below the package ("" is the package's __init__).
 LAYERS: tuple[tuple[str, ...], ...] = (
-    ("units", "fileio", "seeding", "progress", "extras", "devtools", "resources"),
+    ("units", "fileio", "seeding", "progress", "extras", "devtools", "resources",
+     "worker_lifetime"),
     ("runner", "fuel", "topology"),
     ("physics",),
     ("data", "plotting"),
@@ -52,6 +53,7 @@ ROLES: dict[str, str] = {
     "extras": "messages for missing optional extras",
     "devtools": "this import-graph check",
     "resources": "shipped data slice, split, calibrated IDM, trained modules",
+    "worker_lifetime": "pool and Ray workers that end with their parent (kill -9 included)",
     "runner": "process pool / Ray tasks, resumable cell store",
     "fuel": "VT-Micro fuel (ml/s)",
     "topology": "topologies, decomposition into subsystems, orders",
