@@ -241,7 +241,7 @@ def test_cli(tmp_path):
             "--out", str(tmp_path), "--no-figures"]
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output
-    verdict = {ln.split()[0]: ln for ln in r.output.splitlines() if "string stable" in ln}
+    verdict = {ln.split(":")[0]: ln for ln in r.output.splitlines() if "string stable" in ln}
     assert "NOT string stable" in verdict["ctg-probe"] and "NOT" not in verdict["ctg-ff"]
     assert "NOT" not in verdict["ctg"]  # the tuned gains 0.15 / 1.0
     assert "ctg+safety" in verdict

@@ -133,13 +133,13 @@ def run_parameters(name: str) -> list[str]:
 
 
 def _format_string_stability(result: dict) -> str:
-    rows = result.get("table", [])
-    lines = [f"{'controller':<18}{'max gain':>10}{'f (Hz)':>9}{'max link':>10}  verdict"]
-    for r in rows:
-        stable = r.get("platoon_string_stable")
-        lines.append(f"{r['controller']:<18}{r['max_gain']:>10.4f}{r['f_max_gain_hz']:>9.4f}"
-                     f"{r['max_link_gain']:>10.4f}  "
-                     f"{'string stable' if stable else 'NOT string stable'}")
+    """One verdict line per controller (its last vehicle's gains)."""
+    lines = []
+    for r in result.get("table", []):
+        verdict = "string stable" if r.get("platoon_string_stable") else "NOT string stable"
+        lines.append(f"{r['controller']}: {verdict} (max link gain {r['max_link_gain']:.4f}, "
+                     f"max head-to-tail gain {r['max_gain']:.4f} at {r['f_max_gain_hz']:.3g} "
+                     "Hz)")
     return "\n".join(lines)
 
 
