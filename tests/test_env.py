@@ -97,8 +97,11 @@ def test_v3_reward_by_hand():
 
 
 def test_residual_action_env_applies_ctgff_prior():
-    env = ModuleEnv(k=2, leaders=constant_leader(15.0), episode_steps=50, obs_variant="v2",
-                    reward_variant="v3", action_variant="residual-ctgff")
+    from mixedplatoon.module.spec import ActionSpec, ModuleSpec, ObservationLayout
+
+    law = ActionSpec("residual-ctgff", 0.2, 0.6, 0.4, residual_bound=2.0)
+    env = ModuleEnv(k=2, leaders=constant_leader(15.0), episode_steps=50, reward_variant="v3",
+                    spec=ModuleSpec(2, ObservationLayout("v2"), law))
     assert env.action_space.low.tolist() == [-2.0, -2.0]
     env.reset(seed=0)
     core = env.core

@@ -137,7 +137,7 @@ def test_unknown_module_size(k):
 def test_model_file_missing_corrupt_or_other_k(mods, tmp_path):
     r = CliRunner().invoke(command, ["--module", "5", "--module-file",
                                      str(tmp_path / "nope.safetensors"), "--out", str(tmp_path)])
-    assert r.exit_code == 1 and "not found" in r.output and "nope.safetensors" in r.output
+    assert r.exit_code == 2 and "not found" in r.output and "nope.safetensors" in r.output
     bad = tmp_path / "bad"
     write_linear_module(bad, 5)
     (tmp_path / "bad.safetensors").write_bytes(b"\x00garbage" * 10)

@@ -131,13 +131,13 @@ def test_cli_export_and_bad_input(tmp_path):
     assert (tmp_path / "o" / "m3.onnx").stat().st_size > 0
     for k in ("0", "6", "x"):
         r = CliRunner().invoke(command, ["--module", k, "--out", str(tmp_path / "x.onnx")])
-        assert r.exit_code == 1 and "module size" in r.output
+        assert r.exit_code == 2 and "module size" in r.output
     r = CliRunner().invoke(command, ["--module", "5", "--module-file", str(base),
                                      "--out", str(tmp_path / "x.onnx")])
-    assert r.exit_code == 1 and "controls 3 CAVs, not 5" in r.output
+    assert r.exit_code == 2 and "controls 3 CAVs, not 5" in r.output
     r = CliRunner().invoke(command, ["--module-file", str(tmp_path / "none"),
                                      "--out", str(tmp_path / "x.onnx")])
-    assert r.exit_code == 1 and "not found" in r.output
+    assert r.exit_code == 2 and "not found" in r.output
     r = CliRunner().invoke(command, ["--out", str(tmp_path / "x.onnx")])
     assert r.exit_code == 2 and "--module" in r.output
     assert not (tmp_path / "x.onnx").exists()

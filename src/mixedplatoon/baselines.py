@@ -252,27 +252,20 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     import torch
     from safetensors.torch import save
 
-    from mixedplatoon.controllers.rl import check_module_size
-    from mixedplatoon.env.observation import (
-        ACCEL_SCALE_MPS2,
-        DD_SCALE_M,
-        DV_SCALE_MPS,
-        observation_size,
-    )
+    from mixedplatoon.module.shipped import check_module_size
+    from mixedplatoon.module.spec import MODULE_FORMAT, ModuleSpec, ObservationLayout
     from mixedplatoon.runner import atomic_write_bytes, atomic_write_text
-    from mixedplatoon.train.export import FORMAT
     from mixedplatoon.units import ACCEL_MAX_MPS2
 
     k = check_module_size(k)
-    variant = "v2" if feedforward_gain else "paper"
-    n = observation_size(k, variant)
+    spec = ModuleSpec(k, ObservationLayout("v2" if feedforward_gain else "paper"))
+    lay, n = spec.observation, spec.obs_dim
     w = np.zeros((k, n), np.float32)
     for i in range(k):
-        w[i, 4 * i + 2] = speed_gain * DV_SCALE_MPS
-        w[i, 4 * i + 3] = spacing_gain * DD_SCALE_M
-        if feedforward_gain:
-            col = 4 * k if i == 0 else 4 * k + 1 + (i - 1)  # leader accel / CAV i-1's accel
-            w[i, col] = feedforward_gain * ACCEL_SCALE_MPS2
+        gains = {"dv": speed_gain, "dd": spacing_gain, "a_pred": feedforward_gain}
+        for quantity, gain in gains.items():
+            if gain:
+                w[i, lay.column(quantity, i, k)] = gain * lay.scale_of(quantity)
     tensors = {}
     if hidden:
         rng = np.random.default_rng(seed)
@@ -284,10 +277,10 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     tensors["action.bias"] = torch.zeros(k)
     tensors["obs_mean"] = torch.zeros(n, dtype=torch.float64)
     tensors["obs_var"] = torch.ones(n, dtype=torch.float64)
-    card = {"format": FORMAT, "activation": "tanh", "n_layers": 1 if hidden else 0,
-            "obs_dim": n, "action_dim": k, "action_low": [-ACCEL_MAX_MPS2] * k,
+    card = {"format": MODULE_FORMAT, "activation": "tanh", "n_layers": 1 if hidden else 0,
+            **spec.to_card(), "action_low": [-ACCEL_MAX_MPS2] * k,
             "action_high": [ACCEL_MAX_MPS2] * k, "obs_normalized": False, "clip_obs": None,
-            "obs_epsilon": None, "obs_variant": variant, "module_k": k,
+            "obs_epsilon": None,
             "model_name": f"M_{k} (linear ctg{'-ff' if feedforward_gain else ''} reference)",
             "reference_law": {"k_s": spacing_gain, "k_v": speed_gain, "k_a": feedforward_gain,
                               "hidden": hidden}}

@@ -31,7 +31,6 @@ from mixedplatoon.controllers.rl import (
     ModuleController,
     ModuleError,
     check_module_size,
-    load_module,
     load_numpy_policy,
 )
 from mixedplatoon.data.model import DataError, FieldPlatoon, VehicleTrack, leader_profiles
@@ -102,15 +101,8 @@ class FileModuleController(ModuleController):
         self._file_policy = load_numpy_policy(self.module_file)
         self.file_k = self._file_policy.k
 
-    def reset(self, n_platoons: int, topology) -> None:
-        from mixedplatoon.topology import decompose
-
-        self.subsystems = decompose(topology, strategy=self.strategy)
-        self.policies = [
-            self._file_policy if s.size == self.file_k
-            else load_module(s.size, self.energy_weight, self.preset, self.modules_dir)
-            for s in self.subsystems
-        ]
+    def policy_for(self, k: int):
+        return self._file_policy if k == self.file_k else super().policy_for(k)
 
 
 def module_controller(k: int, strategy: str = "cooperative", energy_weight: float = 2.5,
@@ -340,7 +332,14 @@ def _last(sec: dict, key: str):
     return sec["vehicles"][-1].get(key) if sec.get("vehicles") else None
 
 
+def _finite(x) -> bool:
+    return isinstance(x, (int, float, np.number)) and not isinstance(x, bool) and \
+        bool(np.isfinite(x))
+
+
 def _row(name, value, target, passed, unit="", note=""):
+    if passed and not (_finite(value) and _finite(target)):
+        passed, note = False, f"no finite value ({value}): never a pass"
     return {"target": name, "value": value, "threshold": target, "unit": unit,
             "status": "n/a" if passed is None else ("pass" if passed else "fail"), "note": note}
 
@@ -383,8 +382,10 @@ def check_targets(result: dict) -> list[dict]:
         ok = None if mine is None or theirs is None else mine < theirs * (1 - BETTER_RTOL)
         rows.append(_row(f"better than ctg on {label}", mine, theirs, ok,
                          note=f"ctg {theirs:.4g}" if theirs is not None else ""))
-    rows.append(_row("zero collisions", result["n_collided"], 0, result["n_collided"] == 0,
-                     "leaders", note=", ".join(result["collided"][:5])))
+    # zero collisions counts only on finite trajectories (NaN positions never "collide")
+    finite_run = _finite(result["platoon"].get("running_cost"))
+    rows.append(_row("zero collisions", result["n_collided"] if finite_run else None, 0,
+                     result["n_collided"] == 0, "leaders", note=", ".join(result["collided"][:5])))
     share = result["platoon"].get("share_time_gap_below_0_6_pooled")
     ok_share = None if share is None else (1.0 - share) >= TARGET_TIME_GAP_SHARE
     rows.append(_row(f"time gap >= {SAFE_TIME_GAP_S} s in >= 99 % of CAV steps",

@@ -59,8 +59,10 @@ def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, mo
         result = evaluate_module(
             k, strategy, leaders_spec, [b.lower() for b in baselines], energy_weight, preset,
             module_file, modules_dir, engine.lower(), min_duration_s or None)
-    except ModuleError as exc:
-        raise click.ClickException(f"module: {exc}") from exc
+    except ModuleError as exc:  # a module file that cannot control: bad input, exit 2
+        err = click.ClickException(f"module: {exc}")
+        err.exit_code = 2
+        raise err from exc
     except EvaluationError as exc:
         raise click.ClickException(str(exc)) from exc
     path = write_result(out_dir, result)

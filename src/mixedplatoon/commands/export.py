@@ -31,74 +31,56 @@ import numpy as np
 ONNX_OPSET = 17
 
 
-class ExportFormatError(ValueError):
-    """A module that cannot be exported in the asked format."""
-
-
 def prior_matrix(card: dict) -> np.ndarray | None:
-    """(k, obs_dim) matrix P with a_prior = obs @ P.T for a residual-ctgff card on the 'v2'
-    observation; None when the card has no prior or the observation lacks a_pred."""
-    from mixedplatoon.env.action import ActionSpec
-    from mixedplatoon.env.observation import ACCEL_SCALE_MPS2, DD_SCALE_M, DV_SCALE_MPS
+    """(k, obs_dim) matrix P with a_prior = obs @ P.T for a residual-ctgff card on a layout
+    with accelerations (the column map of module.spec); None when the card has no prior or the
+    observation lacks a_pred."""
+    from mixedplatoon.module.card import spec_from_card
 
-    spec = ActionSpec.from_card(card)
-    if not spec.residual or card.get("obs_variant", "paper") != "v2":
+    spec = spec_from_card(card)
+    lay, law, k = spec.observation, spec.action, spec.k
+    if not law.residual or not lay.has_accels:
         return None
-    k, n = int(card["action_dim"]), int(card["obs_dim"])
-    p = np.zeros((k, n), np.float64)
+    p = np.zeros((k, spec.obs_dim), np.float64)
+    gains = {"dv": law.speed_gain, "dd": law.spacing_gain, "a_pred": law.feedforward_gain}
     for i in range(k):
-        p[i, 4 * i + 2] = spec.speed_gain * DV_SCALE_MPS
-        p[i, 4 * i + 3] = spec.spacing_gain * DD_SCALE_M
-        col = 4 * k if i == 0 else 4 * k + 1 + (i - 1)  # leader accel / CAV i-1's accel
-        p[i, col] = spec.feedforward_gain * ACCEL_SCALE_MPS2
+        for quantity, gain in gains.items():
+            p[i, lay.column(quantity, i, k)] = gain * lay.scale_of(quantity)
     return p
 
 
-def _torch_guard(obs64, k: int, margin_m: float):
-    """controllers.safety.safe_acceleration_bound, floored at a_min, in torch float64 from the
-    v2 observation: v = 30 o[4i], g = 30 o[4i+1], v_pred = v + 5 o[4i+2] (the same formulas,
-    re-written with ONNX-exportable ops; -inf -> a_min)."""
+def _torch_guard(cmd64, obs64, spec):
+    """The module's safety cap (module.cap.capped_command, the same definition as numpy) on
+    torch float64 tensors, with gap, speed and the predecessor's speed v + dv read back from
+    the observation through the layout's column map."""
     import torch
 
-    from mixedplatoon.env.observation import DV_SCALE_MPS, GAP_SCALE_M, SPEED_SCALE_MPS
-    from mixedplatoon.units import ACCEL_MIN_MPS2, DT_S
+    from mixedplatoon.module.cap import capped_command, torch_ops
 
-    b, h = -ACCEL_MIN_MPS2, DT_S
-    iv = torch.tensor([4 * i for i in range(k)])
-    v = torch.clamp(obs64[:, iv] * SPEED_SCALE_MPS, min=0.0)
-    g = obs64[:, iv + 1] * GAP_SCALE_M
-    vp = torch.clamp(v + obs64[:, iv + 2] * DV_SCALE_MPS, min=0.0)
-    vp_next = torch.clamp(vp - b * h, min=0.0)
-    r = g + 0.5 * h * (vp + vp_next) - 0.5 * h * v - margin_m
-    u_gap = 2.0 * r / h
-    nb = torch.floor(vp_next / (b * h))  # braking_distance(vp_next)
-    d_bp = h * (0.5 * vp_next + nb * vp_next - 0.5 * b * h * nb * (nb + 1.0))
-    c = r + d_bp  # _inverse_reach(c)
-    unit = b * h * h
-    cc = torch.clamp(c, min=0.0) / unit
-    n = torch.floor((torch.sqrt(8.0 * cc + 1.0) - 1.0) / 2.0)
-    n = torch.where((n + 1.0) * (n + 2.0) / 2.0 <= cc, n + 1.0, n)
-    n = torch.where(n * (n + 1.0) / 2.0 > cc, torch.clamp(n - 1.0, min=0.0), n)
-    u_stop = c / (h * (n + 1.0)) + 0.5 * b * h * n
-    u = torch.minimum(u_gap, u_stop)
-    u = torch.where(c < 0.0, torch.full_like(u, -1.0), u)
-    cap = torch.clamp((u - v) / h, min=ACCEL_MIN_MPS2)
-    return torch.where(u < 0.0, torch.full_like(cap, ACCEL_MIN_MPS2), cap)
+    lay, k = spec.observation, spec.k
+
+    def col(quantity):
+        idx = torch.tensor([lay.column(quantity, i, k) for i in range(k)])
+        return obs64[:, idx] * lay.scale_of(quantity)
+
+    v, g = col("v"), col("g")
+    return capped_command(cmd64, g, v, v + col("dv"), spec.action.guard_margin_m,
+                          ops=torch_ops())
 
 
 def torch_actor(path, include_prior: bool = True):
     """torch.nn.Module: raw obs -> (action[, command]) of the module at ``path``."""
     import torch
 
-    from mixedplatoon.env.action import ActionSpec
+    from mixedplatoon.module.card import spec_from_card
     from mixedplatoon.train.export import load_policy
 
     torch.set_num_threads(1)
     pol = load_policy(path)
     card = pol.card
     prior = prior_matrix(card) if include_prior else None
-    spec = ActionSpec.from_card(card)
-    k = int(card["action_dim"])
+    module = spec_from_card(card)
+    spec = module.action
 
     class Actor(torch.nn.Module):
         def __init__(self):
@@ -130,7 +112,7 @@ def torch_actor(path, include_prior: bool = True):
             obs64 = obs.double()
             cmd = obs64 @ self.prior + torch.clamp(u.double(), self.res_lo, self.res_hi)
             if self.guard:
-                cmd = torch.minimum(cmd, _torch_guard(obs64, k, spec.guard_margin_m))
+                cmd = _torch_guard(cmd, obs64, module)
             return u, cmd.float()
 
     return Actor().eval(), pol
@@ -203,8 +185,10 @@ def command(module_k, energy_weight, preset, module_file, fmt, out_file, include
         k = parse_module_size(module_k) if module_k is not None else None
         path = module_file if module_file is not None else module_path(k, energy_weight, preset)
         ref = load_numpy_policy(path, expect_k=k)  # clear errors: missing, corrupt, other k
-    except ModuleError as exc:
-        raise click.ClickException(f"module: {exc}") from exc
+    except ModuleError as exc:  # a module file that cannot control: bad input, exit 2
+        err = click.ClickException(f"module: {exc}")
+        err.exit_code = 2
+        raise err from exc
     info = export_onnx(path, out_file, include_prior=include_prior)
     click.echo(f"wrote {info['path']}: M_{info['k']}, obs_dim {info['obs_dim']}, outputs "
                f"{', '.join(info['outputs'])}, action variant {info['action_variant']} "

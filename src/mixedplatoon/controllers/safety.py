@@ -1,6 +1,8 @@
 """A safety filter for any CAV controller: a discrete-time braking-distance barrier.
 
-Derivation and proof of invariance: docs/safety.md.
+Derivation and proof of invariance: docs/safety.md. The bound itself (braking distance and
+the largest safe next speed) is written once, in module.cap, which the control modules' cap
+and its ONNX export use too.
 
 The filter bounds each CAV's commanded acceleration so that, in THIS simulator (ballistic update
 v' = max(0, v + a dt), x' = x + (v + v') dt / 2, commands clipped to [a_min, a_max] and to
@@ -28,45 +30,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixedplatoon.module.cap import braking_distance, next_speed_bound
 from mixedplatoon.physics.rollout import Controller, Observation
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, DT_S
 
 DEFAULT_MIN_GAP_M = 0.5  # margin m: the smallest bumper gap the filter keeps in the worst case
 _TARGET_EPS_M = 1e-7  # the bound aims this far inside S, so rounding never leaves it
 _UNSAFE_TOL_M = 1e-9  # a state counts as outside S when its value is below m by more than this
-
-
-def braking_distance(speed_mps, decel_mps2=-ACCEL_MIN_MPS2, dt_s: float = DT_S):
-    """Distance covered when braking at ``decel`` from ``speed`` until standstill, in this
-    simulator's discrete ballistic update (last step clipped to land on v = 0).
-
-    D(u) = h [u/2 + n u - b h n (n + 1) / 2], n = floor(u / (b h)); it lies between the
-    continuous u^2 / (2 b) and u^2 / (2 b) + b h^2 / 8.
-    """
-    u = np.maximum(np.asarray(speed_mps, dtype=float), 0.0)
-    n = np.floor(u / (decel_mps2 * dt_s))
-    return dt_s * (0.5 * u + n * u - 0.5 * decel_mps2 * dt_s * n * (n + 1.0))
-
-
-def _reach(u, decel: float, dt: float):
-    """F(u) = u h / 2 + D(u) = h (n + 1) (u - b h n / 2): distance travelled from x' on when the
-    step ends at speed u and full braking follows (plus the half step at u)."""
-    n = np.floor(u / (decel * dt))
-    return dt * (n + 1.0) * (u - 0.5 * decel * dt * n)
-
-
-def _inverse_reach(c, decel: float, dt: float):
-    """The largest u >= 0 with F(u) <= c (F is continuous, strictly increasing, F(0) = 0);
-    -inf where c < 0 (no admissible speed)."""
-    c = np.asarray(c, dtype=float)
-    unit = decel * dt * dt  # F at u = n b h is unit * n (n + 1) / 2
-    cc = np.maximum(c, 0.0) / unit
-    n = np.floor((np.sqrt(8.0 * cc + 1.0) - 1.0) / 2.0)
-    # guard the floor against rounding: want n (n + 1) / 2 <= cc < (n + 1) (n + 2) / 2
-    n = np.where((n + 1.0) * (n + 2.0) / 2.0 <= cc, n + 1.0, n)
-    n = np.where(n * (n + 1.0) / 2.0 > cc, np.maximum(n - 1.0, 0.0), n)
-    u = c / (dt * (n + 1.0)) + 0.5 * decel * dt * n
-    return np.where(c < 0.0, -np.inf, u)
 
 
 def safety_value(
@@ -108,18 +78,11 @@ def safe_acceleration_bound(
     strongest braking the simulator allows, means no admissible command is safe (-inf if even
     stopping within the step is too late).
     """
-    b = float(decel_mps2)
-    bp = b if pred_decel_mps2 is None else np.asarray(pred_decel_mps2, dtype=float)
-    h = float(dt_s)
-    g = np.asarray(gap_m, dtype=float)
-    v = np.maximum(np.asarray(speed_mps, dtype=float), 0.0)
-    vp = np.maximum(np.asarray(pred_speed_mps, dtype=float), 0.0)
-    vp_next = np.maximum(vp - bp * h, 0.0)
-    r = g + 0.5 * h * (vp + vp_next) - 0.5 * h * v - min_gap_m
-    u_gap = 2.0 * r / h
-    u_stop = _inverse_reach(r + braking_distance(vp_next, bp, h), b, h)
-    u = np.minimum(u_gap, u_stop)
-    return np.where(u < 0.0, -np.inf, (u - v) / h)
+    bp = None if pred_decel_mps2 is None else np.asarray(pred_decel_mps2, dtype=float)
+    u, v = next_speed_bound(np.asarray(gap_m, dtype=float), np.asarray(speed_mps, dtype=float),
+                            np.asarray(pred_speed_mps, dtype=float), min_gap_m,
+                            float(decel_mps2), bp, float(dt_s))
+    return np.where(u < 0.0, -np.inf, (u - v) / float(dt_s))
 
 
 @dataclass

@@ -2,8 +2,9 @@
 
 Subsystem = the module leader (a recorded trajectory replayed exactly, physics.rollout style)
 followed by k CAVs moved by physics.kinematics.bound_acceleration + ballistic_step (SPEC 4).
-The policy output becomes accelerations through env.action.module_command (action variant
-'direct' or 'residual-ctgff'). Both the single gymnasium environment (B = 1) and the vector
+The module contract (module.spec.ModuleSpec: observation layout, action law 'direct' or
+'residual-ctgff', safety cap) turns the state into observations and the policy output into
+accelerations. Both the single gymnasium environment (B = 1) and the vector
 environments wrap this class, so their semantics are identical by construction.
 
 Episodes (SPEC 6): sub-environment b, episode e draws its leader and a start sample from a
@@ -29,11 +30,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from mixedplatoon.env.action import ActionSpec, module_command
 from mixedplatoon.env.leaders import LeaderError, LeaderPool
-from mixedplatoon.env.observation import check_variant, module_observation, observation_size
 from mixedplatoon.env.randomization import DomainRandomization, get_randomization
 from mixedplatoon.env.reward import RewardConfig, module_reward
+from mixedplatoon.module.ops import ObservationBuilder
+from mixedplatoon.module.spec import ActionSpec, ModuleSpec, ObservationLayout
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
 from mixedplatoon.units import (
     ACCEL_MAX_MPS2,
@@ -65,7 +66,8 @@ class ModuleCore:
     def __init__(self, k: int, leaders, num_envs: int = 1, reward: RewardConfig | None = None,
                  obs_variant: str = "paper", episode_steps: int | None = PAPER_EPISODE_STEPS,
                  guided_leaders=None, guided_episodes: int = 0, action: ActionSpec | None = None,
-                 randomization: DomainRandomization | str | None = None):
+                 randomization: DomainRandomization | str | None = None,
+                 spec: ModuleSpec | None = None):
         if not 1 <= int(k) <= MAX_MODULE_SIZE:
             raise ValueError(f"module size k must be in 1..{MAX_MODULE_SIZE}, got {k}")
         if num_envs < 1:
@@ -75,9 +77,16 @@ class ModuleCore:
         self.k = int(k)
         self.num_envs = int(num_envs)
         self.reward_cfg = reward or RewardConfig()
-        self.action_spec = action or ActionSpec()
-        self.obs_variant = check_variant(obs_variant)
-        self.obs_size = observation_size(self.k, obs_variant)
+        # the module contract (module.spec): given whole, or from obs_variant + action
+        if spec is None:
+            spec = ModuleSpec(self.k, ObservationLayout(obs_variant), action or ActionSpec())
+        elif spec.k != self.k:
+            raise ValueError(f"spec of M_{spec.k} for an env of M_{self.k}")
+        self.spec = spec
+        self.action_spec = spec.action
+        self.obs_variant = spec.observation.variant
+        self.obs_size = spec.obs_dim
+        self._observe = ObservationBuilder(spec, self.num_envs)
         self.episode_steps = episode_steps
         need = 2 if episode_steps is None else episode_steps + 1
         main = self._usable(LeaderPool.coerce(leaders), need, "leaders")
@@ -197,6 +206,7 @@ class ModuleCore:
             self.episode[rows] += 1
         if rows.size:
             self._start(rows)
+            self._observe.reset_rows(np.isin(np.arange(self.num_envs), rows))
         return self.observe()
 
     def _start(self, rows: np.ndarray) -> None:
@@ -327,8 +337,7 @@ class ModuleCore:
     def observe(self) -> np.ndarray:
         x, v, a = self.seen_state()
         gap, dv, dd = self.relative_state(x, v)
-        return module_observation(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:],
-                                  self.obs_variant)
+        return self._observe(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:])
 
     # -- one transition for all B subsystems ----------------------------------------------------
     def step(self, actions):
@@ -345,8 +354,8 @@ class ModuleCore:
         sx, sv, sa = self.seen_state()
         if self.action_spec.residual:
             gap0, dv0, dd0 = self.relative_state(sx, sv)
-            cmd = module_command(out, dd0, dv0, sa[:, :-1], self.action_spec, gap=gap0,
-                                 speed=sv[:, 1:], pred_speed=sv[:, :-1])
+            cmd = self.spec.command(out, dd0, dv0, sa[:, :-1], gap=gap0, speed=sv[:, 1:],
+                                    pred_speed=sv[:, :-1])
         else:
             cmd = out
         if self.randomization is not None:

@@ -11,18 +11,53 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from mixedplatoon.env.action import ActionSpec
 from mixedplatoon.env.core import PAPER_EPISODE_STEPS, ModuleCore
 from mixedplatoon.env.reward import RewardConfig
 from mixedplatoon.units import ENERGY_WEIGHT_F
 
 
+def module_spec_for(k: int, obs_variant: str | None = None, action_variant: str | None = None,
+                    preset: str | None = None, spec=None, action=None):
+    """The module contract of an env (module.spec.ModuleSpec), from the most specific input:
+
+    ``spec`` as given; else ``preset``: the shipped module set's M_k law and layout (read from
+    its model card, so ``gym.make(..., k=5, preset="default")`` is exactly the shipped M_5);
+    else ``obs_variant`` ('paper' when None) with ``action`` (an ActionSpec) or
+    ``action_variant``: 'direct' (when None), or 'residual-ctgff' with the prior gains,
+    residual bound and cap of the shipped 'default' M_k. A variant that contradicts the spec
+    or preset is an error."""
+    from mixedplatoon.module.shipped import shipped_spec
+    from mixedplatoon.module.spec import ActionSpec, ModuleSpec, ObservationLayout
+
+    if spec is None and preset is not None:
+        spec = shipped_spec(k, preset)
+    if spec is not None:
+        given = {"obs_variant": (obs_variant, spec.observation.variant),
+                 "action_variant": (action_variant, spec.action.variant)}
+        for name, (asked, has) in given.items():
+            if asked is not None and asked != has:
+                raise ValueError(f"{name}={asked!r} contradicts the module spec"
+                                 f"{f' of preset {preset!r}' if preset else ''} ({has!r})")
+        if action is not None and action != spec.action:
+            raise ValueError(f"action {action} contradicts the module spec ({spec.action})")
+        return spec
+    if action is None:
+        variant = action_variant or "direct"
+        action = (shipped_spec(k, "default").action if variant == "residual-ctgff"
+                  else ActionSpec(variant))
+    elif action_variant is not None and action_variant != action.variant:
+        raise ValueError(f"action_variant={action_variant!r} contradicts action {action}")
+    return ModuleSpec(k, ObservationLayout(obs_variant or "paper"), action)
+
+
 def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY_WEIGHT_F,
-              reward_variant: str = "paper", obs_variant: str = "paper",
+              reward_variant: str = "paper", obs_variant: str | None = None,
               episode_steps: int | None = PAPER_EPISODE_STEPS, stability_check: str = "window",
               guided_leaders=None, guided_episodes: int = 0, reward: RewardConfig | None = None,
-              exponent_scale: float = 1.0, action=None, randomization=None):
-    """Build the shared core; ``leaders=None`` loads the training split (never held-out data)."""
+              exponent_scale: float = 1.0, action=None, randomization=None,
+              action_variant: str | None = None, preset: str | None = None, spec=None):
+    """Build the shared core; ``leaders=None`` loads the training split (never held-out data).
+    The module contract comes from ``module_spec_for``."""
     if leaders is None:
         from mixedplatoon.env.leaders import training_pool
 
@@ -30,10 +65,10 @@ def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY
     cfg = reward or RewardConfig(variant=reward_variant, energy_weight=float(energy_weight),
                                  stability_check=stability_check,
                                  exponent_scale=float(exponent_scale))
-    return ModuleCore(k, leaders, num_envs=num_envs, reward=cfg, obs_variant=obs_variant,
-                      episode_steps=episode_steps, guided_leaders=guided_leaders,
-                      guided_episodes=guided_episodes, action=action,
-                      randomization=randomization)
+    spec = module_spec_for(int(k), obs_variant, action_variant, preset, spec, action)
+    return ModuleCore(k, leaders, num_envs=num_envs, reward=cfg, episode_steps=episode_steps,
+                      guided_leaders=guided_leaders, guided_episodes=guided_episodes,
+                      randomization=randomization, spec=spec)
 
 
 def spaces_for(core: ModuleCore):
@@ -50,21 +85,24 @@ class ModuleEnv(gym.Env):
     'v2'), obs_variant ('paper', 'v2'), episode_steps (218; None = whole leader), leaders
     (LeaderProfiles / LeaderPool / FieldPlatoon list; None = the training split),
     stability_check ('window' | 'trailing'), guided_leaders + guided_episodes (guided start),
-    action_variant ('direct' | 'residual-ctgff', env.action; default gains), randomization
-    (env.randomization: None = off, a DomainRandomization or a name such as 'robustness').
+    action_variant ('direct' | 'residual-ctgff'), preset (a shipped module set: its M_k's
+    observation layout and action law) or spec (a module.spec.ModuleSpec), see
+    ``module_spec_for``; randomization (env.randomization: None = off, a DomainRandomization
+    or a name such as 'robustness').
     """
 
     metadata = {"render_modes": []}
 
     def __init__(self, k: int = 1, energy_weight: float = ENERGY_WEIGHT_F, leaders=None,
-                 reward_variant: str = "paper", obs_variant: str = "paper",
+                 reward_variant: str = "paper", obs_variant: str | None = None,
                  episode_steps: int | None = PAPER_EPISODE_STEPS,
                  stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
-                 render_mode=None, action_variant: str = "direct", randomization=None):
+                 render_mode=None, action_variant: str | None = None, randomization=None,
+                 preset: str | None = None, spec=None):
         self.core = make_core(k, 1, leaders, energy_weight, reward_variant, obs_variant,
                               episode_steps, stability_check, guided_leaders, guided_episodes,
-                              action=ActionSpec(variant=action_variant),
-                              randomization=randomization)
+                              randomization=randomization, action_variant=action_variant,
+                              preset=preset, spec=spec)
         self.observation_space, self.action_space = spaces_for(self.core)
         self.k = self.core.k
         self.render_mode = render_mode

@@ -15,7 +15,6 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
 
-from mixedplatoon.env.action import ActionSpec
 from mixedplatoon.env.core import PAPER_EPISODE_STEPS, ModuleCore
 from mixedplatoon.env.module_env import make_core, spaces_for
 from mixedplatoon.units import ENERGY_WEIGHT_F
@@ -38,16 +37,16 @@ class ModuleVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 4, k: int = 1, energy_weight: float = ENERGY_WEIGHT_F,
-                 leaders=None, reward_variant: str = "paper", obs_variant: str = "paper",
+                 leaders=None, reward_variant: str = "paper", obs_variant: str | None = None,
                  episode_steps: int | None = PAPER_EPISODE_STEPS,
                  stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
-                 core: ModuleCore | None = None, action_variant: str = "direct",
-                 randomization=None, **_):
+                 core: ModuleCore | None = None, action_variant: str | None = None,
+                 randomization=None, preset: str | None = None, spec=None, **_):
         self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
                                       obs_variant, episode_steps, stability_check,
                                       guided_leaders, guided_episodes,
-                                      action=ActionSpec(variant=action_variant),
-                                      randomization=randomization)
+                                      randomization=randomization,
+                                      action_variant=action_variant, preset=preset, spec=spec)
         self.num_envs = self.core.num_envs
         self.single_observation_space, self.single_action_space = spaces_for(self.core)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space,
@@ -90,16 +89,18 @@ if _SB3VecEnv is not None:
 
         def __init__(self, num_envs: int = 4, k: int = 1,
                      energy_weight: float = ENERGY_WEIGHT_F, leaders=None,
-                     reward_variant: str = "paper", obs_variant: str = "paper",
+                     reward_variant: str = "paper", obs_variant: str | None = None,
                      episode_steps: int | None = PAPER_EPISODE_STEPS,
                      stability_check: str = "window", guided_leaders=None,
                      guided_episodes: int = 0, core: ModuleCore | None = None,
-                     action_variant: str = "direct", randomization=None):
+                     action_variant: str | None = None, randomization=None,
+                     preset: str | None = None, spec=None):
             self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
                                           obs_variant, episode_steps, stability_check,
                                           guided_leaders, guided_episodes,
-                                          action=ActionSpec(variant=action_variant),
-                                          randomization=randomization)
+                                          randomization=randomization,
+                                          action_variant=action_variant, preset=preset,
+                                          spec=spec)
             obs_space, act_space = spaces_for(self.core)
             self.render_mode = None
             super().__init__(self.core.num_envs, obs_space, act_space)

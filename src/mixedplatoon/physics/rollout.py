@@ -284,6 +284,21 @@ def _idm_into(out, tmp, speed, gap, dv, p: IDMParams, scalar: bool):
     return out
 
 
+class NonFiniteCommandError(ValueError):
+    """A CAV controller commanded NaN/inf (names the controller, the step and the vehicle)."""
+
+
+def check_commands(cmd: np.ndarray, controller, t: int) -> None:
+    """Refuse non-finite follower commands (B, V-1) at step t: a NaN would never collide
+    (every comparison with it is false) and would be scored as a safe run."""
+    if not np.isfinite(cmd).all():
+        rows, cols = np.nonzero(~np.isfinite(cmd))
+        name = getattr(controller, "name", type(controller).__name__)
+        raise NonFiniteCommandError(
+            f"controller {name}: non-finite command {cmd[rows[0], cols[0]]} for vehicle "
+            f"{cols[0] + 1} (platoon {rows[0]}) at step {t}")
+
+
 class CavChannel:
     """What stands between the platoon and its CAV controllers, shared by every engine:
     sensor noise on what CAVs observe, V2X delay, packet loss (held last message) and the
@@ -445,6 +460,7 @@ def simulate(
                 cmd[:] = cav_cmd[:, 1:]
             else:
                 np.copyto(cmd, cav_cmd[:, 1:], where=cav_f)
+            check_commands(cmd, cav_controller, t)
         # bounds (SPEC 4): [a_min, a_max], and 0 <= v + a dt <= v_max
         np.clip(cmd, opts.a_min_mps2, opts.a_max_mps2, out=cmd)
         np.multiply(fspeed, -1.0 / dt, out=tmp)

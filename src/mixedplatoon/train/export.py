@@ -15,10 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mixedplatoon.module.card import ACTIVATIONS as _ACTIVATIONS
+from mixedplatoon.module.spec import MODULE_FORMAT as FORMAT
 from mixedplatoon.runner import atomic_write_bytes
-
-FORMAT = "mixedplatoon-module-v1"
-_ACTIVATIONS = ("tanh", "relu")
 
 
 class ExportError(ValueError):
@@ -106,11 +105,16 @@ class ExportedPolicy:
         return str(self.card.get("obs_variant", "paper"))
 
     @property
-    def action(self):
-        """The action law of the card (env.action.ActionSpec; 'direct' when none recorded)."""
-        from mixedplatoon.env.action import ActionSpec
+    def spec(self):
+        """The module contract the card records (module.spec.ModuleSpec)."""
+        from mixedplatoon.module.card import spec_from_card
 
-        return ActionSpec.from_card(self.card)
+        return spec_from_card(self.card)
+
+    @property
+    def action(self):
+        """The action law of the card (module.spec.ActionSpec)."""
+        return self.spec.action
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if not self.card["obs_normalized"]:
@@ -139,36 +143,26 @@ class ExportedPolicy:
 
 
 def load_policy(path) -> ExportedPolicy:
-    """Load ``save_module``'s files (no pickle: safetensors + JSON)."""
+    """Load ``save_module``'s files (no pickle: safetensors + JSON), validated as on every
+    load (module.card: schema, tensor shapes, finite values)."""
     import torch
-    from safetensors.torch import load_file
 
-    st_path, js_path = _paths(path)
-    for p in (st_path, js_path):
-        if not p.exists():
-            raise ExportError(f"module file {p} not found")
+    from mixedplatoon.module.files import read_module
+    from mixedplatoon.module.spec import ModuleError
+
     try:
-        card = json.loads(js_path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ExportError(f"{js_path}: not valid JSON ({exc})") from exc
-    if card.get("format") != FORMAT:
-        raise ExportError(f"{js_path}: format {card.get('format')!r}, expected {FORMAT!r}")
-    tensors = load_file(str(st_path))
+        files = read_module(path)
+    except ModuleError as exc:
+        raise ExportError(str(exc)) from exc
+    card = files.card
     act_cls = {"tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}[card["activation"]]
     mods = []
-    for i in range(int(card["n_layers"])):
-        w, b = tensors[f"actor.{i}.weight"], tensors[f"actor.{i}.bias"]
-        lin = torch.nn.Linear(w.shape[1], w.shape[0])
-        lin.weight.data.copy_(w)
-        lin.bias.data.copy_(b)
-        mods += [lin, act_cls()]
-    w, b = tensors["action.weight"], tensors["action.bias"]
-    head = torch.nn.Linear(w.shape[1], w.shape[0])
-    head.weight.data.copy_(w)
-    head.bias.data.copy_(b)
-    mods.append(head)
+    for i, (w, b) in enumerate(files.layers):  # w is (in, out): torch Linear holds (out, in)
+        lin = torch.nn.Linear(w.shape[0], w.shape[1])
+        lin.weight.data.copy_(torch.from_numpy(np.ascontiguousarray(w.T)))
+        lin.bias.data.copy_(torch.from_numpy(b))
+        mods += [lin, act_cls()] if i < len(files.layers) - 1 else [lin]
     net = torch.nn.Sequential(*mods).eval()
-    log_std = tensors["log_std"].numpy() if "log_std" in tensors else None
-    return ExportedPolicy(card, net, tensors["obs_mean"].numpy(), tensors["obs_var"].numpy(),
-                          log_std, np.asarray(card["action_low"], np.float32),
+    return ExportedPolicy(card, net, files.obs_mean, files.obs_var,
+                          files.log_std, np.asarray(card["action_low"], np.float32),
                           np.asarray(card["action_high"], np.float32))

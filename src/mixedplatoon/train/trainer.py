@@ -378,7 +378,7 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
                 "model_name": f"M_{k}" + ("^0" if energy_weight == 0 else ""),
                 "guided_start": guided is not None, "n_envs": p.n_envs,
                 "reward_config": dataclasses.asdict(_core(venv).reward_cfg),
-                "training_leaders": int(pool.size), **p.action_spec(k).to_card()}
+                "training_leaders": int(pool.size), **_core(venv).spec.to_card()}
         module_path = save_module(model, out / "module", card, _vecnorm(venv))[0]
     if plot and rewards.size:
         from mixedplatoon.train.plot import plot_training_curves

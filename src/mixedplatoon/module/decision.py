@@ -1,0 +1,137 @@
+"""The compiled decision of one subsystem: observation, policy, prior and cap in one call.
+
+``compile_decision(policy, subsystem, n_rows)`` runs at the controller's reset. It fixes the
+subsystem's column slices (the module leader and its k CAVs are consecutive vehicles), one
+observation buffer and the policy's work buffers, so a step does no index building and no
+allocation in numpy. The residual prior and the braking-distance cap of a single platoon
+(n_rows * k <= SCALAR_MAX_CAVS) run in Python scalar math on the same formulas as module.cap
+(a handful of CAVs cost far less in float operations than in numpy calls); larger batches use
+the vectorised module.ops.command. Both give the numbers of the reference path bit for bit
+(tests/test_module.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from mixedplatoon.module.cap import SCALAR, capped_command
+from mixedplatoon.module.ops import command as vector_command
+from mixedplatoon.module.policy import NumpyPolicy
+from mixedplatoon.module.spec import ModuleError
+
+SCALAR_MAX_CAVS = 5  # rows * k up to this: prior and cap in scalar math
+
+
+class NonFiniteCommandError(ModuleError):
+    """A controller produced a NaN/inf command (names the controller, step and vehicle)."""
+
+
+class CompiledDecision:
+    """Commands of one subsystem's k CAVs into the platoon's command array, per step."""
+
+    def __init__(self, policy: NumpyPolicy, leader: int, cavs: tuple[int, ...], n_rows: int,
+                 name: str = "module"):
+        spec = policy.spec
+        k = spec.k
+        if len(cavs) != k or tuple(cavs) != tuple(range(leader + 1, leader + 1 + k)):
+            raise ModuleError(f"M_{k} needs {k} consecutive CAVs behind vehicle {leader}, "
+                              f"got {cavs}")
+        self.policy, self.spec, self.name = policy, spec, name
+        self.k, self.leader, self.n_rows = k, leader, int(n_rows)
+        self.cav = slice(leader + 1, leader + 1 + k)  # the CAV columns
+        self.pred = slice(leader, leader + k)  # their predecessors' columns
+        lay = spec.observation
+        self.buf = np.zeros((self.n_rows, spec.obs_dim), np.float32)
+        per_cav = self.buf[:, :4 * k].reshape(self.n_rows, k, 4)
+        if not np.shares_memory(per_cav, self.buf):  # pragma: no cover - numpy guarantees it
+            raise AssertionError("observation view is a copy")
+        self.fills = [(field, scale, per_cav[:, :, j]) for j, (field, scale) in enumerate(
+            (("speed", lay.speed_scale_mps), ("gap", lay.gap_scale_m),
+             ("dv", lay.dv_scale_mps), ("dd", lay.dd_scale_m)))]
+        self.accels = lay.has_accels
+        self.a_scale = lay.accel_scale_mps2
+        base = lay.base_size(k)
+        if lay.extra:
+            from mixedplatoon.module.ops import ObservationBuilder
+
+            self.extra = ObservationBuilder(spec, self.n_rows)
+            self.extra_cols = slice(base, spec.obs_dim)
+        else:
+            self.extra = None
+        self.work = policy.buffers(self.n_rows)
+        law = spec.action
+        self.residual = law.residual
+        self.scalar = self.residual and self.n_rows * k <= SCALAR_MAX_CAVS
+        lo, hi = law.bounds()
+        self.gains = (law.spacing_gain, law.speed_gain, law.feedforward_gain, float(lo),
+                      float(hi), law.guard_margin_m, law.capped)
+
+    def observe(self, obs) -> np.ndarray:
+        """The policy input (n_rows, obs_dim) float32 of this step (the shared buffer)."""
+        cav = self.cav
+        for field, scale, view in self.fills:
+            np.divide(getattr(obs, field)[:, cav], scale, out=view)
+        if self.accels:
+            k4 = 4 * self.k
+            np.divide(obs.accel[:, self.leader], self.a_scale, out=self.buf[:, k4])
+            np.divide(obs.accel[:, cav], self.a_scale, out=self.buf[:, k4 + 1:k4 + 1 + self.k])
+        if self.extra is not None:
+            s, c = obs.speed[:, cav], obs.accel
+            self.buf[:, self.extra_cols] = self.extra(
+                s, obs.gap[:, cav], obs.dv[:, cav], obs.dd[:, cav], c[:, self.leader],
+                c[:, cav])[:, self.extra_cols]
+        return self.buf
+
+    def __call__(self, obs, out: np.ndarray) -> None:
+        """Write the k commands of every row into ``out[:, cavs]`` (m/s^2, before the
+        simulator's own bounds). Raises NonFiniteCommandError on a NaN/inf command."""
+        u = self.policy.act_into(self.observe(obs), self.work)
+        if not self.residual:
+            out[:, self.cav] = u
+        elif self.scalar:
+            self._scalar_command(u, obs, out)
+        else:
+            out[:, self.cav] = vector_command(
+                self.spec.action, u, obs.dd[:, self.cav], obs.dv[:, self.cav],
+                obs.accel[:, self.pred], obs.gap[:, self.cav], obs.speed[:, self.cav],
+                obs.speed[:, self.pred])
+        cmd = out[:, self.cav]
+        if not np.isfinite(cmd).all():
+            self._raise(obs, cmd)
+
+    def _scalar_command(self, u: np.ndarray, obs, out: np.ndarray) -> None:
+        ks, kv, ka, lo, hi, margin, capped = self.gains
+        cav, pred = self.cav, self.pred
+        for row in range(self.n_rows):
+            res, dd, dv = u[row].tolist(), obs.dd[row, cav].tolist(), obs.dv[row, cav].tolist()
+            pa = obs.accel[row, pred].tolist()
+            if capped:
+                gap, speed = obs.gap[row, cav].tolist(), obs.speed[row, cav].tolist()
+                ps = obs.speed[row, pred].tolist()
+            cmds = []
+            for i in range(self.k):
+                r = res[i]
+                r = lo if r < lo else (hi if r > hi else r)  # np.clip(u, lo, hi)
+                c = ks * dd[i] + kv * dv[i] + ka * pa[i] + r
+                if capped:
+                    if not (math.isfinite(c) and math.isfinite(gap[i])
+                            and math.isfinite(speed[i]) and math.isfinite(ps[i])):
+                        c = math.nan  # reported below, with the step
+                    else:
+                        c = capped_command(c, gap[i], speed[i], ps[i], margin, ops=SCALAR)
+                cmds.append(c)
+            out[row, cav] = cmds
+
+    def _raise(self, obs, cmd: np.ndarray) -> None:
+        rows, cols = np.nonzero(~np.isfinite(cmd))
+        raise NonFiniteCommandError(
+            f"controller {self.name}: non-finite command {cmd[rows[0], cols[0]]} for vehicle "
+            f"{self.cav.start + cols[0]} (platoon {rows[0]}) at step {obs.step} "
+            f"(module M_{self.k}, {self.policy.path})")
+
+
+def compile_decision(policy: NumpyPolicy, subsystem, n_rows: int,
+                     name: str = "module") -> CompiledDecision:
+    return CompiledDecision(policy, subsystem.leader, tuple(subsystem.cavs), n_rows, name)

@@ -1,0 +1,117 @@
+"""observe / command of a ModuleSpec on (B, k) numpy arrays (the env and batched evaluation).
+
+The compiled per-platoon decision (module.decision) performs the same operations in the same
+order, so both give bit-identical numbers (tests/test_module.py).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mixedplatoon.module.cap import capped_command
+from mixedplatoon.module.spec import ActionError, ActionSpec, ModuleSpec, ObservationError
+
+
+def _state(speed, gap, dv, dd):
+    speed = np.asarray(speed, dtype=float)
+    if speed.ndim != 2:
+        raise ObservationError(f"state arrays must be (B, k), got speed of shape {speed.shape}")
+    b, k = speed.shape
+    parts = [np.asarray(x, dtype=float) for x in (gap, dv, dd)]
+    for name, arr in zip(("gap", "dv", "dd"), parts, strict=True):
+        if arr.shape != (b, k):
+            raise ObservationError(f"{name} has shape {arr.shape}, expected {(b, k)}")
+    return speed, parts
+
+
+def observe_base(spec: ModuleSpec, speed, gap, dv, dd, leader_accel=None,
+                 prev_action=None) -> np.ndarray:
+    """The layout variant's columns (B, base_size) float32, SI inputs (B, k)."""
+    lay = spec.observation
+    speed, (gap, dv, dd) = _state(speed, gap, dv, dd)
+    b, k = speed.shape
+    if k != spec.k:
+        raise ObservationError(f"state of {k} CAVs for module M_{spec.k}")
+    per_cav = np.stack(
+        [speed / lay.speed_scale_mps, gap / lay.gap_scale_m, dv / lay.dv_scale_mps,
+         dd / lay.dd_scale_m], axis=2
+    ).reshape(b, 4 * k)
+    if not lay.has_accels:
+        return per_cav.astype(np.float32)
+    if leader_accel is None or prev_action is None:
+        raise ObservationError(
+            f"variant {lay.variant!r} needs leader_accel (B,) and prev_action (B, k)")
+    lead = np.asarray(leader_accel, dtype=float).reshape(b, 1) / lay.accel_scale_mps2
+    prev = np.asarray(prev_action, dtype=float)
+    if prev.shape != (b, k):
+        raise ObservationError(f"prev_action has shape {prev.shape}, expected {(b, k)}")
+    return np.concatenate([per_cav, lead, prev / lay.accel_scale_mps2],
+                          axis=1).astype(np.float32)
+
+
+def observe(spec: ModuleSpec, speed, gap, dv, dd, leader_accel=None,
+            prev_action=None) -> np.ndarray:
+    """Policy input (B, obs_dim) float32 of a layout without stateful extra blocks."""
+    if spec.observation.extra:
+        raise ObservationError("a layout with extra blocks is observed through "
+                               "module.ops.ObservationBuilder (its blocks keep state)")
+    return observe_base(spec, speed, gap, dv, dd, leader_accel, prev_action)
+
+
+class ObservationBuilder:
+    """Observation of B rows with the layout's extra blocks (their state lives here)."""
+
+    def __init__(self, spec: ModuleSpec, n_rows: int):
+        from mixedplatoon.module.blocks import get_block
+
+        self.spec = spec
+        self.blocks = [get_block(name) for name in spec.observation.extra]
+        self.states = [blk.start(int(n_rows), spec.k) for blk in self.blocks]
+
+    def reset_rows(self, mask: np.ndarray) -> None:
+        for blk, st in zip(self.blocks, self.states, strict=True):
+            blk.reset_rows(st, mask)
+
+    def __call__(self, speed, gap, dv, dd, leader_accel=None, prev_action=None) -> np.ndarray:
+        base = observe_base(self.spec, speed, gap, dv, dd, leader_accel, prev_action)
+        if not self.blocks:
+            return base
+        q = {"speed": np.asarray(speed, float), "gap": np.asarray(gap, float),
+             "dv": np.asarray(dv, float), "dd": np.asarray(dd, float),
+             "leader_accel": None if leader_accel is None else np.asarray(leader_accel, float),
+             "prev_accel": None if prev_action is None else np.asarray(prev_action, float)}
+        parts = [base]
+        for blk, st in zip(self.blocks, self.states, strict=True):
+            out = np.zeros((base.shape[0], blk.size(self.spec.k)), np.float32)
+            blk.fill(st, out, q)
+            parts.append(out)
+        return np.concatenate(parts, axis=1)
+
+
+def ctgff_prior(dd, dv, pred_accel, law: ActionSpec) -> np.ndarray:
+    """a_prior = k_s dd + k_v dv + k_a a_pred, arrays (B, k), SI."""
+    return (law.spacing_gain * np.asarray(dd, dtype=float)
+            + law.speed_gain * np.asarray(dv, dtype=float)
+            + law.feedforward_gain * np.asarray(pred_accel, dtype=float))
+
+
+def command(law: ActionSpec, output, dd, dv, pred_accel, gap=None, speed=None,
+            pred_speed=None) -> np.ndarray:
+    """Commanded accelerations (B, k) from the policy output (B, k) and the subsystem state.
+
+    dd, dv: (B, k) of the k CAVs; pred_accel: (B, k) latest acceleration of each CAV's
+    predecessor (column 0: the module leader's current one). With the safety cap, gap, speed
+    and pred_speed (B, k) give the braking-distance bound (module.cap, margin
+    ``guard_margin_m``); the total is capped there (never below a_min).
+    """
+    u = np.asarray(output, dtype=float)
+    if not law.residual:
+        return u
+    lo, hi = law.bounds()
+    cmd = ctgff_prior(dd, dv, pred_accel, law) + np.clip(u, lo, hi)
+    if law.safety_guard:
+        if gap is None or speed is None or pred_speed is None:
+            raise ActionError("the safety guard needs gap, speed and pred_speed")
+        cmd = capped_command(cmd, np.asarray(gap, dtype=float), np.asarray(speed, dtype=float),
+                             np.asarray(pred_speed, dtype=float), law.guard_margin_m)
+    return cmd

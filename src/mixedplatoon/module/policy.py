@@ -1,0 +1,112 @@
+"""The deterministic actor of an exported module in numpy: obs (B, obs_dim) -> (B, k).
+
+The forward pass runs on the safetensors weights (float32, the same ops as the torch export
+train.export.ExportedPolicy, which is the reference in the tests). ``act_into`` runs it into
+preallocated buffers; ``act`` allocates (same numbers).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mixedplatoon.module.spec import ActionSpec, ModuleError, ModuleSpec
+
+
+@dataclass
+class NumpyPolicy:
+    """Actor MLP + observation normalisation of a module (module.files.read_module)."""
+
+    card: dict
+    weights: list[tuple[np.ndarray, np.ndarray]]
+    activation: str
+    obs_mean: np.ndarray
+    obs_std: np.ndarray
+    clip_obs: float | None
+    low: np.ndarray
+    high: np.ndarray
+    path: str = ""
+    spec: ModuleSpec | None = None
+    _relu: bool = field(init=False, default=False)
+
+    def __post_init__(self):
+        if self.activation not in ("tanh", "relu"):
+            raise ModuleError(f"{self.path}: unknown activation {self.activation!r}")
+        self._relu = self.activation == "relu"
+        if self.spec is None:
+            from mixedplatoon.module.card import spec_from_card
+
+            self.spec = spec_from_card(self.card, self.path or "model card")
+
+    @property
+    def k(self) -> int:
+        return int(self.card["action_dim"])
+
+    @property
+    def obs_variant(self) -> str:
+        return self.spec.observation.variant
+
+    @property
+    def action(self) -> ActionSpec:
+        return self.spec.action
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.card["obs_dim"])
+
+    def buffers(self, n_rows: int) -> list[np.ndarray]:
+        """Work buffers of ``act_into`` for n_rows observations."""
+        bufs = [np.empty((n_rows, self.obs_dim), np.float32)] if self.clip_obs is not None \
+            else []
+        return bufs + [np.empty((n_rows, w.shape[1]), np.float32) for w, _ in self.weights]
+
+    def act_into(self, x: np.ndarray, bufs: list[np.ndarray]) -> np.ndarray:
+        """Actions of observations x (B, obs_dim) float32 into ``bufs`` (returns the last)."""
+        i = 0
+        if self.clip_obs is not None:
+            z = bufs[0]
+            np.subtract(x, self.obs_mean, out=z)
+            np.divide(z, self.obs_std, out=z)
+            np.clip(z, -self.clip_obs, self.clip_obs, out=z)
+            x, i = z, 1
+        last = len(self.weights) - 1
+        for j, (w, b) in enumerate(self.weights):
+            h = bufs[i + j]
+            np.matmul(x, w, out=h)
+            np.add(h, b, out=h)
+            if j < last:
+                if self._relu:
+                    np.maximum(h, 0.0, out=h)
+                else:
+                    np.tanh(h, out=h)
+            x = h
+        np.maximum(x, self.low, out=x)
+        np.minimum(x, self.high, out=x)
+        return x
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        x = np.asarray(obs, dtype=np.float32)
+        if x.ndim != 2 or x.shape[1] != self.obs_dim:
+            raise ModuleError(
+                f"{self.path}: observation of shape {x.shape}, expected (B, {self.obs_dim})"
+            )
+        return self.act_into(x, self.buffers(x.shape[0])).copy()
+
+
+def numpy_policy(files) -> NumpyPolicy:
+    """A NumpyPolicy from validated module files (module.files.ModuleFiles)."""
+    card = files.card
+    normalized = card["obs_normalized"]
+    std = np.sqrt(files.obs_var + (card.get("obs_epsilon") or 0.0)).astype(np.float32)
+    if normalized and not np.all(std > 0):
+        from mixedplatoon.module.card import CardError
+
+        raise CardError(f"{files.base}: obs_var + obs_epsilon has zeros: the normalisation "
+                        "divides by 0")
+    return NumpyPolicy(
+        card=card, weights=files.layers, activation=card["activation"],
+        obs_mean=files.obs_mean.astype(np.float32),
+        obs_std=std, clip_obs=float(card["clip_obs"]) if normalized else None,
+        low=np.asarray(card["action_low"], np.float32),
+        high=np.asarray(card["action_high"], np.float32), path=str(files.base), spec=files.spec)
