@@ -141,7 +141,7 @@ def export_onnx(module_path, out, opset: int = ONNX_OPSET, include_prior: bool =
                           dynamic_axes={"obs": {0: "batch"}, **{o: {0: "batch"} for o in outputs}},
                           opset_version=opset, dynamo=False)
     model = onnx.load(str(tmp))
-    variant = card.get("action_variant", "direct")
+    variant = card["action_variant"]  # validated on load (module.card)
     meta = {"mixedplatoon_card": json.dumps(card, sort_keys=True),
             "action_variant": variant,
             "prior": ("included: output 'command'"

@@ -34,6 +34,14 @@ def _atomic_write_bytes(target: Path, data: bytes) -> None:
     atomic_write_bytes(target, data)
 
 
+def _env_contract(venv) -> dict:
+    """The module contract (ModuleSpec.to_card) of the env a model trained in, when it is one
+    of ours (a ModuleVecEnv, possibly under VecNormalize); {} otherwise."""
+    while venv is not None and not hasattr(venv, "core"):
+        venv = getattr(venv, "venv", None)
+    return venv.core.spec.to_card() if venv is not None else {}
+
+
 def save_module(model, path, card: dict, vec_normalize=None) -> tuple[Path, Path]:
     """Export an SB3 PPO MlpPolicy actor (deterministic mean) and its obs normalisation."""
     import torch
@@ -65,7 +73,7 @@ def save_module(model, path, card: dict, vec_normalize=None) -> tuple[Path, Path
         mean, var = np.zeros(obs_dim), np.ones(obs_dim)
     tensors["obs_mean"] = torch.from_numpy(mean.copy())
     tensors["obs_var"] = torch.from_numpy(var.copy())
-    full = dict(card)
+    full = {**_env_contract(vec_normalize or model.get_env()), **card}
     full.update({
         "format": FORMAT,
         "activation": activation,
@@ -78,6 +86,9 @@ def save_module(model, path, card: dict, vec_normalize=None) -> tuple[Path, Path
         "clip_obs": float(vec_normalize.clip_obs) if use_norm else None,
         "obs_epsilon": float(vec_normalize.epsilon) if use_norm else None,
     })
+    from mixedplatoon.module.card import validate_card
+
+    validate_card(full, "model card to export")  # never write a card the loaders refuse
     st_path, js_path = _paths(path)
     _atomic_write_bytes(st_path, save(tensors, metadata={"format": FORMAT}))
     _atomic_write_bytes(js_path, (json.dumps(full, indent=2, sort_keys=True) + "\n").encode())
@@ -102,7 +113,7 @@ class ExportedPolicy:
 
     @property
     def obs_variant(self) -> str:
-        return str(self.card.get("obs_variant", "paper"))
+        return self.spec.observation.variant
 
     @property
     def spec(self):
