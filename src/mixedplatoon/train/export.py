@@ -17,7 +17,7 @@ import numpy as np
 
 from mixedplatoon.module.card import ACTIVATIONS as _ACTIVATIONS
 from mixedplatoon.module.spec import MODULE_FORMAT as FORMAT
-from mixedplatoon.runner import atomic_write_bytes
+from mixedplatoon.fileio import atomic_write_bytes
 
 
 class ExportError(ValueError):
