@@ -11,12 +11,10 @@ from mixedplatoon.devtools import layers as L
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
-# Known arrows that other pieces of work remove (the ModuleSpec package takes the observation and
-# action law out of env; the data split moves slice reading below the shipped data). Each entry
+# Known arrows that other pieces of work remove (the data split moves slice reading below the
+# shipped data). Each entry
 # must still be reported, so this set can only shrink: delete an entry when its fix lands.
 PENDING = {
-    "upward import: controllers.rl (layer 7 'controllers') -> env.action (layer 8 'env')",
-    "upward import: controllers.rl (layer 7 'controllers') -> env.observation (layer 8 'env')",
     "upward import: data.loaders (layer 3 'data') -> data.shipped (layer 4 'data.shipped')",
     "import cycle: data.loaders <-> data.shipped",
 }

@@ -251,9 +251,9 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     import torch
     from safetensors.torch import save
 
+    from mixedplatoon.fileio import atomic_write_bytes, atomic_write_text
     from mixedplatoon.module.shipped import check_module_size
     from mixedplatoon.module.spec import MODULE_FORMAT, ModuleSpec, ObservationLayout
-    from mixedplatoon.fileio import atomic_write_bytes, atomic_write_text
     from mixedplatoon.units import ACCEL_MAX_MPS2
 
     k = check_module_size(k)

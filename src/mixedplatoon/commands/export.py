@@ -38,9 +38,9 @@ def prior_matrix(card: dict) -> np.ndarray | None:
     """(k, obs_dim) matrix P with a_prior = obs @ P.T for a residual-ctgff card on a layout
     with accelerations (the column map of module.spec); None when the card has no prior or the
     observation lacks a_pred."""
-    from mixedplatoon.module.card import spec_from_card
+    from mixedplatoon.module.spec import ModuleSpec
 
-    spec = spec_from_card(card)
+    spec = ModuleSpec.from_card(card)
     lay, law, k = spec.observation, spec.action, spec.k
     if not law.residual or not lay.has_accels:
         return None
@@ -75,14 +75,14 @@ def torch_actor(path, include_prior: bool = True):
     """torch.nn.Module: raw obs -> (action[, command]) of the module at ``path``."""
     import torch
 
-    from mixedplatoon.module.card import spec_from_card
+    from mixedplatoon.module.spec import ModuleSpec
     from mixedplatoon.train.export import load_policy
 
     torch.set_num_threads(1)
     pol = load_policy(path)
     card = pol.card
     prior = prior_matrix(card) if include_prior else None
-    module = spec_from_card(card)
+    module = ModuleSpec.from_card(card)
     spec = module.action
 
     class Actor(torch.nn.Module):

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from mixedplatoon.module.errors import ObservationError
+
 
 @dataclass(frozen=True)
 class ObservationBlock:
@@ -39,8 +41,6 @@ def register_block(block: ObservationBlock) -> ObservationBlock:
 
 
 def get_block(name: str) -> ObservationBlock:
-    from mixedplatoon.module.spec import ObservationError
-
     try:
         return BLOCKS[name]
     except (KeyError, TypeError):

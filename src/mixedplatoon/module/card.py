@@ -15,15 +15,12 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from mixedplatoon.module.spec import (
+from mixedplatoon.module.errors import (
     ACTION_VARIANTS,
     MODULE_FORMAT,
     OBS_VARIANTS,
-    ActionError,
-    ActionSpec,
-    ModuleError,
-    ModuleSpec,
-    ObservationLayout,
+    ActionCardError,
+    CardError,
 )
 from mixedplatoon.units import MAX_MODULE_SIZE
 
@@ -32,14 +29,6 @@ GAIN_FIELDS = ("spacing_gain", "speed_gain", "feedforward_gain", "residual_bound
                "guard_margin_m")
 SCALE_FIELDS = ("speed_scale_mps", "gap_scale_m", "dv_scale_mps", "dd_scale_m",
                 "accel_scale_mps2")
-
-
-class CardError(ModuleError):
-    """A model card field that is missing, of the wrong type or out of range."""
-
-
-class ActionCardError(CardError, ActionError):
-    """A card's action law (action_variant, action_gains) that cannot be used."""
 
 
 # field -> (kind, when it is required, meaning). Kinds are checked by _check_field.
@@ -160,42 +149,24 @@ def validate_card(card, where: str = "model card") -> dict:
     low, high = card["action_low"], card["action_high"]
     if any(lo > hi for lo, hi in zip(low, high, strict=True)):
         _fail(where, "action_low", f"{low} lies above action_high {high}")
-    spec = spec_from_card(card, where, validated=True)
-    if card["obs_dim"] != spec.obs_dim:
-        _fail(where, "obs_dim", f"= {card['obs_dim']}, but the {spec.observation.variant!r} "
-                                f"layout of M_{spec.k} has {spec.obs_dim} numbers")
+    check_action_fields(card, where)
     return card
 
 
-def action_from_card(card: dict, where: str = "model card") -> ActionSpec:
+def check_action_fields(card: dict, where: str = "model card") -> tuple[str, dict]:
+    """(action_variant, action_gains) of a card, checked: the variant is required and a
+    residual law needs every gain."""
     variant = card.get("action_variant")
     if variant is None:
-        _fail(where, "action_variant", "is missing (action law: "
-                                       f"{', '.join(ACTION_VARIANTS)})")
-    if variant == "direct":
-        return ActionSpec("direct")
-    gains = card.get("action_gains")
+        _fail(where, "action_variant", f"is missing (action law: {', '.join(ACTION_VARIANTS)})")
     _check_field(where, "action_variant", CARD_SCHEMA["action_variant"][0], variant, card)
+    if variant == "direct":
+        return variant, {}
+    gains = card.get("action_gains")
     if gains is None:
         _fail(where, "action_gains", "is missing (prior gains, residual bound, safety cap)")
     _check_field(where, "action_gains", "gains", gains, card)
-    try:
-        return ActionSpec(variant=variant, **gains)
-    except ModuleError as exc:
-        raise ActionCardError(f"{where}: field 'action_gains': {exc}") from exc
-
-
-def spec_from_card(card: dict, where: str = "model card", validated: bool = False
-                   ) -> ModuleSpec:
-    """The ModuleSpec a card records (the card is validated first unless ``validated``)."""
-    if not validated:
-        validate_card(card, where)
-    try:
-        layout = ObservationLayout(card["obs_variant"], **(card.get("obs_scales") or {}),
-                                   extra=tuple(card.get("obs_extra") or ()))
-    except ModuleError as exc:
-        raise CardError(f"{where}: field 'obs_variant'/'obs_extra': {exc}") from exc
-    return ModuleSpec(card["action_dim"], layout, action_from_card(card, where))
+    return variant, dict(gains)
 
 
 def check_tensors(tensors: Mapping[str, np.ndarray], card: dict, where: str

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mixedplatoon.module.card import check_tensors, spec_from_card, validate_card
+from mixedplatoon.module.card import check_tensors
 from mixedplatoon.module.spec import ModuleError, ModuleSpec
 
 
@@ -47,7 +47,8 @@ def read_card(path) -> dict:
         card = json.loads(js.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise ModuleError(f"{js}: model card is not valid JSON ({exc})") from exc
-    return validate_card(card, str(js))
+    ModuleSpec.from_card(card, str(js))  # validates every field
+    return card
 
 
 def read_module(path, expect_k: int | None = None) -> ModuleFiles:
@@ -69,5 +70,5 @@ def read_module(path, expect_k: int | None = None) -> ModuleFiles:
         raise ModuleError(f"{st}: corrupt or unreadable weights ({exc})") from exc
     layers, mean, var = check_tensors(tensors, card, str(st))
     log_std = tensors.get("log_std")
-    return ModuleFiles(base, card, spec_from_card(card, str(js), validated=True), layers, mean,
+    return ModuleFiles(base, card, ModuleSpec.from_card(card, str(js)), layers, mean,
                        var, None if log_std is None else np.asarray(log_std))

@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import numpy as np
 
+from mixedplatoon.module.blocks import get_block
 from mixedplatoon.module.cap import capped_command
-from mixedplatoon.module.spec import ActionError, ActionSpec, ModuleSpec, ObservationError
+from mixedplatoon.module.errors import ActionError, ObservationError
+
+# ``spec`` below is a module.spec.ModuleSpec and ``law`` its ActionSpec (not imported here:
+# module.spec builds on this file).
 
 
 def _state(speed, gap, dv, dd):
@@ -24,7 +28,7 @@ def _state(speed, gap, dv, dd):
     return speed, parts
 
 
-def observe_base(spec: ModuleSpec, speed, gap, dv, dd, leader_accel=None,
+def observe_base(spec, speed, gap, dv, dd, leader_accel=None,
                  prev_action=None) -> np.ndarray:
     """The layout variant's columns (B, base_size) float32, SI inputs (B, k)."""
     lay = spec.observation
@@ -49,7 +53,7 @@ def observe_base(spec: ModuleSpec, speed, gap, dv, dd, leader_accel=None,
                           axis=1).astype(np.float32)
 
 
-def observe(spec: ModuleSpec, speed, gap, dv, dd, leader_accel=None,
+def observe(spec, speed, gap, dv, dd, leader_accel=None,
             prev_action=None) -> np.ndarray:
     """Policy input (B, obs_dim) float32 of a layout without stateful extra blocks."""
     if spec.observation.extra:
@@ -61,9 +65,7 @@ def observe(spec: ModuleSpec, speed, gap, dv, dd, leader_accel=None,
 class ObservationBuilder:
     """Observation of B rows with the layout's extra blocks (their state lives here)."""
 
-    def __init__(self, spec: ModuleSpec, n_rows: int):
-        from mixedplatoon.module.blocks import get_block
-
+    def __init__(self, spec, n_rows: int):
         self.spec = spec
         self.blocks = [get_block(name) for name in spec.observation.extra]
         self.states = [blk.start(int(n_rows), spec.k) for blk in self.blocks]
@@ -88,14 +90,14 @@ class ObservationBuilder:
         return np.concatenate(parts, axis=1)
 
 
-def ctgff_prior(dd, dv, pred_accel, law: ActionSpec) -> np.ndarray:
+def ctgff_prior(dd, dv, pred_accel, law) -> np.ndarray:
     """a_prior = k_s dd + k_v dv + k_a a_pred, arrays (B, k), SI."""
     return (law.spacing_gain * np.asarray(dd, dtype=float)
             + law.speed_gain * np.asarray(dv, dtype=float)
             + law.feedforward_gain * np.asarray(pred_accel, dtype=float))
 
 
-def command(law: ActionSpec, output, dd, dv, pred_accel, gap=None, speed=None,
+def command(law, output, dd, dv, pred_accel, gap=None, speed=None,
             pred_speed=None) -> np.ndarray:
     """Commanded accelerations (B, k) from the policy output (B, k) and the subsystem state.
 

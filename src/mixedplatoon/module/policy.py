@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from mixedplatoon.module.spec import ActionSpec, ModuleError, ModuleSpec
+from mixedplatoon.module.spec import ActionSpec, CardError, ModuleError, ModuleSpec
 
 
 @dataclass
@@ -35,9 +35,7 @@ class NumpyPolicy:
             raise ModuleError(f"{self.path}: unknown activation {self.activation!r}")
         self._relu = self.activation == "relu"
         if self.spec is None:
-            from mixedplatoon.module.card import spec_from_card
-
-            self.spec = spec_from_card(self.card, self.path or "model card")
+            self.spec = ModuleSpec.from_card(self.card, self.path or "model card")
 
     @property
     def k(self) -> int:
@@ -100,8 +98,6 @@ def numpy_policy(files) -> NumpyPolicy:
     normalized = card["obs_normalized"]
     std = np.sqrt(files.obs_var + (card.get("obs_epsilon") or 0.0)).astype(np.float32)
     if normalized and not np.all(std > 0):
-        from mixedplatoon.module.card import CardError
-
         raise CardError(f"{files.base}: obs_var + obs_epsilon has zeros: the normalisation "
                         "divides by 0")
     return NumpyPolicy(

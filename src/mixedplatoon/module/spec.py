@@ -28,11 +28,24 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from mixedplatoon.module import ops
+from mixedplatoon.module.blocks import get_block
+from mixedplatoon.module.cap import capped_command
+from mixedplatoon.module.card import check_action_fields, validate_card
+from mixedplatoon.module.errors import (
+    ACTION_VARIANTS,
+    MODULE_FORMAT,
+    OBS_VARIANTS,
+    ActionError,
+    CardError,
+    ModuleError,
+    ObservationError,
+)
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, MAX_MODULE_SIZE
 
-MODULE_FORMAT = "mixedplatoon-module-v1"
-OBS_VARIANTS = ("paper", "v2")
-ACTION_VARIANTS = ("direct", "residual-ctgff")
+__all__ = ["ACTION_VARIANTS", "MODULE_FORMAT", "OBS_VARIANTS", "ActionError", "ActionSpec",
+           "CardError", "ModuleError", "ModuleSpec", "ObservationError", "ObservationLayout"]
+
 PER_CAV_FIELDS = ("v", "g", "dv", "dd")  # column order inside each CAV's block of 4
 
 SPEED_SCALE_MPS = 30.0
@@ -40,18 +53,6 @@ GAP_SCALE_M = 30.0
 DV_SCALE_MPS = 5.0
 DD_SCALE_M = 10.0
 ACCEL_SCALE_MPS2 = ACCEL_MAX_MPS2
-
-
-class ModuleError(ValueError):
-    """A module size, file, card or state that cannot be used (names the file and field)."""
-
-
-class ObservationError(ModuleError):
-    """An unknown observation variant or inconsistent state arrays."""
-
-
-class ActionError(ModuleError):
-    """An unknown action variant or invalid gains."""
 
 
 @dataclass(frozen=True)
@@ -76,8 +77,6 @@ class ObservationLayout:
             if not (isinstance(x, (int, float)) and np.isfinite(x) and x > 0):
                 raise ObservationError(f"observation scale {name} must be > 0, got {x!r}")
         if self.extra:
-            from mixedplatoon.module.blocks import get_block
-
             for name in self.extra:
                 get_block(name)
 
@@ -98,8 +97,6 @@ class ObservationLayout:
         """Length of the observation vector of M_k."""
         n = self.base_size(k)
         if self.extra:
-            from mixedplatoon.module.blocks import get_block
-
             n += sum(get_block(name).size(k) for name in self.extra)
         return n
 
@@ -183,11 +180,15 @@ class ActionSpec:
             "safety_guard": self.safety_guard, "guard_margin_m": self.guard_margin_m}}
 
     @classmethod
-    def from_card(cls, card: dict) -> ActionSpec:
-        """The action law a model card records (validated: module.card)."""
-        from mixedplatoon.module.card import action_from_card
+    def from_card(cls, card: dict, where: str = "model card") -> ActionSpec:
+        """The action law a model card records (its action fields validated: module.card)."""
+        variant, gains = check_action_fields(card, where)
+        try:
+            return cls(variant=variant, **gains)
+        except ModuleError as exc:
+            from mixedplatoon.module.errors import ActionCardError
 
-        return action_from_card(card)
+            raise ActionCardError(f"{where}: field 'action_gains': {exc}") from exc
 
 
 @dataclass(frozen=True)
@@ -219,23 +220,27 @@ class ModuleSpec:
 
     @classmethod
     def from_card(cls, card: dict, where: str = "model card") -> ModuleSpec:
-        from mixedplatoon.module.card import spec_from_card
-
-        return spec_from_card(card, where)
+        """The spec a model card records; the whole card is validated (module.card) and its
+        obs_dim must be the layout's size."""
+        validate_card(card, where)
+        try:
+            layout = ObservationLayout(card["obs_variant"], **(card.get("obs_scales") or {}),
+                                       extra=tuple(card.get("obs_extra") or ()))
+        except ModuleError as exc:
+            raise CardError(f"{where}: field 'obs_variant'/'obs_extra': {exc}") from exc
+        spec = cls(card["action_dim"], layout, ActionSpec.from_card(card, where))
+        if card["obs_dim"] != spec.obs_dim:
+            raise CardError(f"{where}: field 'obs_dim' = {card['obs_dim']}, but the "
+                            f"{layout.variant!r} layout of M_{spec.k} has {spec.obs_dim} numbers")
+        return spec
 
     # -- the three operations, on (B, k) arrays (env, batched evaluation) ------------------------
     def observe(self, speed, gap, dv, dd, leader_accel=None, prev_action=None) -> np.ndarray:
-        from mixedplatoon.module.ops import observe
-
-        return observe(self, speed, gap, dv, dd, leader_accel, prev_action)
+        return ops.observe(self, speed, gap, dv, dd, leader_accel, prev_action)
 
     def command(self, output, dd, dv, pred_accel, gap=None, speed=None,
                 pred_speed=None) -> np.ndarray:
-        from mixedplatoon.module.ops import command
-
-        return command(self.action, output, dd, dv, pred_accel, gap, speed, pred_speed)
+        return ops.command(self.action, output, dd, dv, pred_accel, gap, speed, pred_speed)
 
     def cap(self, cmd, gap, speed, pred_speed) -> np.ndarray:
-        from mixedplatoon.module.cap import capped_command
-
         return capped_command(cmd, gap, speed, pred_speed, self.action.guard_margin_m)

@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from mixedplatoon.fileio import atomic_write_bytes
 from mixedplatoon.module.card import ACTIVATIONS as _ACTIVATIONS
 from mixedplatoon.module.spec import MODULE_FORMAT as FORMAT
-from mixedplatoon.fileio import atomic_write_bytes
 
 
 class ExportError(ValueError):
@@ -86,9 +86,9 @@ def save_module(model, path, card: dict, vec_normalize=None) -> tuple[Path, Path
         "clip_obs": float(vec_normalize.clip_obs) if use_norm else None,
         "obs_epsilon": float(vec_normalize.epsilon) if use_norm else None,
     })
-    from mixedplatoon.module.card import validate_card
+    from mixedplatoon.module.spec import ModuleSpec
 
-    validate_card(full, "model card to export")  # never write a card the loaders refuse
+    ModuleSpec.from_card(full, "model card to export")  # never write a card the loaders refuse
     st_path, js_path = _paths(path)
     _atomic_write_bytes(st_path, save(tensors, metadata={"format": FORMAT}))
     _atomic_write_bytes(js_path, (json.dumps(full, indent=2, sort_keys=True) + "\n").encode())
@@ -118,9 +118,9 @@ class ExportedPolicy:
     @property
     def spec(self):
         """The module contract the card records (module.spec.ModuleSpec)."""
-        from mixedplatoon.module.card import spec_from_card
+        from mixedplatoon.module.spec import ModuleSpec
 
-        return spec_from_card(self.card)
+        return ModuleSpec.from_card(self.card)
 
     @property
     def action(self):
