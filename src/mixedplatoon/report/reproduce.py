@@ -71,7 +71,7 @@ def data_counts() -> list[dict]:
 # is named in a note on that experiment (never dropped without a word)
 REPRODUCE_DEFAULTS = {"quick": False, "engine": "internal", "controllers": None,
                       "max_leaders": None, "workers": 1, "ray_address": None,
-                      "skip_missing": False}
+                      "skip_missing": False, "hdv": None}
 
 
 def not_applied_note(name: str, dropped: dict) -> str | None:
@@ -86,7 +86,7 @@ def not_applied_note(name: str, dropped: dict) -> str | None:
 def reproduce(out_dir, *, quick: bool = False, engine: str = "internal", workers: int = 1,
               ray_address: str | None = None, controllers=None, max_leaders: int | None = None,
               only=None, latency_json=None, skip_missing: bool = False,
-              progress: bool | None = None) -> dict:
+              progress: bool | None = None, hdv: str | None = None) -> dict:
     """Run the experiments (all, or ``only``) and write DIR/report.html; returns a summary.
 
     ``progress``: a bar / progress lines over the experiments (None: unless quiet)."""
@@ -106,12 +106,19 @@ def reproduce(out_dir, *, quick: bool = False, engine: str = "internal", workers
     options = {"quick": quick, "engine": engine, "controllers": controllers,
                "max_leaders": max_leaders, "workers": workers, "ray_address": ray_address,
                "skip_missing": skip_missing}
+    if hdv is not None:
+        options["hdv"] = hdv
     bar = progress_bar(total=len(names), desc="reproduce", unit="experiment",
                        quiet=None if progress is None else not progress)
     for name in names:
         t0 = time.perf_counter()
         bar.note(f"running {name} ...")
         opts, dropped = catalog.split_options(name, options)
+        if name == "robustness" and hdv is not None:  # its HDV-shift conditions are IDM's
+            if hdv.startswith("idm:"):
+                opts["hdv"] = hdv.partition(":")[2]
+            else:
+                dropped["hdv"] = opts.pop("hdv")
         note = not_applied_note(name, dropped)
         try:
             results[name] = catalog.run(name, out / name, **opts)
