@@ -42,6 +42,23 @@ def _float(flag: str, param: str, help_text: str, min_open: bool = True):
     return make
 
 
+def _hdv_options(name: str):
+    """--idm PRESET (IDM HDVs), and except for robustness (whose HDV-shift conditions are
+    defined on IDM's parameters) --hdv-model / --hdv-params (any physics.hdv model)."""
+    def deco(f):
+        if name != "robustness":
+            f = click.option("--hdv-params", default=None,
+                             help="Named parameter set of the HDV model [default: "
+                                  "calibrated].")(f)
+            f = click.option("--hdv-model", default=None,
+                             help="HDV car-following model: idm, gipps, hdm, fvd [default: "
+                                  "the validated default, docs/hdv_models.md].")(f)
+        return click.option("--idm", "hdv", default=None,
+                            type=click.Choice(IDM_PRESETS, case_sensitive=False),
+                            help="HDVs by IDM with this preset.")(f)
+    return deco
+
+
 # run() parameter -> factory(experiment name) of its click option
 OPTIONS = {
     "quick": lambda n: click.option("--quick", is_flag=True,
@@ -60,9 +77,7 @@ OPTIONS = {
         "--skip-missing", is_flag=True,
         help="Skip a controller that cannot be built (missing or corrupt module file) with a "
              "note, instead of stopping with an error."),
-    "hdv": lambda n: click.option("--idm", "hdv", default=None,
-                                  type=click.Choice(IDM_PRESETS, case_sensitive=False),
-                                  help="IDM preset of the HDVs [default: calibrated]."),
+    "hdv": lambda n: _hdv_options(n),
     "figures": lambda n: click.option("--figures/--no-figures", default=True,
                                       show_default=True, help="Write the PNG figures."),
     "min_duration_s": lambda n: click.option(
@@ -174,6 +189,13 @@ def _run(name: str, out_dir, kw: dict) -> None:
     for key in LIST_OPTIONS:
         if kw.get(key) is not None:
             kw[key] = [s.strip() for s in kw[key].split(",") if s.strip()]
+    model, preset = kw.pop("hdv_model", None), kw.pop("hdv_params", None)
+    if kw.get("hdv") is not None:
+        kw["hdv"] = f"idm:{kw['hdv']}" if name != "robustness" else kw["hdv"]
+    elif model is not None or preset is not None:
+        from mixedplatoon.physics.hdv.registry import hdv_spec_from_options
+
+        kw["hdv"] = hdv_spec_from_options(model, preset)
     kw = {k: v for k, v in kw.items() if v is not None}
     if "progress" in run_parameters(name):
         kw["progress"] = not is_quiet()

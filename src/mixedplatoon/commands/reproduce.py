@@ -32,19 +32,26 @@ from mixedplatoon.commands.options import (
 @click.option("--max-leaders", type=click.IntRange(min=1), default=None, hidden=True,
               help="Test-only: cap the number of leaders of every experiment.")
 @skip_missing_option()
+@click.option("--hdv-model", default=None,
+              help="HDV car-following model of every experiment: idm, gipps, hdm, fvd (default: "
+                   "the validated default, docs/hdv_models.md).")
+@click.option("--hdv-params", default=None,
+              help="Named parameter set of the HDV model (default: calibrated).")
 def command(out_dir, quick, engine, ray_address, workers, controllers, only, latency_json,
-            max_leaders, skip_missing):
+            max_leaders, skip_missing, hdv_model, hdv_params):
     """Run the paper's experiments (Sec. 4) and write one self-contained HTML page.
 
     Options that an experiment does not take (e.g. --engine sumo for the string-stability
     sweep) are named in a note on that experiment."""
+    from mixedplatoon.physics.hdv.registry import hdv_spec_from_options
     from mixedplatoon.report.reproduce import reproduce
 
     names = [n for n in only.split(",") if n.strip()] if only else None
     summary = reproduce(out_dir, quick=quick, engine=engine, workers=workers,
                         ray_address=ray_address, controllers=controllers,
                         max_leaders=max_leaders, only=names, latency_json=latency_json,
-                        skip_missing=skip_missing)
+                        skip_missing=skip_missing,
+                        hdv=hdv_spec_from_options(hdv_model, hdv_params))
     click.echo(f"report: {summary['report']}  (total {summary['total_wall_s']} s)")
     failed = [s["experiment"] for s in summary["status"] if s["status"] == "failed"]
     if failed:

@@ -148,10 +148,15 @@ def format_table(records: list[dict]) -> str:
               show_default=True,
               help=f"The CAV controller: {', '.join(controller_names())} "
                    "(mixedplatoon.controllers.registry).")
-@click.option("--idm", "idm_name", default="calibrated", show_default=True,
+@click.option("--idm", "idm_name", default=None,
               type=click.Choice(IDM_PRESETS, case_sensitive=False),
-              help="IDM preset of the HDVs; without the calibrated file it falls back to "
-                   f"{FALLBACK_IDM} and says so.")
+              help="HDVs by IDM with this preset (same as --hdv-model idm --hdv-params P); "
+                   f"without the calibrated file it falls back to {FALLBACK_IDM} and says so.")
+@click.option("--hdv-model", default=None,
+              help="HDV car-following model: idm, gipps, hdm, fvd (default: the validated "
+                   "default, docs/hdv_models.md).")
+@click.option("--hdv-params", default="calibrated", show_default=True,
+              help="Named parameter set of --hdv-model (calibrated or a literature set).")
 @out_option()
 @click.option("--noise-seed", "--seed", "seed", default=0, show_default=True, type=int,
               help="Seed of the sensor noise and of synthetic leaders' jitter.")
@@ -171,8 +176,8 @@ def format_table(records: list[dict]) -> str:
               help="Std of Gaussian noise on observed positions (m).")
 @engine_option()
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
-def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration_s, lag_s,
-            delay_s, noise_mps, position_noise_m, engine, no_figures):
+def command(topology, leader_spec, controller, idm_name, hdv_model, hdv_params, out_dir, seed,
+            duration_s, lag_s, delay_s, noise_mps, position_noise_m, engine, no_figures):
     """Simulate a mixed platoon behind a leader and score it (docs/spec.md §8 indexes)."""
     from mixedplatoon.controllers.registry import UnknownControllerError, make_controller
     from mixedplatoon.data.model import leader_profiles
@@ -205,7 +210,16 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
                                  param_hint="--leader")
 
     delay_steps = delay_in_steps(delay_s, platoon.dt_s, platoon.duration_s)
-    hdv, idm_used, note = _idm(idm_name)
+    from mixedplatoon.physics.hdv import DEFAULT_MODEL, hdv_preset, model_of
+    from mixedplatoon.physics.hdv.base import params_to_dict
+
+    note = None
+    model = (hdv_model or ("idm" if idm_name else DEFAULT_MODEL)).strip().lower()
+    if model == "idm":
+        hdv, idm_used, note = _idm(idm_name or hdv_params)
+        hdv_used = idm_used
+    else:
+        hdv, hdv_used, idm_used = hdv_preset(model, hdv_params), hdv_params, None
     if note:
         click.echo(note, err=True)
     options = SimulationOptions(actuator_lag_s=lag_s, v2x_delay_steps=delay_steps,
@@ -226,8 +240,11 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
         "leader": platoon.id,
         "leader_spec": leader_spec,
         "controller": controller.strip().lower(),
+        "hdv_model": model_of(hdv).name,
+        "hdv_preset": hdv_used,
+        "hdv_params": params_to_dict(hdv),
         "idm_preset": idm_used,
-        "idm_params": hdv.to_dict(),
+        "idm_params": hdv.to_dict() if idm_used else None,
         "seed": seed,
         "engine": engine.lower(),
         "dt_s": float(leaders.dt_s),
@@ -258,7 +275,8 @@ def command(topology, leader_spec, controller, idm_name, out_dir, seed, duration
     n_cav = topo.count(0)
     click.echo(f"leader {platoon.id}: {platoon.duration_s:.1f} s, topology "
                f"{payload['topology']} ({n_cav} CAV, {len(topo) - n_cav} HDV), CAV controller "
-               f"{payload['controller']}{'' if n_cav else ' (unused)'}, IDM {idm_used}")
+               f"{payload['controller']}{'' if n_cav else ' (unused)'}, HDV "
+               f"{payload['hdv_model']} {hdv_used}")
     click.echo(format_table(records))
     status = (f"COLLISION at t = {payload['collision_time_s']:.1f} s (indexes cover the "
               f"{payload['valid_steps']} steps before it)" if collided else "no collision")
