@@ -17,7 +17,12 @@ from mixedplatoon.physics.hdv.registry import make_stepper
 from mixedplatoon.physics.idm import IDMParams, idm_acceleration_into, idm_params_by_vehicle
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
 from mixedplatoon.physics.observe import ObservationBuffers, vehicle_major
-from mixedplatoon.physics.rollout import finish_rollout, initial_positions, mark_collisions
+from mixedplatoon.physics.rollout import (
+    check_commands,
+    finish_rollout,
+    initial_positions,
+    mark_collisions,
+)
 from mixedplatoon.physics.rollout_types import (
     Controller,
     LeaderProfiles,
@@ -111,6 +116,7 @@ def simulate(
                 cmd[:] = cav_cmd[:, 1:]
             else:
                 np.copyto(cmd, cav_cmd[:, 1:], where=cav_f)
+            check_commands(cmd, cav_controller, t)
         bound_acceleration(fspeed, cmd, dt, opts.a_min_mps2, opts.a_max_mps2,
                            opts.max_speed_mps, out=cmd, work=tmp)
         ballistic_step(position[:, 1:], fspeed, cmd, dt, out=step_out, work=tmp)

@@ -18,8 +18,9 @@ from mixedplatoon.physics.rollout_types import (
     SimulationOptions,
 )
 
-__all__ = ["Controller", "LeaderProfiles", "Observation", "Rollout", "SimulationOptions",
-           "finish_rollout", "initial_positions", "mark_collisions"]
+__all__ = ["Controller", "LeaderProfiles", "NonFiniteCommandError", "Observation", "Rollout",
+           "SimulationOptions", "check_commands", "finish_rollout", "initial_positions",
+           "mark_collisions"]
 
 
 def initial_positions(leaders: LeaderProfiles, spacing0_m: np.ndarray, out: np.ndarray) -> None:
@@ -27,6 +28,21 @@ def initial_positions(leaders: LeaderProfiles, spacing0_m: np.ndarray, out: np.n
     its initial front-to-front spacing (B, N) behind its predecessor."""
     out[:, 0] = leaders.position_m[:, 0]
     out[:, 1:] = out[:, :1] - np.cumsum(spacing0_m, axis=1)
+
+
+class NonFiniteCommandError(ValueError):
+    """A CAV controller commanded NaN/inf (names the controller, the step and the vehicle)."""
+
+
+def check_commands(cmd: np.ndarray, controller: object, t: int) -> None:
+    """Refuse non-finite follower commands (B, V-1) at step t: a NaN would never collide
+    (every comparison with it is false) and would be scored as a safe run."""
+    if not np.isfinite(cmd).all():
+        rows, cols = np.nonzero(~np.isfinite(cmd))
+        name = getattr(controller, "name", type(controller).__name__)
+        raise NonFiniteCommandError(
+            f"controller {name}: non-finite command {cmd[rows[0], cols[0]]} for vehicle "
+            f"{cols[0] + 1} (platoon {rows[0]}) at step {t}")
 
 
 def mark_collisions(collision: np.ndarray, gap: np.ndarray, t: int, last_valid) -> None:
