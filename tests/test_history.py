@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 
 from mixedplatoon.env.core import ModuleCore
-from mixedplatoon.env.history import HistoryError, HistorySpec, LeaderHistory
 from mixedplatoon.env.leaders import synthetic_profiles
+from mixedplatoon.module.history import HistoryError, HistorySpec, LeaderHistory
+from mixedplatoon.module.spec import ActionSpec, ModuleSpec, ObservationLayout
 from mixedplatoon.physics.rollout import LeaderProfiles
 from mixedplatoon.train.presets import SCRATCH, PresetError
 from mixedplatoon.train.trainer import train_module
@@ -25,8 +26,8 @@ def _profile(speed):
 
 
 def _observations(profile, spec, steps):
-    core = ModuleCore(2, profile, num_envs=1, obs_variant="v2", episode_steps=None,
-                      history=spec)
+    mspec = ModuleSpec(2, ObservationLayout("v2", extra=(spec.block_name,)), ActionSpec())
+    core = ModuleCore(2, profile, num_envs=1, episode_steps=None, spec=mspec)
     obs = [core.reset(seeds=[0])[0].copy()]
     for _ in range(steps):  # a ctg law on the observed dd, dv: actions follow observations
         x = obs[-1][:8].reshape(2, 4)
@@ -65,9 +66,10 @@ def test_ring_buffer_matches_a_plain_list():
     hist = LeaderHistory(spec, 1)
     rng = np.random.default_rng(0)
     vals = list(rng.normal(10, 1, 40))
-    hist.reset([0], [vals[0]], [0.0])
+    hist.observe([vals[0]], [0.0], 0)
     for step in range(1, 40):
-        hist.push([vals[step]], [0.0])
+        hist.observe([vals[step]], [0.0], step)
+        hist.observe([vals[step] + 5.0], [0.0], step)  # the same step again: no push
         want = [vals[max(step - lag, 0)] / 30.0 for lag in (10, 8, 6, 4, 2)]
         np.testing.assert_allclose(hist.block()[0, :5], want)
 
@@ -103,7 +105,7 @@ def test_training_with_history_and_warm_start_is_deterministic(tmp_path):
     for key in wa:
         np.testing.assert_array_equal(wa[key], wb[key], err_msg=key)
     card = json.loads((runs[0] / "module.json").read_text())
-    assert card["history"] == {"horizon_s": 1.0, "sample_s": 0.5}
+    assert card["obs_extra"] == ["leader_history:H=1:s=0.5"]
     assert card["obs_dim"] == 4 * 2 + 1 + 2 + 4  # v2 for k = 2 + 2 speeds + 2 accels
     assert card["action_variant"] == "direct-capped"
     assert card["warm_start"]["samples"] == 4 * 40 and card["warm_start"]["fit_rms_mps2"] < 1.0

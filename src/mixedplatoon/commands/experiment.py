@@ -13,7 +13,12 @@ import inspect
 import click
 
 from mixedplatoon.commands.errors import Command, Group
-from mixedplatoon.commands.options import INT_RANGE, engine_option, out_option
+from mixedplatoon.commands.options import (
+    INT_RANGE,
+    engine_option,
+    out_option,
+    ray_address_option,
+)
 from mixedplatoon.experiments.catalog import EXPERIMENTS, SWEEPS
 from mixedplatoon.physics.idm import IDM_PRESETS
 
@@ -37,6 +42,23 @@ def _float(flag: str, param: str, help_text: str, min_open: bool = True):
     return make
 
 
+def _hdv_options(name: str):
+    """--idm PRESET (IDM HDVs), and except for robustness (whose HDV-shift conditions are
+    defined on IDM's parameters) --hdv-model / --hdv-params (any physics.hdv model)."""
+    def deco(f):
+        if name != "robustness":
+            f = click.option("--hdv-params", default=None,
+                             help="Named parameter set of the HDV model [default: "
+                                  "calibrated].")(f)
+            f = click.option("--hdv-model", default=None,
+                             help="HDV car-following model: idm, gipps, hdm, fvd [default: "
+                                  "the validated default, docs/hdv_models.md].")(f)
+        return click.option("--idm", "hdv", default=None,
+                            type=click.Choice(IDM_PRESETS, case_sensitive=False),
+                            help="HDVs by IDM with this preset.")(f)
+    return deco
+
+
 # run() parameter -> factory(experiment name) of its click option
 OPTIONS = {
     "quick": lambda n: click.option("--quick", is_flag=True,
@@ -55,9 +77,7 @@ OPTIONS = {
         "--skip-missing", is_flag=True,
         help="Skip a controller that cannot be built (missing or corrupt module file) with a "
              "note, instead of stopping with an error."),
-    "hdv": lambda n: click.option("--idm", "hdv", default=None,
-                                  type=click.Choice(IDM_PRESETS, case_sensitive=False),
-                                  help="IDM preset of the HDVs [default: calibrated]."),
+    "hdv": lambda n: _hdv_options(n),
     "figures": lambda n: click.option("--figures/--no-figures", default=True,
                                       show_default=True, help="Write the PNG figures."),
     "min_duration_s": lambda n: click.option(
@@ -70,10 +90,7 @@ OPTIONS = {
     "workers": lambda n: click.option("--workers", type=click.IntRange(min=1), default=1,
                                       show_default=True,
                                       help="Local worker processes for the sweep cells."),
-    "ray_address": lambda n: click.option(
-        "--ray-address", default=None,
-        help="Run cells as Ray tasks on this cluster ('auto', 'ray://h:p', 'local'); needs the "
-             "`ray` extra."),
+    "ray_address": lambda n: ray_address_option(),
     "leaders_per_cell": lambda n: click.option("--leaders-per-cell", type=click.IntRange(min=1),
                                                default=None,
                                                help="Leaders batched in one cell [default: 16]."),
@@ -131,13 +148,13 @@ def run_parameters(name: str) -> list[str]:
 
 
 def _format_string_stability(result: dict) -> str:
-    rows = result.get("table", [])
-    lines = [f"{'controller':<18}{'max gain':>10}{'f (Hz)':>9}{'max link':>10}  verdict"]
-    for r in rows:
-        stable = r.get("platoon_string_stable")
-        lines.append(f"{r['controller']:<18}{r['max_gain']:>10.4f}{r['f_max_gain_hz']:>9.4f}"
-                     f"{r['max_link_gain']:>10.4f}  "
-                     f"{'string stable' if stable else 'NOT string stable'}")
+    """One verdict line per controller (its last vehicle's gains)."""
+    lines = []
+    for r in result.get("table", []):
+        verdict = "string stable" if r.get("platoon_string_stable") else "NOT string stable"
+        lines.append(f"{r['controller']}: {verdict} (max link gain {r['max_link_gain']:.4f}, "
+                     f"max head-to-tail gain {r['max_gain']:.4f} at {r['f_max_gain_hz']:.3g} "
+                     "Hz)")
     return "\n".join(lines)
 
 
@@ -172,6 +189,13 @@ def _run(name: str, out_dir, kw: dict) -> None:
     for key in LIST_OPTIONS:
         if kw.get(key) is not None:
             kw[key] = [s.strip() for s in kw[key].split(",") if s.strip()]
+    model, preset = kw.pop("hdv_model", None), kw.pop("hdv_params", None)
+    if kw.get("hdv") is not None:
+        kw["hdv"] = f"idm:{kw['hdv']}" if name != "robustness" else kw["hdv"]
+    elif model is not None or preset is not None:
+        from mixedplatoon.physics.hdv.registry import hdv_spec_from_options
+
+        kw["hdv"] = hdv_spec_from_options(model, preset)
     kw = {k: v for k, v in kw.items() if v is not None}
     if "progress" in run_parameters(name):
         kw["progress"] = not is_quiet()

@@ -1,10 +1,10 @@
 """The batched core of the module environments: B independent subsystems in one numpy step.
 
 Subsystem = the module leader (a recorded trajectory replayed exactly, physics.rollout style)
-followed by k CAVs moved by physics.kinematics.bound_acceleration + ballistic_step
-(docs/spec.md §4).
-The policy output becomes accelerations through env.action.module_command (action variant
-'direct' or 'residual-ctgff'). Both the single gymnasium environment (B = 1) and the vector
+followed by k CAVs moved by the one bounded ballistic step of physics.kinematics
+(docs/spec.md §4). The module contract (module.spec.ModuleSpec: observation layout, action
+law 'direct' or 'residual-ctgff', safety cap) turns the state into observations and the
+policy output into accelerations. Both the single gymnasium environment (B = 1) and the vector
 environments wrap this class, so their semantics are identical by construction.
 
 Episodes (docs/spec.md §6): sub-environment b, episode e draws its leader and a start sample from a
@@ -17,31 +17,29 @@ when None: truncated).
 Domain randomisation (option ``randomization``, env.randomization; off by default): per
 episode and sub-environment a condition (actuator lag, V2X delay, speed / position noise,
 packet loss) is drawn from the same hash, and the CAVs observe and act through it with the
-semantics of physics.rollout.CavChannel: noise on every position and speed they observe
-(speeds floored at 0), the observation delayed by whole steps, the last message held when a
-packet is lost (never at the episode's first step), and the exact first-order lag on the
-command before the simulator's bounds. The policy's observation and the residual prior see
-that message; reward, collisions and the leader use the true state. Noise and loss come from
-a numpy Generator seeded per episode and drawn in CavChannel's order at reset, so
-``simulate`` with ``episode_options(row)`` reproduces the episode.
+semantics of physics.channel (its ``receive`` is the message path here too): noise on every
+position and speed they observe (speeds floored at 0), the observation delayed by whole
+steps, the last message held when a packet is lost (never at the episode's first step), and
+the exact first-order lag on the command before the simulator's bounds. The policy's
+observation and the residual prior see that message; reward, collisions and the leader use the
+true state. Noise and loss come from a numpy Generator seeded per episode and drawn in
+CavChannel's order at reset, so ``simulate`` with ``episode_options(row)`` reproduces the episode.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from mixedplatoon.env.action import ActionSpec, module_command
-from mixedplatoon.env.history import HistorySpec, LeaderHistory
 from mixedplatoon.env.leaders import LeaderError, LeaderPool
-from mixedplatoon.env.observation import check_variant, module_observation, observation_size
 from mixedplatoon.env.randomization import DomainRandomization, get_randomization
 from mixedplatoon.env.reward import RewardConfig, module_reward
+from mixedplatoon.module.ops import ObservationBuilder
+from mixedplatoon.module.spec import ActionSpec, ModuleSpec, ObservationLayout
+from mixedplatoon.physics.channel import receive
 from mixedplatoon.physics.equilibrium import spacing_error_m
-from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
+from mixedplatoon.physics.kinematics import bounded_ballistic_step, lag_factor, lagged_command
 from mixedplatoon.seeding import splitmix64
 from mixedplatoon.units import (
-    ACCEL_MAX_MPS2,
-    ACCEL_MIN_MPS2,
     DT_S,
     MAX_MODULE_SIZE,
     STANDSTILL_SPACING_M,
@@ -59,7 +57,7 @@ class ModuleCore:
                  obs_variant: str = "paper", episode_steps: int | None = PAPER_EPISODE_STEPS,
                  guided_leaders=None, guided_episodes: int = 0, action: ActionSpec | None = None,
                  randomization: DomainRandomization | str | None = None,
-                 history: HistorySpec | None = None):
+                 spec: ModuleSpec | None = None):
         if not 1 <= int(k) <= MAX_MODULE_SIZE:
             raise ValueError(f"module size k must be in 1..{MAX_MODULE_SIZE}, got {k}")
         if num_envs < 1:
@@ -69,12 +67,16 @@ class ModuleCore:
         self.k = int(k)
         self.num_envs = int(num_envs)
         self.reward_cfg = reward or RewardConfig()
-        self.action_spec = action or ActionSpec()
-        self.obs_variant = check_variant(obs_variant)
-        self.obs_size = observation_size(self.k, obs_variant)
-        self.history_spec = history  # env.history: the module leader's past in the observation
-        if history is not None:
-            self.obs_size += history.size
+        # the module contract (module.spec): given whole, or from obs_variant + action
+        if spec is None:
+            spec = ModuleSpec(self.k, ObservationLayout(obs_variant), action or ActionSpec())
+        elif spec.k != self.k:
+            raise ValueError(f"spec of M_{spec.k} for an env of M_{self.k}")
+        self.spec = spec
+        self.action_spec = spec.action
+        self.obs_variant = spec.observation.variant
+        self.obs_size = spec.obs_dim
+        self._observe = ObservationBuilder(spec, self.num_envs)
         self.episode_steps = episode_steps
         need = 2 if episode_steps is None else episode_steps + 1
         main = self._usable(LeaderPool.coerce(leaders), need, "leaders")
@@ -128,8 +130,6 @@ class ModuleCore:
         self.ep_return = np.zeros(b)
         self.ep_collided = np.zeros(b, bool)
         self.finished = np.zeros(b, bool)
-        self.history = (LeaderHistory(self.history_spec, b) if self.history_spec is not None
-                        else None)
         if self.randomization is not None:
             dr = self.randomization
             n_t = (self.episode_steps if self.episode_steps is not None
@@ -167,17 +167,10 @@ class ModuleCore:
             names += ["ring_cav", "ring_lead"]
         if self.randomization is not None:
             names += list(self._DR_STATE)
-        state = {n: getattr(self, n).copy() for n in names}
-        if self.history is not None:
-            state.update(self.history.get_state())
-        return state
+        return {n: getattr(self, n).copy() for n in names}
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
-        if self.history is not None:
-            self.history.set_state(state)
         for name, value in state.items():
-            if name.startswith("lhist_"):
-                continue
             cur = getattr(self, name)
             if cur.shape != np.shape(value):
                 raise ValueError(f"core state {name}: shape {np.shape(value)} != {cur.shape}")
@@ -203,6 +196,7 @@ class ModuleCore:
             self.episode[rows] += 1
         if rows.size:
             self._start(rows)
+            self._observe.reset_rows(np.isin(np.arange(self.num_envs), rows))
         return self.observe()
 
     def _start(self, rows: np.ndarray) -> None:
@@ -249,9 +243,6 @@ class ModuleCore:
         if self.randomization is not None:
             self._draw_conditions(rows, splitmix64(h2))
             self._receive(rows)
-        if self.history is not None:
-            _, sv, sa = self.seen_state()
-            self.history.reset(rows, sv[rows, 0], sa[rows, 0])
 
     # -- domain randomisation ---------------------------------------------------------------------
     def _draw_conditions(self, rows: np.ndarray, h: np.ndarray) -> None:
@@ -259,9 +250,7 @@ class ModuleCore:
         d = self.randomization.draw(h)
         lag = d["lag_s"]
         self.dr_lag[rows] = lag
-        with np.errstate(divide="ignore"):
-            self.dr_alpha[rows, 0] = np.where(lag > 0, 1.0 - np.exp(-DT_S / np.where(
-                lag > 0, lag, 1.0)), 1.0)
+        self.dr_alpha[rows, 0] = lag_factor(lag, DT_S)
         self.dr_delay[rows] = d["delay_steps"]
         self.dr_speed_std[rows] = d["speed_noise_std"]
         self.dr_pos_std[rows] = d["position_noise_std"]
@@ -296,17 +285,10 @@ class ModuleCore:
     def _receive(self, rows: np.ndarray) -> None:
         """The message the CAVs of ``rows`` hold at their current step (noise, delay, loss)."""
         t = self.t[rows]
-        m = self.hist_x.shape[1]
-        slot = t % m
-        self.hist_x[rows, slot] = self.x[rows] + self.noise_x[rows, t]
-        self.hist_v[rows, slot] = np.maximum(0.0, self.v[rows] + self.noise_v[rows, t])
-        self.hist_a[rows, slot] = self.a[rows]
-        msg = np.maximum(t - self.dr_delay[rows], 0) % m
         arrived = (t == 0) | (self.loss_u[rows, t] >= self.dr_loss[rows])
-        r = rows[arrived]
-        self.seen_x[r] = self.hist_x[r, msg[arrived]]
-        self.seen_v[r] = self.hist_v[r, msg[arrived]]
-        self.seen_a[r] = self.hist_a[r, msg[arrived]]
+        receive((self.hist_x, self.hist_v, self.hist_a), (self.seen_x, self.seen_v, self.seen_a),
+                rows, t, self.x[rows], self.v[rows], self.a[rows], self.noise_x[rows, t],
+                self.noise_v[rows, t], self.dr_delay[rows], arrived)
 
     def episode_options(self, row: int = 0):
         """The current episode's condition of sub-environment ``row`` as SimulationOptions."""
@@ -340,10 +322,7 @@ class ModuleCore:
     def observe(self) -> np.ndarray:
         x, v, a = self.seen_state()
         gap, dv, dd = self.relative_state(x, v)
-        obs = module_observation(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:], self.obs_variant)
-        if self.history is None:
-            return obs
-        return np.concatenate([obs, self.history.block()], axis=1)
+        return self._observe(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:], step=self.t)
 
     # -- one transition for all B subsystems ----------------------------------------------------
     def step(self, actions):
@@ -360,19 +339,18 @@ class ModuleCore:
         sx, sv, sa = self.seen_state()
         if self.action_spec.uses_state:
             gap0, dv0, dd0 = self.relative_state(sx, sv)
-            cmd = module_command(out, dd0, dv0, sa[:, :-1], self.action_spec, gap=gap0,
-                                 speed=sv[:, 1:], pred_speed=sv[:, :-1])
+            cmd = self.spec.command(out, dd0, dv0, sa[:, :-1], gap=gap0, speed=sv[:, 1:],
+                                    pred_speed=sv[:, :-1])
         else:
             cmd = out
         if self.randomization is not None:
-            lagged = self.actual + self.dr_alpha * (cmd - self.actual)
+            lagged = lagged_command(self.actual, cmd, self.dr_alpha)
             self.actual[...] = np.where(self.dr_lag[:, None] > 0, lagged, cmd)
             cmd = self.actual.copy()
         cfg = self.reward_cfg
         pool = self.pool
         v_prev = self.v[:, 1:].copy()
-        bounded = bound_acceleration(v_prev, cmd, DT_S, ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)
-        x_new, v_new, a_eff = ballistic_step(self.x[:, 1:], v_prev, bounded, DT_S)
+        x_new, v_new, a_eff = bounded_ballistic_step(self.x[:, 1:], v_prev, cmd)
         col = self.offset + self.t
         lead_a = pool.accel_mps2[self.leader, col]  # acts from t to t+1
         self.x[:, 0] = pool.position_m[self.leader, col + 1]
@@ -414,9 +392,6 @@ class ModuleCore:
         self.finished |= terminated | truncated
         if self.randomization is not None:
             self._receive(np.arange(self.num_envs))
-        if self.history is not None:
-            _, sv, sa = self.seen_state()
-            self.history.push(sv[:, 0], sa[:, 0])
         info = {"accel": a_eff, "collision": collided, "episode_return": self.ep_return.copy(),
                 "episode_length": self.t.copy(), "reward_per_cav": per_cav}
         return self.observe(), reward, terminated, truncated, info

@@ -30,7 +30,7 @@ from mixedplatoon.metrics import (
     RunMetrics,
     reduction_pct,  # noqa: F401  (re-exported)
 )
-from mixedplatoon.physics.idm import IDMParams, idm_preset
+from mixedplatoon.physics.hdv.registry import resolve_hdv
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
 
 # Controllers every experiment tries, in table order ("idm": all followers HDV by IDM).
@@ -58,7 +58,7 @@ class Harness:
 
     controllers: tuple[str, ...]
     engine: str = "internal"
-    hdv: IDMParams = field(default_factory=lambda: idm_preset("calibrated"))
+    hdv: object = field(default_factory=resolve_hdv)  # a physics.hdv parameter set
     notes: list[str] = field(default_factory=list)
     available: tuple[str, ...] = ()
     skipped: dict[str, str] = field(default_factory=dict)
@@ -90,7 +90,7 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | str | None = None,
+def make_harness(controllers=None, engine: str = "internal", hdv=None,
                  *, skip_missing: bool = False) -> Harness:
     """A Harness: validates names, probes each controller once.
 
@@ -100,7 +100,7 @@ def make_harness(controllers=None, engine: str = "internal", hdv: IDMParams | st
 
     check_engine(engine)  # the name, and for SUMO that it is installed
     names = check_controllers(controllers)
-    params = idm_preset(hdv or "calibrated") if not isinstance(hdv, IDMParams) else hdv
+    params = resolve_hdv(hdv)  # None: the default HDV; 'model[:preset]'; or a parameter set
     h = Harness(names, engine=engine, hdv=params)
     avail = []
     for n in names:

@@ -22,8 +22,9 @@ from mixedplatoon.fileio import atomic_write_json
 def measure_latency(controllers, k: int = 5, steps: int = 300) -> list[dict]:
     """Per-call latency of each available controller inside a real rollout: k CAVs behind a
     sinusoidal leader, one platoon (controller.__call__ timed with perf_counter_ns)."""
+    from mixedplatoon.engines.internal import simulate
     from mixedplatoon.experiments import common as C
-    from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+    from mixedplatoon.physics.rollout import LeaderProfiles
 
     t = np.arange(steps) * 0.1
     leaders = LeaderProfiles.from_speeds([10.0 + 2.0 * np.sin(2 * np.pi * t / 20.0)])
@@ -71,7 +72,7 @@ def data_counts() -> list[dict]:
 # is named in a note on that experiment (never dropped without a word)
 REPRODUCE_DEFAULTS = {"quick": False, "engine": "internal", "controllers": None,
                       "max_leaders": None, "workers": 1, "ray_address": None,
-                      "skip_missing": False}
+                      "skip_missing": False, "hdv": None}
 
 
 def not_applied_note(name: str, dropped: dict) -> str | None:
@@ -86,7 +87,7 @@ def not_applied_note(name: str, dropped: dict) -> str | None:
 def reproduce(out_dir, *, quick: bool = False, engine: str = "internal", workers: int = 1,
               ray_address: str | None = None, controllers=None, max_leaders: int | None = None,
               only=None, latency_json=None, skip_missing: bool = False,
-              progress: bool | None = None) -> dict:
+              progress: bool | None = None, hdv: str | None = None) -> dict:
     """Run the experiments (all, or ``only``) and write DIR/report.html; returns a summary.
 
     ``progress``: a bar / progress lines over the experiments (None: unless quiet)."""
@@ -106,12 +107,19 @@ def reproduce(out_dir, *, quick: bool = False, engine: str = "internal", workers
     options = {"quick": quick, "engine": engine, "controllers": controllers,
                "max_leaders": max_leaders, "workers": workers, "ray_address": ray_address,
                "skip_missing": skip_missing}
+    if hdv is not None:
+        options["hdv"] = hdv
     bar = progress_bar(total=len(names), desc="reproduce", unit="experiment",
                        quiet=None if progress is None else not progress)
     for name in names:
         t0 = time.perf_counter()
         bar.note(f"running {name} ...")
         opts, dropped = catalog.split_options(name, options)
+        if name == "robustness" and hdv is not None:  # its HDV-shift conditions are IDM's
+            if hdv.startswith("idm:"):
+                opts["hdv"] = hdv.partition(":")[2]
+            else:
+                dropped["hdv"] = opts.pop("hdv")
         note = not_applied_note(name, dropped)
         try:
             results[name] = catalog.run(name, out / name, **opts)

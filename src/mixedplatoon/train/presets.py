@@ -100,9 +100,18 @@ class TrainPreset:
     def history_spec(self):
         if self.history_s is None:
             return None
-        from mixedplatoon.env.history import HistorySpec
+        from mixedplatoon.module.history import HistorySpec
 
         return HistorySpec(self.history_s, self.history_sample_s)
+
+    def module_spec(self, k: int):
+        """The module contract (module.spec) of M_k trained with this preset."""
+        from mixedplatoon.module.spec import ModuleSpec, ObservationLayout
+
+        hist = self.history_spec()
+        extra = (hist.block_name,) if hist is not None else ()
+        return ModuleSpec(int(k), ObservationLayout(self.obs_variant, extra=extra),
+                          self.action_spec(k))
 
     def override(self, **changes) -> TrainPreset:
         changes = {k: v for k, v in changes.items() if v is not None}

@@ -238,9 +238,7 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
                 "model_name": f"M_{k}" + ("^0" if energy_weight == 0 else ""),
                 "guided_start": guided is not None, "n_envs": p.n_envs,
                 "reward_config": dataclasses.asdict(core_of(venv).reward_cfg),
-                "training_leaders": int(pool.size), **p.action_spec(k).to_card()}
-        if p.history_spec() is not None:
-            card["history"] = p.history_spec().to_card()
+                "training_leaders": int(pool.size), **core_of(venv).spec.to_card()}
         if (out / "warm_start.json").exists():
             card["warm_start"] = json.loads((out / "warm_start.json").read_text())
         if p.extra.get("deviations"):

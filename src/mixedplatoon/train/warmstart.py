@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mixedplatoon.env.action import ActionSpec, ctgff_prior
+from mixedplatoon.module.ops import ctgff_prior
+from mixedplatoon.module.spec import ActionSpec
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2
 
 
