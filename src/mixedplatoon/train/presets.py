@@ -211,8 +211,7 @@ DEFAULT_DR = dataclasses.replace(
 
 # From-scratch modules (issue 11 item 3): the policy outputs the acceleration ('direct'), only
 # the braking-distance safety cap may clip it; no classical law at run time. PPO starts from a
-# behaviour-cloned copy of the ctg-ff law with the `default` preset's training-split gains
-# (train.warmstart), the critic is trained first with the actor frozen, then PPO fine-tunes
+# behaviour-cloned copy of the registry's ctg-ff law (0.2, 0.6, 0.4; train.warmstart), the critic is trained first with the actor frozen, then PPO fine-tunes
 # with the v3 reward at a small learning rate.
 SCRATCH = dataclasses.replace(
     DEFAULT,
@@ -220,7 +219,7 @@ SCRATCH = dataclasses.replace(
     action_variant="direct-capped",
     log_std_init=-2.0,
     policy_warmup_updates=10,
-    extra={"bc": {"gains": DEFAULT.residual_gains, "steps": 300, "noise_std": 0.3,
+    extra={"bc": {"gains": (0.2, 0.6, 0.4), "steps": 300, "noise_std": 0.3,
                   "epochs": 30, "batch_size": 1024, "lr": 1e-3}},
     notes="from scratch: action direct-capped (policy acceleration, safety cap only), "
     "behaviour-cloning warm start from ctg-ff (teacher not used at run time), reward v3, "
