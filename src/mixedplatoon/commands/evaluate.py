@@ -1,7 +1,8 @@
 """`mixedplatoon evaluate`: a module M_k (any strategy) behind many leaders, with baselines.
 
-Writes DIR/metrics.json (+ DIR/baseline_<name>.json) and prints the comparison table and the
-targets check. See docs/evaluate.md and mixedplatoon.evaluation.
+Writes DIR/metrics.json (+ DIR/baseline_<name>.json) and prints the comparison table (with the
+best linear law and the preview limit on the same leaders), the fuel floor and the targets
+check. See docs/evaluate.md and mixedplatoon.evaluation.
 """
 
 from __future__ import annotations
@@ -38,14 +39,18 @@ import click
               type=click.Choice(["internal", "sumo"], case_sensitive=False))
 @click.option("--min-duration", "min_duration_s", default=30.0, show_default=True,
               type=click.FloatRange(min=0.0), help="Leaders shorter than this are left out (s).")
+@click.option("--limits/--no-limits", default=True, show_default=True,
+              help="Also run the best linear law (gains chosen on the training split), the "
+                   "full-preview QP limit and the fuel floor on the same leaders.")
 def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, module_file,
-            modules_dir, baselines, engine, min_duration_s):
+            modules_dir, baselines, engine, min_duration_s, limits):
     """Evaluate M_k on a pure-CAV subsystem behind every leader of a set."""
     from mixedplatoon.controllers.rl import ModuleError
     from mixedplatoon.evaluation import (
         EvaluationError,
         evaluate_module,
         format_comparison,
+        format_limits,
         format_targets,
         parse_module_size,
         write_result,
@@ -58,7 +63,7 @@ def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, mo
     try:
         result = evaluate_module(
             k, strategy, leaders_spec, [b.lower() for b in baselines], energy_weight, preset,
-            module_file, modules_dir, engine.lower(), min_duration_s or None)
+            module_file, modules_dir, engine.lower(), min_duration_s or None, limits=limits)
     except ModuleError as exc:
         raise click.ClickException(f"module: {exc}") from exc
     except EvaluationError as exc:
@@ -69,6 +74,8 @@ def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, mo
                f"{m['energy_weight']:g}, preset {m['preset']}, {result['n_leaders']} leaders "
                f"({result['leaders']}), engine {result['engine']}")
     click.echo(format_comparison(result))
+    if result.get("limits"):
+        click.echo(format_limits(result))
     click.echo("")
     click.echo("targets (issue 3 item 5):")
     click.echo(format_targets(result["targets"]))

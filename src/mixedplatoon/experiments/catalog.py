@@ -21,12 +21,15 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
                     "Figs. 18-20: 0-100 % CAVs, random order, resumable sweep."),
     "orders": ("mixedplatoon.experiments.orders",
                "Figs. 21-22: random / specific / CAV first / HDV first, resumable sweep."),
+    "limits": ("mixedplatoon.experiments.limits",
+               "Beyond the paper: full-preview QP limit, fuel floor, train-selected linear "
+               "frontier."),
     "string_stability": ("mixedplatoon.experiments.string_stability",
                          "Beyond the paper: frequency-domain head-to-tail gains per controller."),
     "robustness": ("mixedplatoon.experiments.robustness",
                    "Beyond the paper: lag, V2X delay, noise, packet loss, HDV shift, braking."),
 }
-SWEEPS = ("penetration", "orders", "robustness")
+SWEEPS = ("penetration", "orders", "robustness", "limits")
 
 
 class UnknownExperimentError(KeyError, ValueError):

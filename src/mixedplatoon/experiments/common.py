@@ -146,16 +146,18 @@ def build(name: str, strategy: str | None = None):
     return make_controller(name)
 
 
-def simulate(h: Harness, leaders: LeaderProfiles, topology, name: str | None,
+def simulate(h: Harness, leaders: LeaderProfiles, topology, name,
              strategy: str | None = None) -> Rollout:
-    """One batched run on the harness's engine; ``name`` None or 'idm' -> all HDV."""
+    """One batched run on the harness's engine; ``name`` None or 'idm' -> all HDV; a registry
+    name, or a controller object (reset + __call__) that is used as given."""
     from mixedplatoon.engines import get_engine
 
     sim = get_engine(h.engine)
-    if name in (None, HDV):
+    if name is None or (isinstance(name, str) and name == HDV):
         n = len(topology) if not isinstance(topology, int) else topology
         return sim(leaders, "1" * n, None, h.hdv)
-    return sim(leaders, topology, build(name, strategy), h.hdv)
+    ctrl = build(name, strategy) if isinstance(name, str) else name
+    return sim(leaders, topology, ctrl, h.hdv)
 
 
 def subset(leaders: LeaderProfiles, idx: Sequence[int]) -> LeaderProfiles:
@@ -207,6 +209,20 @@ def summary_row(label: str, metrics: RunMetrics, **extra) -> dict:
     row["per_vehicle"] = s["per_vehicle"]
     row.update(extra)
     return row
+
+
+def pooled_share_below(metrics: RunMetrics, roles_kept=("cav", "hdv")) -> float | None:
+    """Share of all follower steps (non-collided leaders) with a time gap < g_t = 0.6 s:
+    per-vehicle shares weighted by their valid steps (steps below v = 0.1 m/s count as safe,
+    as in metrics)."""
+    veh = metrics.vehicles
+    keep = (~veh["collided"].to_numpy(bool)) & veh["role"].isin(roles_kept).to_numpy()
+    share = veh.loc[keep, "share_time_gap_below_0_6"].to_numpy(float)
+    steps = veh.loc[keep, "valid_steps"].to_numpy(float)
+    ok = np.isfinite(share)
+    if not ok.any() or steps[ok].sum() == 0:
+        return None
+    return float((share[ok] * steps[ok]).sum() / steps[ok].sum())
 
 
 def vehicles_frame(label: str, metrics: RunMetrics, **columns) -> pd.DataFrame:

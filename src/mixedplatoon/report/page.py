@@ -1,6 +1,8 @@
-"""The one-page HTML report: every experiment's section with the paper's numbers beside the
-project's, an explanation of each difference generated from the numbers, figures embedded as
-base64 PNG (the file is self-contained), and a compute-cost section."""
+"""The one-page HTML report: a verdict table first (report.verdict: each headline result of the
+paper, the project's number, the physical limit, a status), then every experiment's section
+with the paper's numbers beside the project's, an explanation of each difference generated
+from the numbers, figures embedded as base64 PNG (the file is self-contained), a compute-cost
+section and a figure list."""
 
 from __future__ import annotations
 
@@ -74,10 +76,20 @@ def explain(comp: Mapping) -> str:
     return text + f", i.e. {'better than' if better else 'worse than'} the paper."
 
 
-def _img(path: Path, alt: str) -> str:
+def _img(path: Path, alt: str, fig_id: str = "") -> str:
     data = base64.b64encode(path.read_bytes()).decode("ascii")
-    return (f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"/>'
+    ident = f' id="{html.escape(fig_id)}"' if fig_id else ""
+    return (f'<figure{ident}><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"/>'
             f"<figcaption>{html.escape(alt)}</figcaption></figure>")
+
+
+def figure_id(name: str, fig: str) -> str:
+    """The anchor of one figure of a section (the figure list links to it)."""
+    return f"fig-{name}-{Path(fig).stem}"
+
+
+# Module pages and the frontier figure of the limits experiment they show (k CAVs).
+FRONTIER_ON_PAGES = {"two_vehicle": 1, "six_vehicle": 5, "generalisation": 5}
 
 
 def _table(rows: Sequence[Mapping], columns: Sequence[str]) -> str:
@@ -124,7 +136,8 @@ EXTRA_COLUMNS = {
 }
 
 
-def section_html(name: str, result: Mapping, exp_dir: Path) -> str:
+def section_html(name: str, result: Mapping, exp_dir: Path,
+                 extra_figures: Sequence[tuple[Path, str]] = ()) -> str:
     title = result.get("title", name)
     parts = [f'<section id="{name}"><h2>{html.escape(title)}</h2>']
     if result.get("error"):
@@ -168,7 +181,10 @@ def section_html(name: str, result: Mapping, exp_dir: Path) -> str:
     for fig in result.get("figures", []):
         p = exp_dir / fig
         if p.is_file():
-            parts.append(_img(p, f"{name}: {Path(fig).stem}"))
+            parts.append(_img(p, f"{name}: {Path(fig).stem}", figure_id(name, fig)))
+    for p, alt in extra_figures:
+        if p.is_file():
+            parts.append(_img(p, alt))
     parts.append(f"<p class='meta'>wall time {result.get('wall_s', 'n/a')} s, engine "
                  f"{html.escape(str(result.get('engine', '')))}, quick {result.get('quick')}</p>")
     parts.append("</section>")
@@ -179,7 +195,62 @@ CSS = """body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em;co
 table{border-collapse:collapse;font-size:12px;margin:0.5em 0}td,th{border:1px solid #ccc;
 padding:2px 6px}th{background:#eee}img{max-width:100%}figure{margin:0.5em 0}
 .error{color:#a00}.rl{background:#fff6e0;padding:4px}.causes{color:#555;font-style:italic}
-figcaption{font-size:11px;color:#666}"""
+figcaption{font-size:11px;color:#666}.verdict td{font-size:13px}.verdict .met{background:#e6f4e6}
+.verdict .missed{background:#fdecea}.verdict .beyond{background:#eef0f8}"""
+
+
+def verdict_html(results: Mapping[str, Mapping]) -> str:
+    """The summary table that opens the page (report.verdict)."""
+    from mixedplatoon.report.verdict import verdict_rows
+
+    rows = verdict_rows(results)
+    head = "".join(f"<th>{c}</th>" for c in ("figure", "headline result", "paper", "project",
+                                              "physical limit on this data", "status"))
+    body = []
+    for r in rows:
+        u = r["unit"] if r["unit"] not in ("", None) else ""
+        u = (" %" if u == "%" else f" {u}") if u else ""
+        limit = (f"{_fmt(r['limit'])}{u} ({r['limit_label']})" if r["limit"] is not None
+                 else r["limit_label"])
+        cls = "met" if r["status"] == "met" else ("beyond" if r["status"].startswith("beyond")
+                                                   else "missed")
+        link = f'<a href="#{r["experiment"]}">{html.escape(r["headline"])}</a>'
+        body.append(f"<tr class='{cls}'><td>{r['figure']}</td><td>{link}</td>"
+                    f"<td>{html.escape(_fmt(r['paper']) + u)}</td>"
+                    f"<td>{html.escape(_fmt(r['project']) + u)}</td>"
+                    f"<td>{html.escape(limit)}</td><td><strong>{html.escape(r['status'])}"
+                    "</strong></td></tr>")
+    n_met = sum(r["status"] == "met" for r in rows)
+    n_beyond = sum(r["status"] == "beyond the limit on this data" for r in rows)
+    return ('<section id="verdict"><h2>Verdict: does the project reproduce the paper?</h2>'
+            f"<p>{n_met} of {len(rows)} headline results met; {n_beyond} lie beyond the "
+            "physical limit computed on this data (experiment limits: the full-preview QP, "
+            "which knows every future leader state, and the fuel floor of a follower cruising "
+            "at the leader's mean speed).</p>"
+            f"<table class='verdict'><thead><tr>{head}</tr></thead><tbody>{''.join(body)}"
+            "</tbody></table></section>")
+
+
+def figure_list_html(results: Mapping[str, Mapping], out_dir: Path) -> str:
+    items = []
+    for name, r in results.items():
+        for fig in r.get("figures", []):
+            if (out_dir / name / fig).is_file():
+                items.append(f'<li><a href="#{figure_id(name, fig)}">'
+                             f"{html.escape(r.get('title', name))}: "
+                             f"{html.escape(Path(fig).stem)}</a></li>")
+    return ('<section id="figures"><h2>Figure list</h2><ol>' + "".join(items)
+            + "</ol></section>")
+
+
+def _frontier_figures(name: str, results: Mapping[str, Mapping], out: Path):
+    k = FRONTIER_ON_PAGES.get(name)
+    lim = results.get("limits") or {}
+    fig = f"figures/frontier_k{k}.png"
+    if k is None or fig not in lim.get("figures", []):
+        return ()
+    return ((out / "limits" / fig, f"{name}: frontier of DR against running cost for k = {k} "
+             "(experiment limits; preview QP = the limit)"),)
 
 
 def render(results: Mapping[str, Mapping], out_dir, meta: Mapping) -> str:
@@ -187,11 +258,12 @@ def render(results: Mapping[str, Mapping], out_dir, meta: Mapping) -> str:
     toc = "".join(f'<li><a href="#{n}">{html.escape(r.get("title", n))}</a></li>'
                   for n, r in results.items())
     body = [f"<h1>mixedplatoon: reproduction of Shi et al. (paper Sec. 4)</h1>"
-            f"<p>{html.escape(meta.get('summary', ''))}</p><ul>{toc}"
-            '<li><a href="#data">Data counts</a></li>'
-            '<li><a href="#compute">Compute cost</a></li></ul>']
+            f"<p>{html.escape(meta.get('summary', ''))}</p>", verdict_html(results),
+            f'<ul>{toc}<li><a href="#data">Data counts</a></li>'
+            '<li><a href="#compute">Compute cost</a></li>'
+            '<li><a href="#figures">Figure list</a></li></ul>']
     for name, r in results.items():
-        body.append(section_html(name, r, out / name))
+        body.append(section_html(name, r, out / name, _frontier_figures(name, results, out)))
     data = meta.get("data_counts", [])
     body.append('<section id="data"><h2>Data counts</h2>'
                 + _table(data, ("quantity", "paper", "project")) + "</section>")
@@ -203,6 +275,7 @@ def render(results: Mapping[str, Mapping], out_dir, meta: Mapping) -> str:
                                                    "calls"))
                 + f"<p>total wall time {comp.get('total_wall_s', 'n/a')} s on "
                   f"{html.escape(str(comp.get('machine', '')))}</p></section>")
+    body.append(figure_list_html(results, out))
     return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>mixedplatoon report"
             f"</title><style>{CSS}</style></head><body>{''.join(body)}</body></html>")
 

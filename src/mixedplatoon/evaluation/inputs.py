@@ -1,0 +1,100 @@
+"""What an evaluation takes: the module size, the strategy, the leaders, the module files."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mixedplatoon.controllers.rl import (
+    ModuleController,
+    ModuleError,
+    check_module_size,
+    load_module,
+    load_numpy_policy,
+)
+from mixedplatoon.data.model import DataError, FieldPlatoon
+from mixedplatoon.topology import TopologyError, strategy_partition
+
+BASELINES = ("field", "idm", "ctg", "ctg-ff")
+DEFAULT_MIN_DURATION_S = 30.0
+
+
+class EvaluationError(ValueError):
+    """Evaluation settings that cannot be used (names the setting and the value)."""
+
+
+def parse_module_size(k) -> int:
+    """1..5 from an int or a string; anything else raises ModuleError naming the value."""
+    if isinstance(k, str):
+        text = k.strip()
+        if not text.lstrip("-").isdigit():
+            raise ModuleError(f"module size {k!r} is not an integer 1..5")
+        k = int(text)
+    return check_module_size(k)
+
+
+def strategy_sizes(strategy: str, k: int) -> tuple[int, ...]:
+    """Module sizes of a strategy for k CAVs; a partition must sum to k (EvaluationError)."""
+    try:
+        return tuple(strategy_partition(strategy, k))
+    except TopologyError as exc:
+        raise EvaluationError(f"--strategy {strategy!r} for --module {k}: {exc}") from exc
+
+
+def load_leaders(spec: str, min_duration_s: float | None = DEFAULT_MIN_DURATION_S
+                 ) -> list[FieldPlatoon]:
+    """'heldout' (default), 'train', shipped ids, or a path in any supported format."""
+    from mixedplatoon.data import resolve_leaders
+
+    try:
+        platoons = list(resolve_leaders(spec, min_duration_s))
+    except FileNotFoundError as exc:
+        raise EvaluationError(f"--leaders {spec!r}: {exc}") from exc
+    except (DataError, KeyError, ValueError) as exc:
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        raise EvaluationError(
+            f"--leaders {spec!r}: {msg} (use 'heldout', 'train', a shipped id or a data file)"
+        ) from exc
+    return platoons
+
+
+class FileModuleController(ModuleController):
+    """ModuleController whose subsystems of the file's size use the module in ``module_file``
+    (the other sizes come from the shipped modules or ``modules_dir``)."""
+
+    def __init__(self, module_file, **options):
+        super().__init__(**options)
+        self.module_file = Path(module_file)
+        self._file_policy = load_numpy_policy(self.module_file)
+        self.file_k = self._file_policy.k
+
+    def reset(self, n_platoons: int, topology) -> None:
+        from mixedplatoon.topology import decompose
+
+        self.subsystems = decompose(topology, strategy=self.strategy)
+        self.policies = [
+            self._file_policy if s.size == self.file_k
+            else load_module(s.size, self.energy_weight, self.preset, self.modules_dir)
+            for s in self.subsystems
+        ]
+
+
+def module_controller(k: int, strategy: str = "cooperative", energy_weight: float = 2.5,
+                      preset: str = "default", module_file=None, modules_dir=None
+                      ) -> ModuleController:
+    """The module controller of an evaluation, with every module it needs loaded (errors now,
+    naming the file, not at the first simulation step)."""
+    k = parse_module_size(k)
+    sizes = strategy_sizes(strategy, k)
+    options = {"energy_weight": energy_weight, "strategy": strategy, "preset": preset,
+               "modules_dir": modules_dir}
+    if module_file is not None:
+        ctrl = FileModuleController(module_file, **options)
+        if ctrl.file_k not in sizes:
+            need = ", ".join(f"M_{s}" for s in sorted(set(sizes)))
+            raise ModuleError(
+                f"{module_file}: this module controls {ctrl.file_k} CAVs (M_{ctrl.file_k}), "
+                f"but --module {k} --strategy {strategy} needs {need}")
+    else:
+        ctrl = ModuleController(**options)
+    ctrl.reset(1, (0,) * k)  # loads every module: a missing file raises ModuleError here
+    return ctrl

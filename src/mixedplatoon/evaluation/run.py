@@ -1,0 +1,118 @@
+"""`evaluate_module`: the whole evaluation on the experiments' harness, as a JSON-ready dict."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+from mixedplatoon.evaluation.inputs import (
+    BASELINES,
+    DEFAULT_MIN_DURATION_S,
+    EvaluationError,
+    load_leaders,
+    module_controller,
+    parse_module_size,
+    strategy_sizes,
+)
+from mixedplatoon.evaluation.sections import field_section, section
+from mixedplatoon.evaluation.targets import check_targets
+from mixedplatoon.experiments import common as C
+from mixedplatoon.metrics import evaluate
+
+
+def harness(engine: str, hdv=None) -> C.Harness:
+    """The experiments' harness for an evaluation (engine and HDV model checked here)."""
+    try:
+        return C.make_harness((), engine, hdv)
+    except ValueError as exc:
+        raise EvaluationError(f"--engine: {exc}") from exc
+
+
+def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = "heldout",
+                    baselines: Sequence[str] = (), energy_weight: float = 2.5,
+                    preset: str = "default", module_file=None, modules_dir=None,
+                    engine: str = "internal", min_duration_s: float | None =
+                    DEFAULT_MIN_DURATION_S, hdv=None, limits: bool = True) -> dict:
+    """The whole evaluation as a JSON-ready dict (see the package doc). With ``limits`` the
+    best linear law, the preview-QP limit and the fuel floor on the same leaders are added."""
+    from mixedplatoon.data.model import leader_profiles
+
+    k = parse_module_size(k)
+    strategy = strategy.strip().lower()
+    sizes = strategy_sizes(strategy, k)
+    bad = [b for b in baselines if b not in BASELINES]
+    if bad:
+        raise EvaluationError(f"unknown --baseline {bad[0]!r}: use {', '.join(BASELINES)}")
+    h = harness(engine, hdv)
+    if isinstance(leaders, str):
+        spec = leaders
+        platoons = load_leaders(leaders, min_duration_s)
+    else:
+        spec, platoons = "given", list(leaders)
+    if not platoons:
+        raise EvaluationError("no leaders to evaluate on")
+    ctrl = module_controller(k, strategy, energy_weight, preset, module_file, modules_dir)
+    topo = (0,) * k
+
+    def run(name, plats):
+        lp = leader_profiles(list(plats))
+        if name == "module":
+            c = module_controller(k, strategy, energy_weight, preset, module_file, modules_dir)
+            return evaluate(C.simulate(h, lp, topo, c))
+        return evaluate(C.simulate(h, lp, topo, None if name == "idm" else name))
+
+    lp = leader_profiles(platoons)
+    module_metrics = evaluate(C.simulate(h, lp, topo, ctrl))
+    result = {
+        "module": {"k": k, "strategy": strategy, "sizes": list(sizes),
+                   "energy_weight": float(energy_weight), "preset": preset,
+                   "module_file": str(module_file) if module_file else None,
+                   "modules_dir": str(modules_dir) if modules_dir else None,
+                   "cards": [{kk: p.card.get(kk) for kk in ("model_name", "module_k",
+                              "reward_variant", "obs_variant", "timesteps", "seed",
+                              "action_variant") if kk in p.card} for p in ctrl.policies],
+                   "paths": [p.path for p in ctrl.policies]},
+        "leaders": spec, "engine": engine, "topology": "0" * k,
+        "min_duration_s": min_duration_s,
+        "dampening_reference": "platoon leader (vehicle 0)",
+    }
+    result.update(section("module", module_metrics, topo))
+    result["baselines"] = {}
+    for name in dict.fromkeys([*baselines, "ctg"]):  # ctg always: it is a target
+        if name == "field":
+            result["baselines"]["field"] = field_section(platoons, k, run, h.notes)
+            continue
+        sec = section(name, run(name, platoons), (1,) * k if name == "idm" else topo)
+        sec["requested"] = name in baselines
+        result["baselines"][name] = sec
+    if k == 1 and "field" not in result["baselines"]:  # the M_1 targets compare with field
+        sec = field_section(platoons, k, run, h.notes)
+        sec["requested"] = False
+        result["baselines"]["field"] = sec
+    if limits:
+        from mixedplatoon.evaluation.limits import limit_sections
+
+        lim = limit_sections(h, lp, k, result["platoon"].get("running_cost"))
+        for n in lim.pop("notes"):
+            h.note(n)
+        result["limits"] = lim
+    result["targets"] = check_targets(result)
+    result["notes"] = h.notes
+    return result
+
+
+def write_result(out_dir, result: dict) -> Path:
+    """DIR/metrics.json (module + all sections) and DIR/baseline_<name>.json, atomically."""
+    from mixedplatoon.runner import atomic_write_json
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    clean = C._clean(result)
+    files = {}
+    for name, sec in clean["baselines"].items():
+        path = out / f"baseline_{name}.json"
+        atomic_write_json(path, sec)
+        files[name] = path.name
+    clean["files"] = files
+    atomic_write_json(out / "metrics.json", clean)
+    return out / "metrics.json"

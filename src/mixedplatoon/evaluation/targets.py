@@ -1,0 +1,84 @@
+"""The targets of a module evaluation (paper Sec. 4.2) as rows: pass / fail / n/a, or
+"beyond limit" when the limit computed on the same leaders (the fuel floor) cannot reach it."""
+
+from __future__ import annotations
+
+import math
+
+from mixedplatoon.evaluation.sections import last_vehicle
+from mixedplatoon.metrics import reduction_pct as reduction
+from mixedplatoon.units import SAFE_TIME_GAP_S
+
+TARGET_DR_CAV5 = 0.32
+TARGET_FUEL_DECREASE_PCT = 28.0
+TARGET_FIELD_REDUCTIONS_PCT = {"dampening_ratio": 36.3, "comfort_cost": 53.9,
+                               "fuel_ml_per_s": 11.8}
+TARGET_TIME_GAP_SHARE = 0.99
+BETTER_RTOL = 1e-6  # "better than ctg" means lower by more than float round-off
+BEYOND_LIMIT = "beyond limit"
+
+
+def _finite(x) -> bool:
+    return x is not None and math.isfinite(float(x))
+
+
+def _row(name, value, target, passed, unit="", note=""):
+    if passed and not _finite(value):
+        passed = False  # a non-finite value never passes
+    return {"target": name, "value": value, "threshold": target, "unit": unit,
+            "status": "n/a" if passed is None else ("pass" if passed else "fail"), "note": note}
+
+
+def check_targets(result: dict) -> list[dict]:
+    """The targets as pass / fail / n/a (/ beyond limit) rows with the numbers."""
+    k = result["module"]["k"]
+    rows = []
+    dr5 = last_vehicle(result, "dampening_ratio")
+    rows.append(_row("DR at CAV 5 (M_5) <= 0.32", dr5, TARGET_DR_CAV5,
+                     None if k != 5 or dr5 is None else dr5 <= TARGET_DR_CAV5,
+                     note="" if k == 5 else f"applies to k = 5 (this run: k = {k})"))
+    lead_fuel = result["vehicles"][0].get("fuel_ml_per_s")
+    dec = reduction(last_vehicle(result, "fuel_ml_per_s"), lead_fuel)
+    fuel = _row("fuel decrease leader -> CAV 5 >= 28 %", dec, TARGET_FUEL_DECREASE_PCT,
+                None if k != 5 or dec is None else dec >= TARGET_FUEL_DECREASE_PCT, "%",
+                note="" if k == 5 else f"applies to k = 5 (this run: k = {k})")
+    floor = ((result.get("limits") or {}).get("fuel_floor") or {}).get("floor_vs_leader_pct")
+    if floor is not None:
+        fuel["limit"] = floor
+        fuel["note"] = (fuel["note"] + "; " if fuel["note"] else "") + \
+            f"fuel floor {floor:.1f} % on these leaders"
+        if k == 5 and fuel["status"] == "fail" and floor < TARGET_FUEL_DECREASE_PCT:
+            fuel["status"] = BEYOND_LIMIT
+    rows.append(fuel)
+    field = result["baselines"].get("field")
+    for key, thr in TARGET_FIELD_REDUCTIONS_PCT.items():
+        value, note, ok = None, "", None
+        if k != 1:
+            note = f"applies to M_1 (this run: k = {k})"
+        elif field is None or field.get("fallback"):
+            note = "no recorded followers for these leaders"
+        else:
+            mod = field["module_on_field_leaders"]["platoon"].get(key)
+            value = reduction(mod, field["platoon"].get(key))
+            ok = value is not None and value >= thr
+            note = f"module {mod:.4g} vs field {field['platoon'].get(key):.4g}" \
+                if mod is not None else ""
+        rows.append(_row(f"M_1 vs field: {key} reduction >= {thr} %", value, thr, ok, "%",
+                         note))
+    ctg = result["baselines"]["ctg"]
+    for key, label in (("dampening_ratio", "DR at last CAV"), ("running_cost", "running cost"),
+                       ("fuel_ml_per_s", "fuel")):
+        if key == "dampening_ratio":
+            mine, theirs = last_vehicle(result, key), last_vehicle(ctg, key)
+        else:
+            mine, theirs = result["platoon"].get(key), ctg["platoon"].get(key)
+        ok = None if mine is None or theirs is None else mine < theirs * (1 - BETTER_RTOL)
+        rows.append(_row(f"better than ctg on {label}", mine, theirs, ok,
+                         note=f"ctg {theirs:.4g}" if theirs is not None else ""))
+    rows.append(_row("zero collisions", result["n_collided"], 0, result["n_collided"] == 0,
+                     "leaders", note=", ".join(result["collided"][:5])))
+    share = result["platoon"].get("share_time_gap_below_0_6_pooled")
+    ok_share = None if share is None else (1.0 - share) >= TARGET_TIME_GAP_SHARE
+    rows.append(_row(f"time gap >= {SAFE_TIME_GAP_S} s in >= 99 % of CAV steps",
+                     None if share is None else 100.0 * (1.0 - share), 99.0, ok_share, "%"))
+    return rows

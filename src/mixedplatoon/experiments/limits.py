@@ -1,0 +1,490 @@
+"""Control limits on the held-out leaders: the preview QP, the fuel floor, the linear frontier.
+
+Beside the controllers (RL modules included) on the same held-out leaders as the modules'
+experiments, for k = 1 and k = 5 CAVs behind each leader (``sizes``):
+
+- **preview QP**: controllers.preview, all future leader states known, one sparse OSQP problem
+  per leader with the simulator's dynamics, bounds and the 0.6 s time gap, for a sweep of
+  acceleration weights (on every CAV; in the full run also on the last CAV only). Its plans are
+  replayed through the engine and scored by metrics like any controller. The preview curve is
+  the limit of DR against running cost that no causal law can pass on these leaders.
+- **fuel floor**: a follower cruising at each leader's mean speed with a = 0 (VT-Micro, the same
+  steps the indexes average over). It is the floor of a follower that keeps the leader's pace
+  without accelerating; a target fuel decrease larger than the floor's is beyond the data.
+- **linear frontier**: a grid of ctg-ff gains (a = k_s dd + k_v dv + k_a a_pred) scored on the
+  TRAINING leaders only; the gains that are Pareto-optimal there (DR at the last CAV against
+  running cost, 0 collisions, time gap >= 0.6 s in >= 99 % of CAV steps) are then run on the
+  held-out leaders. The "best linear law" is the train-selected gains with the lowest DR whose
+  training running cost is no higher than ctg-ff's (registry gains).
+
+Every part is a cell of runner.run_tasks stored under ``<out>/cells``: a rerun skips finished
+cells, an interrupted run resumes.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from mixedplatoon.experiments import common as C
+
+NAME = "limits"
+TITLE = "Control limits: full-preview QP, fuel floor, train-selected linear frontier"
+CELL_VERSION = 1
+PREVIEW_CELL_VERSION = 2  # 2: weights as multiples of the comfort weight
+SIZES = (1, 5)
+# acceleration weights as multiples of the comfort weight M = 0.5 (controllers.preview)
+WEIGHTS_FULL = (1.0, 2.0, 3.0, 5.0, 10.0, 25.0, 100.0)
+WEIGHTS_LAST_FULL = (3.0, 10.0, 25.0, 100.0)  # on the last CAV only (k > 1)
+WEIGHTS_QUICK = (1.0, 3.0, 25.0)
+WEIGHTS_LAST_QUICK = (25.0,)
+# quick run: the leaders of the experiments whose headline numbers the limits sit beside
+# (two_vehicle: the first 6 held-out leaders for k = 1; generalisation: the first 4)
+QUICK_LEADERS = {1: 6}
+QUICK_LEADERS_OTHER = 4
+QUICK_TRAIN_LEADERS = 12
+GRID_KS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 1.5)
+GRID_KV = (0.2, 0.4, 0.6, 0.8, 1.0, 1.5, 2.0, 3.0)
+GRID_KA = (0.0, 0.2, 0.4, 0.6, 0.8)
+QUICK_GRID = ((0.1, 0.2, 0.4), (0.4, 0.6, 1.0), (0.0, 0.4, 0.6))
+GAINS_PER_CELL = 50
+REFERENCE_GAINS = (0.2, 0.6, 0.4)  # ctg-ff of controllers.registry
+MAX_SHARE_BELOW = 0.01
+PAPER_FUEL_DECREASE_PCT = 100.0 * (1.23 - 0.88) / 1.23  # Fig. 15: leader 1.23, CAV 5 0.88 ml/s
+# the paper's M_1 reductions vs the recorded follower (Fig. 10)
+PAPER_FIELD_REDUCTIONS_PCT = {"dampening_ratio": 36.3, "comfort_cost": 53.9,
+                              "fuel_ml_per_s": 11.8}
+FIELD_KEYS = tuple(PAPER_FIELD_REDUCTIONS_PCT)
+
+
+# ------------------------------------------------------------------------------ scoring
+def score_metrics(metrics) -> dict:
+    """The numbers a frontier point carries: means over the non-collided leaders."""
+    row = C.summary_row("", metrics)
+    fuel = row["per_vehicle"].get("fuel_ml_per_s", [])
+    lead = C.fnum(fuel[0]) if fuel else None
+    last = C.fnum(fuel[-1]) if fuel else None
+    return {
+        "n_leaders": row["n_platoons"], "n_collided": row["n_collided"],
+        "dr_last": row["last_dampening_ratio"], "running_cost": row["running_cost"],
+        "comfort_cost": row["comfort_cost"],
+        "control_efficiency_cost": row["control_efficiency_cost"],
+        "fuel_ml_per_s": row["fuel_ml_per_s"], "fuel_last_ml_per_s": last,
+        "fuel_leader_ml_per_s": lead,
+        "fuel_last_vs_leader_pct": C.reduction_pct(last, lead),
+        "min_time_gap_s": row["min_time_gap_s"],
+        "share_below_0_6_pooled": C.pooled_share_below(metrics),
+        "follower": {key: C.vehicle_mean(row, key, 1) for key in FIELD_KEYS},
+    }
+
+
+def _profiles(ids: Sequence[str]):
+    from mixedplatoon.data import leader_profiles, resolve_leaders
+
+    return leader_profiles(resolve_leaders(",".join(ids)))
+
+
+# ------------------------------------------------------------------------------ cells
+def preview_cell(v: int, k: int, on: str, weight: float, leaders: list, engine: str) -> dict:
+    """Preview QP behind every leader (one OSQP problem each), replayed and scored."""
+    from mixedplatoon.controllers.preview import PlanReplay, acceleration_weights, solve_profiles
+    from mixedplatoon.engines import get_engine
+    from mixedplatoon.metrics import evaluate
+    from mixedplatoon.physics.idm import idm_preset
+
+    lp = _profiles(leaders)
+    plans = solve_profiles(lp, k, acceleration_weights(k, weight, on))
+    m = evaluate(get_engine(engine)(lp, "0" * k, PlanReplay(plans), idm_preset("calibrated")))
+    out = score_metrics(m)
+    out.update(weight=float(weight), on=on, n_soft=int(sum(p.soft for p in plans)),
+               max_slack_m=float(max(p.max_slack_m for p in plans)),
+               objective_ft=float(np.mean([p.objective_ft for p in plans])))
+    return out
+
+
+def controller_cell(v: int, k: int, name: str, leaders: list, engine: str, hdv: str) -> dict:
+    """One controller (or 'idm': k IDM HDVs) behind the leaders, scored."""
+    from mixedplatoon.metrics import evaluate
+
+    h = C.Harness((name,), engine=engine, hdv=C.idm_preset(hdv))
+    lp = _profiles(leaders)
+    topo = "1" * k if name == C.HDV else "0" * k
+    return score_metrics(evaluate(C.simulate(h, lp, topo, name, strategy="cooperative")))
+
+
+def linear_train_cell(v: int, k: int, gains: list, n_train: int | None) -> list[dict]:
+    """Grid rows of ctg-ff gains on the training leaders (baselines.score_gains)."""
+    from mixedplatoon.baselines import score_gains, training_profiles
+
+    rows = score_gains(training_profiles(n_train), [tuple(g) for g in gains], n_cavs=k)
+    return [{key: C.fnum(val) if isinstance(val, float) else val for key, val in r.items()}
+            for r in rows]
+
+
+def linear_cell(v: int, k: int, gains: list, leaders: list, engine: str) -> dict:
+    """One gain triple behind the (held-out) leaders, scored like every other point."""
+    from mixedplatoon.controllers.linear import ConstantTimeGap
+    from mixedplatoon.engines import get_engine
+    from mixedplatoon.metrics import evaluate
+
+    ks, kv, ka = gains
+    ctrl = ConstantTimeGap(ks, kv, ka, name="ctg-ff")
+    lp = _profiles(leaders)
+    return score_metrics(evaluate(get_engine(engine)(lp, "0" * k, ctrl,
+                                                     C.idm_preset("calibrated"))))
+
+
+# ------------------------------------------------------------------------------ selection
+def feasible(row: dict) -> bool:
+    share = row.get("share_below_0_6")
+    return (row.get("n_collided") == 0 and share is not None and share <= MAX_SHARE_BELOW
+            and row.get("running_cost") is not None and row.get("dr_last") is not None)
+
+
+def pareto(rows: Sequence[dict], x: str = "running_cost", y: str = "dr_last") -> list[dict]:
+    """The rows no other row beats on both x and y (lower is better), sorted by x."""
+    pts = sorted((r for r in rows if r.get(x) is not None and r.get(y) is not None),
+                 key=lambda r: (r[x], r[y]))
+    front, best = [], float("inf")
+    for r in pts:
+        if r[y] < best:
+            front.append(r)
+            best = r[y]
+    return front
+
+
+def best_at_budget(rows: Sequence[dict], budget: float | None, x: str = "running_cost",
+                   y: str = "dr_last") -> dict | None:
+    """The row with the lowest y among those with x <= budget (None if there is none)."""
+    if budget is None:
+        return None
+    ok = [r for r in rows if r.get(x) is not None and r.get(y) is not None and r[x] <= budget]
+    return min(ok, key=lambda r: r[y]) if ok else None
+
+
+def select_linear(train_rows: Sequence[dict]) -> dict:
+    """Train-side selection: the feasible Pareto front and the best law at ctg-ff's cost."""
+    ref = next((r for r in train_rows if _gains(r) == REFERENCE_GAINS), None)
+    ok = [r for r in train_rows if feasible(r)]
+    front = pareto(ok)
+    best = best_at_budget(ok, ref["running_cost"] if ref else None)
+    return {"reference": ref, "front": front, "best": best, "n_feasible": len(ok),
+            "n_grid": len(train_rows)}
+
+
+def _gains(r: dict) -> tuple[float, float, float]:
+    return (float(r["k_s"]), float(r["k_v"]), float(r["k_a"]))
+
+
+def linear_grid(quick: bool) -> list[tuple[float, float, float]]:
+    ks, kv, ka = QUICK_GRID if quick else (GRID_KS, GRID_KV, GRID_KA)
+    grid = list(itertools.product(ks, kv, ka))
+    if REFERENCE_GAINS not in grid:
+        grid.insert(0, REFERENCE_GAINS)
+    return grid
+
+
+# ------------------------------------------------------------------------------ fuel floor
+def fuel_floor(leaders) -> dict:
+    """Cruise floor over LeaderProfiles: mean over leaders of e(vbar, 0), vbar the leader's
+    mean speed over the steps the indexes cover (t = 0..n-2), beside the leaders' own fuel
+    over the same steps."""
+    from mixedplatoon.fuel import vt_micro
+
+    floor, lead = [], []
+    for b in range(leaders.n_platoons):
+        n = int(leaders.n_samples[b]) - 1  # valid steps of a rollout behind this leader
+        v = leaders.speed_mps[b, :n]
+        a = leaders.accel_mps2[b, :n]
+        floor.append(float(vt_micro(float(v.mean()), 0.0)))
+        lead.append(float(np.mean(vt_micro(v, a))))
+    f, ld = float(np.mean(floor)), float(np.mean(lead))
+    return {"floor_ml_per_s": f, "leader_ml_per_s": ld,
+            "floor_vs_leader_pct": C.reduction_pct(f, ld), "n_leaders": leaders.n_platoons,
+            "per_leader_floor_ml_per_s": floor}
+
+
+# ------------------------------------------------------------------------------ run
+def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
+        controllers=None, max_leaders: int | None = None, sizes=SIZES, workers: int = 1,
+        ray_address: str | None = None, hdv: str = "calibrated", progress: bool = False,
+        weights=None, **_ignored) -> dict:
+    from mixedplatoon.data import heldout_leaders, leader_profiles, training_leaders
+    from mixedplatoon.runner import CellStore, run_tasks
+
+    t0 = time.perf_counter()
+    out = Path(out_dir)
+    sizes = tuple(int(k) for k in sizes)
+    for k in sizes:
+        if not 1 <= k <= 5:
+            raise C.ExperimentError(f"limits: module size {k} is not 1..5")
+    h = C.make_harness(controllers, engine, hdv)
+    leaders = C.limit(heldout_leaders(30.0), C.quick_sizes(
+        quick, max_leaders, max([QUICK_LEADERS_OTHER, *QUICK_LEADERS.values()])))
+    all_ids = [p.id for p in leaders]
+    ids_k = {k: all_ids[:QUICK_LEADERS.get(k, QUICK_LEADERS_OTHER)]
+             if quick and max_leaders is None else all_ids for k in sizes}
+    n_train = QUICK_TRAIN_LEADERS if quick else None
+    weights = tuple(weights or (WEIGHTS_QUICK if quick else WEIGHTS_FULL))
+    last_weights = WEIGHTS_LAST_QUICK if quick else WEIGHTS_LAST_FULL
+    grid = linear_grid(quick)
+    store = CellStore(out / "cells")
+
+    def cells(fn, tasks, desc):
+        return run_tasks(fn, tasks, workers=workers, ray_address=ray_address, store=store,
+                         desc=desc, progress=progress)
+
+    # 1. linear grid on the TRAINING leaders only
+    lin_tasks = [{"v": CELL_VERSION, "k": k, "gains": [list(g) for g in grid[i:i + GAINS_PER_CELL]],
+                  "n_train": n_train}
+                 for k in sizes for i in range(0, len(grid), GAINS_PER_CELL)]
+    lin_out = cells(linear_train_cell, lin_tasks, "limits: linear grid (train)")
+    train_rows = {k: [r for t, rows in zip(lin_tasks, lin_out, strict=True) if t["k"] == k
+                      for r in rows] for k in sizes}
+    selection = {k: select_linear(train_rows[k]) for k in sizes}
+
+    # 2. preview QP, linear front and controllers on the held-out leaders
+    pv_tasks = [{"v": PREVIEW_CELL_VERSION, "k": k, "on": on, "weight": float(w),
+                 "leaders": ids_k[k], "engine": engine}
+                for k in sizes for on, ws in (("all", weights), ("last", last_weights))
+                if on == "all" or k > 1 for w in ws]
+    pv_out = cells(preview_cell, pv_tasks, "limits: preview QP")
+    front_gains = {k: list(dict.fromkeys(
+        [_gains(r) for r in selection[k]["front"]]
+        + ([_gains(selection[k]["best"])] if selection[k]["best"] else []))) for k in sizes}
+    hl_tasks = [{"v": CELL_VERSION, "k": k, "gains": list(g), "leaders": ids_k[k],
+                 "engine": engine} for k in sizes for g in front_gains[k]]
+    hl_out = cells(linear_cell, hl_tasks, "limits: linear front (held-out)")
+    names = [C.HDV, *[n for n in h.available]]
+    ctrl_tasks = []
+    for k in sizes:
+        for name in names:
+            idx = C.leaders_for(name, range(len(ids_k[k])), quick, h)
+            ctrl_tasks.append({"v": CELL_VERSION, "k": k, "name": name,
+                               "leaders": [ids_k[k][i] for i in idx], "engine": engine,
+                               "hdv": hdv})
+    ctrl_out = cells(controller_cell, ctrl_tasks, "limits: controllers")
+
+    # 3. field (k = 1: the recorded follower of each pair) and the fuel floor
+    from mixedplatoon.experiments.field import field_rollout
+    from mixedplatoon.metrics import evaluate
+
+    by_id = {p.id: p for p in leaders}
+    field = (score_metrics(evaluate(field_rollout([by_id[i] for i in ids_k[1]])))
+             if 1 in sizes else None)
+    floor_ids = ids_k[5] if 5 in sizes else all_ids  # the leaders of 'fuel leader -> CAV 5'
+    floor = {"heldout": fuel_floor(leader_profiles([by_id[i] for i in floor_ids]))}
+    floor["train"] = fuel_floor(leader_profiles(C.limit(training_leaders(30.0), n_train)))
+
+    per_k = {}
+    for k in sizes:
+        preview = [dict(r) for t, r in zip(pv_tasks, pv_out, strict=True) if t["k"] == k]
+        heldout_lin = {tuple(t["gains"]): r for t, r in zip(hl_tasks, hl_out, strict=True)
+                       if t["k"] == k}
+        train_by = {_gains(r): r for r in train_rows[k]}
+        front = [{"gains": list(g), "train": train_by.get(g), "heldout": heldout_lin[g]}
+                 for g in front_gains[k] if g in heldout_lin]
+        best = selection[k]["best"]
+        ctrl_rows = {}
+        for t, r in zip(ctrl_tasks, ctrl_out, strict=True):
+            if t["k"] == k:
+                row = dict(r)
+                row["leaders_used"] = len(t["leaders"])
+                ctrl_rows[t["name"]] = row
+        if field is not None and k == 1:
+            for row in [*ctrl_rows.values(), *preview, *(f["heldout"] for f in front)]:
+                row["reductions_vs_field"] = {
+                    key: C.reduction_pct(row["follower"].get(key), field["follower"].get(key))
+                    for key in FIELD_KEYS}
+        main = _main(ctrl_rows, h)
+        budget = ctrl_rows[main]["running_cost"] if main else None
+        all_front = [r for r in preview if r["n_collided"] == 0]
+        per_k[k] = {
+            "n_leaders": len(ids_k[k]), "leaders": ids_k[k],
+            "preview": preview,
+            "preview_front": pareto(all_front),
+            "linear_front": front,
+            "linear_best": None if best is None else {
+                "gains": list(_gains(best)), "train": best,
+                "heldout": heldout_lin.get(_gains(best))},
+            "linear_reference_train": selection[k]["reference"],
+            "linear_grid": {"n": selection[k]["n_grid"], "n_feasible": selection[k]["n_feasible"],
+                            "n_train_leaders": (train_rows[k][0]["n_leaders"]
+                                                if train_rows[k] else 0)},
+            "controllers": ctrl_rows,
+            "budget": {"controller": main, "running_cost": budget},
+            "preview_at_budget": best_at_budget(all_front, budget),
+        }
+    result = _assemble(per_k, floor, field, leaders, quick, engine, h, weights, grid)
+    from mixedplatoon.report.frontier_figure import plot_frontier
+
+    figs = []
+    for k in sizes:
+        title = (f"k = {k} CAVs behind {per_k[k]['n_leaders']} held-out leaders: DR at the "
+                 "last CAV vs running cost")
+        figs.append(plot_frontier(frontier_series(per_k[k], k),
+                                  out / "figures" / f"frontier_k{k}.png", title=title).name)
+    result["figures"] = [f"figures/{f}" for f in figs]
+    result["wall_s"] = round(time.perf_counter() - t0, 2)
+    return C.write_outputs(out, NAME, result, None)
+
+
+def _main(ctrl_rows: dict, h: C.Harness) -> str | None:
+    """The controller whose running cost is the budget of the 'limit at the same cost'."""
+    for name in ("rl", "ctg-ff"):
+        if name in ctrl_rows and ctrl_rows[name].get("running_cost") is not None:
+            return name
+    return None
+
+
+def frontier_series(d: dict, k: int) -> dict:
+    """Plain (x, y, label) data of the frontier figure of one k."""
+    points = []
+    for name, r in d["controllers"].items():
+        label = C.PAPER_LABELS.get(name, name).replace("M_k", f"M_{k}")
+        if r.get("leaders_used", d["n_leaders"]) < d["n_leaders"]:
+            label += f" ({r['leaders_used']} of {d['n_leaders']} leaders)"
+        points.append((r["running_cost"], r["dr_last"], label))
+    if d.get("linear_best") and d["linear_best"]["heldout"]:
+        g = d["linear_best"]["gains"]
+        r = d["linear_best"]["heldout"]
+        points.append((r["running_cost"], r["dr_last"],
+                       f"best linear (train) {g[0]:g}/{g[1]:g}/{g[2]:g}"))
+    curves = {
+        "preview QP, weight on all CAVs": sorted(
+            (r["running_cost"], r["dr_last"], r["weight"]) for r in d["preview"]
+            if r["on"] == "all" and r["running_cost"] is not None),
+        "preview QP, weight on the last CAV": sorted(
+            (r["running_cost"], r["dr_last"], r["weight"]) for r in d["preview"]
+            if r["on"] == "last" and r["running_cost"] is not None),
+        "linear front (train-selected, held-out)": sorted(
+            (f["heldout"]["running_cost"], f["heldout"]["dr_last"], None)
+            for f in d["linear_front"] if f["heldout"]["running_cost"] is not None
+            and f["heldout"]["dr_last"] is not None),
+    }
+    return {"points": [p for p in points if None not in p[:2]],
+            "curves": {k_: v for k_, v in curves.items() if v}}
+
+
+def _row(label: str, k: int, r: dict, **extra) -> dict:
+    row = {"controller": label, "k": k, "n_platoons": r.get("n_leaders"),
+           "n_collided": r.get("n_collided"), "last_dampening_ratio": r.get("dr_last"),
+           "running_cost": r.get("running_cost"), "comfort_cost": r.get("comfort_cost"),
+           "fuel_ml_per_s": r.get("fuel_ml_per_s"),
+           "fuel_last_vs_leader_pct": r.get("fuel_last_vs_leader_pct"),
+           "min_time_gap_s": r.get("min_time_gap_s")}
+    red = r.get("reductions_vs_field") or {}
+    for key in FIELD_KEYS:
+        row[f"reduction_vs_field_{key}_pct"] = red.get(key)
+    row.update(extra)
+    return row
+
+
+def _assemble(per_k, floor, field, leaders, quick, engine, h, weights, grid) -> dict:
+    rows, comps, notes = [], [], list(h.notes)
+    for k, d in per_k.items():
+        for name, r in d["controllers"].items():
+            rows.append(_row(name, k, r))
+        if d["linear_best"] and d["linear_best"]["heldout"]:
+            g = d["linear_best"]["gains"]
+            rows.append(_row(f"best linear (train) {g[0]:g}/{g[1]:g}/{g[2]:g}", k,
+                             d["linear_best"]["heldout"]))
+        for r in d["preview"]:
+            rows.append(_row(f"preview QP {r['weight']:g}M ({r['on']})", k, r))
+            if r["n_soft"]:
+                notes.append(f"k = {k}, weight {r['weight']:g}M ({r['on']}): the hard time gap "
+                             f"was infeasible behind {r['n_soft']} leaders; solved with a soft "
+                             f"time gap (max slack {r['max_slack_m']:.3f} m)")
+        at = d["preview_at_budget"]
+        b = d["budget"]
+        if at is not None:
+            comps.append(C.comparison(
+                f"k = {k}: DR at CAV {k}, preview QP at {b['controller']}'s running cost "
+                f"({b['running_cost']:.3g})", None, at["dr_last"], "", higher_is_better=False,
+                note=f"weight {at['weight']:g}M on {at['on']}; {b['controller']} has "
+                     f"{d['controllers'][b['controller']]['dr_last']:.3g}"))
+    fl = floor["heldout"]
+    rl5 = per_k.get(5, {}).get("controllers", {}).get("rl")
+    comps.append(C.comparison("fuel decrease leader -> CAV 5 (M_k)", PAPER_FUEL_DECREASE_PCT,
+                              rl5.get("fuel_last_vs_leader_pct") if rl5 else None, "%",
+                              note=f"fuel floor {fl['floor_vs_leader_pct']:.1f} %"))
+    comps.append(C.comparison("fuel floor: cruise at the leader's mean speed vs leader",
+                              PAPER_FUEL_DECREASE_PCT, fl["floor_vs_leader_pct"], "%",
+                              note="the most any follower keeping pace without accelerating "
+                                   "saves on these leaders"))
+    notes.append(f"fuel floor on {fl['n_leaders']} held-out leaders: {fl['floor_ml_per_s']:.3f} "
+                 f"ml/s against the leaders' {fl['leader_ml_per_s']:.3f} "
+                 f"({fl['floor_vs_leader_pct']:.1f} %); on {floor['train']['n_leaders']} "
+                 f"training leaders {floor['train']['floor_vs_leader_pct']:.1f} %")
+    notes.append(f"linear grid: {len(grid)} ctg-ff gain triples scored on training leaders only; "
+                 "Pareto front and best law (lowest DR with running cost <= ctg-ff's) chosen "
+                 "there, then run on the held-out leaders")
+    notes.append(f"preview QP acceleration weights {list(weights)} x the comfort weight M on "
+                 f"every CAV, and {list(WEIGHTS_LAST_QUICK if quick else WEIGHTS_LAST_FULL)} "
+                 "x M on the last CAV only (k > 1). The preview curve is what full knowledge of "
+                 "the leader achieves for these weights; the exact limit of DR at a given "
+                 "running cost lies at or below it")
+    return {
+        "title": TITLE, "comparisons": comps, "table": rows, "notes": notes,
+        "per_k": {str(k): v for k, v in per_k.items()}, "fuel_floor": floor,
+        "field": field, "leaders": [p.id for p in leaders], "skipped": h.skipped,
+        "verdict_limits": verdict_limits(per_k, floor),
+        "table_columns": TABLE_COLUMNS, "engine": engine, "quick": quick,
+        "classical_beats_rl": [f"k = {r['k']}: {b}" for r in _beats(per_k) for b in r["text"]],
+    }
+
+
+def _beats(per_k: dict) -> list[dict]:
+    """Sentences naming the classical laws (and the best linear law) that beat an RL module."""
+    out = []
+    for k, d in per_k.items():
+        rows = [{"controller": n, **r} for n, r in d["controllers"].items()
+                if r.get("leaders_used", d["n_leaders"]) == d["n_leaders"]]  # same leaders
+        if d["linear_best"] and d["linear_best"]["heldout"]:
+            rows.append({"controller": "best linear (train)", **d["linear_best"]["heldout"]})
+        text = []
+        for key, label in (("dr_last", f"DR at CAV {k}"), ("running_cost", "running cost")):
+            text += C.classical_vs_rl(rows, key, label=label)
+        out.append({"k": k, "text": text})
+    return out
+
+
+TABLE_COLUMNS = ("controller", "k", "n_platoons", "n_collided", "last_dampening_ratio",
+                 "running_cost", "comfort_cost", "fuel_ml_per_s", "fuel_last_vs_leader_pct",
+                 "min_time_gap_s", "reduction_vs_field_dampening_ratio_pct",
+                 "reduction_vs_field_comfort_cost_pct", "reduction_vs_field_fuel_ml_per_s_pct")
+
+
+def verdict_limits(per_k: dict, floor: dict) -> dict:
+    """The physical limit of each headline number the report's verdict table shows, with the
+    condition under which it is a limit."""
+    out = {"fuel_decrease_cav5_pct": {
+        "value": floor["heldout"]["floor_vs_leader_pct"],
+        "label": "fuel floor (cruise at the leader's mean speed)"},
+        "energy_cav5_ml_s": {"value": floor["heldout"]["floor_ml_per_s"],
+                             "label": "fuel floor (cruise at the leader's mean speed)"}}
+    d1 = per_k.get(1)
+    if d1 and d1["budget"]["running_cost"] is not None:
+        pts = [r for r in d1["preview"] if r["n_collided"] == 0 and r.get("reductions_vs_field")
+               and r["running_cost"] <= d1["budget"]["running_cost"]]
+        for key in FIELD_KEYS:
+            vals = [r["reductions_vs_field"][key] for r in pts
+                    if r["reductions_vs_field"].get(key) is not None]
+            if vals:
+                out[f"field_reduction_{key}_pct"] = {
+                    "value": max(vals),
+                    "label": f"preview QP at {_budget_name(d1, 1)}'s running cost"}
+    d5 = per_k.get(5)
+    if d5 and d5["preview_at_budget"]:
+        out["dr_cav5"] = {"value": d5["preview_at_budget"]["dr_last"],
+                          "label": f"preview QP at {_budget_name(d5, 5)}'s running cost"}
+    return out
+
+
+def _budget_name(d: dict, k: int) -> str:
+    name = d["budget"]["controller"]
+    return C.PAPER_LABELS.get(name, name).replace("M_k", f"M_{k}")
