@@ -1,6 +1,6 @@
 """Tuned linear baselines: grid search of the `ctg` / `ctg-ff` gains on the TRAINING split.
 
-The linear constant-time-gap law (controllers.linear.ConstantTimeGap, SPEC 6) is
+The linear constant-time-gap law (controllers.linear.ConstantTimeGap, docs/spec.md §6) is
 
     a_i = k_s dd_i + k_v dv_i (+ k_a a_{i-1})      (ctg; ctg-ff with k_a > 0)
 
@@ -24,7 +24,7 @@ once the actuator lags (42 of 129 training leaders collide at 6 / 4 with lag 0.5
 
 All gains of a chunk run in ONE batched simulation: the leaders are tiled once per gain triple
 and ``GainGrid`` applies per-platoon gains (the same formula as ConstantTimeGap; a test checks
-they agree). Redo it with ``python -m mixedplatoon.baselines tune [--out FILE]``.
+they agree). Redo it with ``mixedplatoon tune-baselines [--out FILE]``.
 
 ``write_linear_module`` writes the same law as a module file (card + safetensors, one linear
 layer on the paper / v2 observation): a module whose evaluation must equal `ctg` / `ctg-ff`,
@@ -33,7 +33,6 @@ used to check the module pipeline end to end.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import json
 import time
@@ -252,27 +251,20 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     import torch
     from safetensors.torch import save
 
-    from mixedplatoon.controllers.rl import check_module_size
-    from mixedplatoon.env.observation import (
-        ACCEL_SCALE_MPS2,
-        DD_SCALE_M,
-        DV_SCALE_MPS,
-        observation_size,
-    )
-    from mixedplatoon.runner import atomic_write_bytes, atomic_write_text
-    from mixedplatoon.train.export import FORMAT
+    from mixedplatoon.fileio import atomic_write_bytes, atomic_write_text
+    from mixedplatoon.module.shipped import check_module_size
+    from mixedplatoon.module.spec import MODULE_FORMAT, ModuleSpec, ObservationLayout
     from mixedplatoon.units import ACCEL_MAX_MPS2
 
     k = check_module_size(k)
-    variant = "v2" if feedforward_gain else "paper"
-    n = observation_size(k, variant)
+    spec = ModuleSpec(k, ObservationLayout("v2" if feedforward_gain else "paper"))
+    lay, n = spec.observation, spec.obs_dim
     w = np.zeros((k, n), np.float32)
     for i in range(k):
-        w[i, 4 * i + 2] = speed_gain * DV_SCALE_MPS
-        w[i, 4 * i + 3] = spacing_gain * DD_SCALE_M
-        if feedforward_gain:
-            col = 4 * k if i == 0 else 4 * k + 1 + (i - 1)  # leader accel / CAV i-1's accel
-            w[i, col] = feedforward_gain * ACCEL_SCALE_MPS2
+        gains = {"dv": speed_gain, "dd": spacing_gain, "a_pred": feedforward_gain}
+        for quantity, gain in gains.items():
+            if gain:
+                w[i, lay.column(quantity, i, k)] = gain * lay.scale_of(quantity)
     tensors = {}
     if hidden:
         rng = np.random.default_rng(seed)
@@ -284,10 +276,10 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     tensors["action.bias"] = torch.zeros(k)
     tensors["obs_mean"] = torch.zeros(n, dtype=torch.float64)
     tensors["obs_var"] = torch.ones(n, dtype=torch.float64)
-    card = {"format": FORMAT, "activation": "tanh", "n_layers": 1 if hidden else 0,
-            "obs_dim": n, "action_dim": k, "action_low": [-ACCEL_MAX_MPS2] * k,
+    card = {"format": MODULE_FORMAT, "activation": "tanh", "n_layers": 1 if hidden else 0,
+            **spec.to_card(), "action_low": [-ACCEL_MAX_MPS2] * k,
             "action_high": [ACCEL_MAX_MPS2] * k, "obs_normalized": False, "clip_obs": None,
-            "obs_epsilon": None, "obs_variant": variant, "module_k": k,
+            "obs_epsilon": None,
             "model_name": f"M_{k} (linear ctg{'-ff' if feedforward_gain else ''} reference)",
             "reference_law": {"k_s": spacing_gain, "k_v": speed_gain, "k_a": feedforward_gain,
                               "hidden": hidden}}
@@ -297,34 +289,3 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     atomic_write_text(base.with_suffix(".json"), json.dumps(card, indent=2) + "\n")
     return base
 
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m mixedplatoon.baselines",
-                                 description="Tune the ctg / ctg-ff gains on the training split.")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    t = sub.add_parser("tune", help="grid search (training split only)")
-    t.add_argument("--baseline", action="append", choices=("ctg", "ctg-ff"))
-    t.add_argument("--out", type=Path, default=None, help="write the full result as JSON")
-    t.add_argument("--max-leaders", type=int, default=None, help="first N training leaders")
-    t.add_argument("--no-heldout-check", action="store_true")
-    t.add_argument("--no-robust", action="store_true",
-                   help="drop the lag 0.5 s + delay 0.2 s robustness constraint")
-    args = ap.parse_args(argv)
-    result = tune(tuple(args.baseline or ("ctg", "ctg-ff")),
-                  training_profiles(args.max_leaders), heldout_check=not args.no_heldout_check,
-                  robust=not args.no_robust)
-    print(format_tuning(result))
-    for name, e in result["baselines"].items():
-        b = e["tuned"]
-        print(f"{name}: tuned k_s={b['k_s']:g} k_v={b['k_v']:g} k_a={b['k_a']:g} "
-              f"({e['wall_s']} s)")
-    if args.out:
-        from mixedplatoon.runner import atomic_write_json
-
-        atomic_write_json(args.out, result)
-        print(f"wrote {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,4 +1,4 @@
-"""Evaluation indexes of a rollout (paper Sec. 4.2, SPEC 8), per vehicle and per platoon.
+"""Evaluation indexes of a rollout (paper Sec. 4.2, docs/spec.md §8), per vehicle and per platoon.
 
 Every index is computed over the *valid steps* of a platoon, t = 0 .. L-1 with
 L = ``Rollout.valid_steps`` (the data end, or the first sample with a gap <= 0): the state at
@@ -7,8 +7,8 @@ collides is flagged ``collided`` and its indexes stop before the collision. All 
 (B platoons, T samples, V vehicles), vehicle 0 the platoon leader; the computation is a few
 masked whole-array operations, no loop over vehicles or platoons.
 
-The cost indexes use the paper's units (SPEC 2): spacing deviation and relative speed in ft and
-ft/s, acceleration in ft/s^2, fuel in ml/s (VT-Micro). Everything else is SI.
+The cost indexes use the paper's units (docs/spec.md §2): spacing deviation and relative speed in
+ft and ft/s, acceleration in ft/s^2, fuel in ml/s (VT-Micro). Everything else is SI.
 See docs/metrics.md for the definitions.
 """
 
@@ -21,9 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
+from mixedplatoon.fileio import json_safe
 from mixedplatoon.fuel import vt_micro
 from mixedplatoon.physics.rollout import Rollout
-from mixedplatoon.topology import decompose
+from mixedplatoon.topology import decompose, vehicle_roles
 from mixedplatoon.units import (
     COMFORT_WEIGHT,
     Q_SPACING,
@@ -69,16 +70,11 @@ MEAN_COLUMNS = (
 MIN_COLUMNS = ("min_speed_mps", "min_gap_m", "min_time_gap_s")
 
 
-def roles(topology: Sequence[int]) -> list[str]:
-    """Role of each vehicle 0..N: 'leader', then 'cav' (0) or 'hdv' (1)."""
-    return ["leader"] + ["cav" if t == 0 else "hdv" for t in topology]
-
-
 def reference_indices(topology: Sequence[int], reference: str | Sequence[int] = "platoon"):
     """Reference vehicle of each vehicle's dampening ratio, an int array (V,).
 
     'platoon': vehicle 0 (the platoon leader) for every vehicle (the paper's cumulative ratio
-    through the platoon). 'module': each CAV's subsystem leader (SPEC 5 decomposition); the
+    through the platoon). 'module': each CAV's subsystem leader (docs/spec.md §5 decomposition); the
     leader and the HDVs keep the platoon leader. Or an explicit sequence of V indices.
     """
     n_vehicles = len(topology) + 1
@@ -182,18 +178,6 @@ def vehicle_metrics_arrays(
     }
 
 
-def _json_value(value):
-    """NaN / inf -> None, numpy scalars -> Python, so records pass json.dumps(allow_nan=False)."""
-    if isinstance(value, (np.integer,)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        value = float(value)
-        return value if math.isfinite(value) else None
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
-
-
 @dataclass
 class RunMetrics:
     """Indexes of one rollout: ``vehicles`` has one row per (platoon, vehicle); ``platoons``
@@ -207,11 +191,11 @@ class RunMetrics:
         """Per-vehicle JSON records of one platoon (keys VEHICLE_KEYS + extras)."""
         rows = self.vehicles[self.vehicles["platoon"] == platoon]
         keys = VEHICLE_KEYS + EXTRA_VEHICLE_KEYS
-        return [{k: _json_value(row[k]) for k in keys} for _, row in rows.iterrows()]
+        return [{k: json_safe(row[k]) for k in keys} for _, row in rows.iterrows()]
 
     def platoon_record(self, platoon: int = 0) -> dict:
         row = self.platoons.loc[self.platoons["platoon"] == platoon].iloc[0]
-        return {k: _json_value(row[k]) for k in self.platoons.columns}
+        return {k: json_safe(row[k]) for k in self.platoons.columns}
 
     def summary(self, include_collided: bool = False) -> dict:
         """Aggregate over platoons. Collided platoons are counted and listed, and by default left
@@ -220,11 +204,11 @@ class RunMetrics:
 
 
 def evaluate(rollout: Rollout, reference: str | Sequence[int] = "platoon") -> RunMetrics:
-    """Per-vehicle and per-platoon indexes of a rollout (SPEC 8)."""
+    """Per-vehicle and per-platoon indexes of a rollout (docs/spec.md §8)."""
     arrays = vehicle_metrics_arrays(rollout, reference)
     b, _, n_vehicles = rollout.speed.shape
     ids = list(rollout.leader_ids) if rollout.leader_ids else [str(i) for i in range(b)]
-    role = np.array(roles(rollout.topology))
+    role = np.array(vehicle_roles(rollout.topology))
     steps = np.asarray(rollout.valid_steps, dtype=np.int64)
     collided = np.asarray(rollout.collision_step) >= 0
     columns = {
@@ -295,13 +279,13 @@ def aggregate_platoons(metrics: RunMetrics, include_collided: bool = False) -> d
     skip = ("platoon", "leader_id", "collided", "collision_step")
     numeric = [c for c in plat.columns if c not in skip]
     with _quiet_nan_warnings():
-        means = {c: _json_value(np.nanmean(plat.loc[keep, c].to_numpy(float)))
+        means = {c: json_safe(np.nanmean(plat.loc[keep, c].to_numpy(float)))
                  if keep.any() else None for c in numeric}
         veh = metrics.vehicles[np.repeat(keep, len(metrics.vehicles) // max(len(plat), 1))]
         per_vehicle = {}
         for c in VEHICLE_KEYS[2:] + EXTRA_VEHICLE_KEYS:
             by_index = veh.groupby("index")[c].apply(lambda s: np.nanmean(s.to_numpy(float)))
-            per_vehicle[c] = [_json_value(x) for x in by_index.to_numpy()]
+            per_vehicle[c] = [json_safe(x) for x in by_index.to_numpy()]
     return {
         "n_platoons": int(len(plat)),
         "n_collided": int(collided.sum()),
@@ -333,10 +317,10 @@ def improvement_ratios(run: RunMetrics, reference: RunMetrics) -> dict:
     bad = a["collided"].to_numpy(bool) | r["collided"].to_numpy(bool)
     keep = ~bad
     return {
-        "travel_efficiency_pct": [_json_value(x) for x in travel],
-        "energy_efficiency_pct": [_json_value(x) for x in energy],
-        "mean_travel_efficiency_pct": _json_value(travel[keep].mean()) if keep.any() else None,
-        "mean_energy_efficiency_pct": _json_value(energy[keep].mean()) if keep.any() else None,
+        "travel_efficiency_pct": [json_safe(x) for x in travel],
+        "energy_efficiency_pct": [json_safe(x) for x in energy],
+        "mean_travel_efficiency_pct": json_safe(travel[keep].mean()) if keep.any() else None,
+        "mean_energy_efficiency_pct": json_safe(energy[keep].mean()) if keep.any() else None,
         "n_compared": int(keep.sum()),
         "excluded_collided": [str(x) for x in a.loc[bad, "leader_id"]],
     }

@@ -1,4 +1,4 @@
-"""Linear car-following controllers on the modules' spacing policy (SPEC 4, 6, 11).
+"""Linear car-following controllers on the modules' spacing policy (docs/spec.md §4, §6, §11).
 
 `ctg`: a = k_s dd + k_v dv (constant time gap, tau* = 1 s, l_i = 6.4 m);
 `ctg-ff`: the same plus k_a times the predecessor's latest acceleration (a CACC using V2X);
@@ -49,6 +49,10 @@ class MilanesACC:
 
     def reset(self, n_platoons: int, topology) -> None:
         return None
+
+    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology) -> np.ndarray:
+        """Bumper gap (B, N) at which this law holds a steady speed: s0 + t_hw v."""
+        return self.min_gap_m + self.time_gap_s * np.asarray(speed_mps)
 
     def __call__(self, obs: Observation) -> np.ndarray:
         a = np.zeros_like(obs.speed)

@@ -1,17 +1,18 @@
 """The batched core of the module environments: B independent subsystems in one numpy step.
 
 Subsystem = the module leader (a recorded trajectory replayed exactly, physics.rollout style)
-followed by k CAVs moved by physics.kinematics.bound_acceleration + ballistic_step (SPEC 4).
-The policy output becomes accelerations through env.action.module_command (action variant
-'direct' or 'residual-ctgff'). Both the single gymnasium environment (B = 1) and the vector
+followed by k CAVs moved by physics.kinematics.bound_acceleration + ballistic_step
+(docs/spec.md §4). The module contract (module.spec.ModuleSpec: observation layout, action
+law 'direct' or 'residual-ctgff', safety cap) turns the state into observations and the
+policy output into accelerations. Both the single gymnasium environment (B = 1) and the vector
 environments wrap this class, so their semantics are identical by construction.
 
-Episodes (SPEC 6): sub-environment b, episode e draws its leader and a start sample from a
+Episodes (docs/spec.md §6): sub-environment b, episode e draws its leader and a start sample from a
 counter-based hash of (seed_b, e) (SplitMix64), so episode contents do not depend on how many
 sub-environments run beside it. Followers start in equilibrium (v_i = v_leader(0),
-d_i = v_i tau* + l_i, accel 0). An episode ends on collision (some gap <= 0: terminated) or at
-the end of its segment (``episode_steps`` transitions, or the leader's end when None:
-truncated).
+d_i = v_i tau* + l_i + (l_pred - l_v), accel 0). An episode ends on collision (some gap <= 0:
+terminated) or at the end of its segment (``episode_steps`` transitions, or the leader's end
+when None: truncated).
 
 Domain randomisation (option ``randomization``, env.randomization; off by default): per
 episode and sub-environment a condition (actuator lag, V2X delay, speed / position noise,
@@ -29,12 +30,14 @@ from __future__ import annotations
 
 import numpy as np
 
-from mixedplatoon.env.action import ActionSpec, module_command
 from mixedplatoon.env.leaders import LeaderError, LeaderPool
-from mixedplatoon.env.observation import check_variant, module_observation, observation_size
 from mixedplatoon.env.randomization import DomainRandomization, get_randomization
 from mixedplatoon.env.reward import RewardConfig, module_reward
+from mixedplatoon.module.ops import ObservationBuilder
+from mixedplatoon.module.spec import ActionSpec, ModuleSpec, ObservationLayout
+from mixedplatoon.physics.equilibrium import spacing_error_m
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
+from mixedplatoon.seeding import splitmix64
 from mixedplatoon.units import (
     ACCEL_MAX_MPS2,
     ACCEL_MIN_MPS2,
@@ -46,17 +49,6 @@ from mixedplatoon.units import (
 )
 
 PAPER_EPISODE_STEPS = 218
-_M64 = np.uint64(0xFFFFFFFFFFFFFFFF)
-
-
-def splitmix64(x: np.ndarray) -> np.ndarray:
-    """SplitMix64 finaliser, element-wise on uint64 (wrapping arithmetic)."""
-    z = np.asarray(x, dtype=np.uint64).copy()
-    with np.errstate(over="ignore"):
-        z += np.uint64(0x9E3779B97F4A7C15)
-        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
-        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
-    return z ^ (z >> np.uint64(31))
 
 
 class ModuleCore:
@@ -65,7 +57,8 @@ class ModuleCore:
     def __init__(self, k: int, leaders, num_envs: int = 1, reward: RewardConfig | None = None,
                  obs_variant: str = "paper", episode_steps: int | None = PAPER_EPISODE_STEPS,
                  guided_leaders=None, guided_episodes: int = 0, action: ActionSpec | None = None,
-                 randomization: DomainRandomization | str | None = None):
+                 randomization: DomainRandomization | str | None = None,
+                 spec: ModuleSpec | None = None):
         if not 1 <= int(k) <= MAX_MODULE_SIZE:
             raise ValueError(f"module size k must be in 1..{MAX_MODULE_SIZE}, got {k}")
         if num_envs < 1:
@@ -75,9 +68,16 @@ class ModuleCore:
         self.k = int(k)
         self.num_envs = int(num_envs)
         self.reward_cfg = reward or RewardConfig()
-        self.action_spec = action or ActionSpec()
-        self.obs_variant = check_variant(obs_variant)
-        self.obs_size = observation_size(self.k, obs_variant)
+        # the module contract (module.spec): given whole, or from obs_variant + action
+        if spec is None:
+            spec = ModuleSpec(self.k, ObservationLayout(obs_variant), action or ActionSpec())
+        elif spec.k != self.k:
+            raise ValueError(f"spec of M_{spec.k} for an env of M_{self.k}")
+        self.spec = spec
+        self.action_spec = spec.action
+        self.obs_variant = spec.observation.variant
+        self.obs_size = spec.obs_dim
+        self._observe = ObservationBuilder(spec, self.num_envs)
         self.episode_steps = episode_steps
         need = 2 if episode_steps is None else episode_steps + 1
         main = self._usable(LeaderPool.coerce(leaders), need, "leaders")
@@ -197,6 +197,7 @@ class ModuleCore:
             self.episode[rows] += 1
         if rows.size:
             self._start(rows)
+            self._observe.reset_rows(np.isin(np.arange(self.num_envs), rows))
         return self.observe()
 
     def _start(self, rows: np.ndarray) -> None:
@@ -222,7 +223,11 @@ class ModuleCore:
         v0 = pool.speed_mps[leader, offset]
         spacing = v0 * TIME_GAP_S + STANDSTILL_SPACING_M
         self.x[rows, 0] = pool.position_m[leader, offset]
-        self.x[rows, 1:] = self.x[rows, :1] - spacing[:, None] * np.arange(1, self.k + 1)
+        # the policy spacing behind each predecessor (physics.equilibrium): a leader longer
+        # than l_v pushes every CAV back by the difference (exactly 0.0 for l_v)
+        excess = pool.length_m[leader] - VEHICLE_LENGTH_M
+        self.x[rows, 1:] = (self.x[rows, :1] - spacing[:, None] * np.arange(1, self.k + 1)) \
+            - excess[:, None]
         self.v[rows] = v0[:, None]
         self.a[rows] = 0.0
         self.a[rows, 0] = pool.accel_mps2[leader, offset]
@@ -309,13 +314,13 @@ class ModuleCore:
 
     # -- observation ----------------------------------------------------------------------------
     def relative_state(self, x=None, v=None):
-        """(gap, dv, dd) of the k CAVs, each (B, k), from the current state (SPEC 4)."""
+        """(gap, dv, dd) of the k CAVs, each (B, k), from the current state (docs/spec.md §4)."""
         x = self.x if x is None else x
         v = self.v if v is None else v
         spacing = x[:, :-1] - x[:, 1:]
         gap = spacing - self.lengths
         dv = v[:, :-1] - v[:, 1:]
-        dd = spacing - (v[:, 1:] * TIME_GAP_S + STANDSTILL_SPACING_M)
+        dd = spacing_error_m(spacing, v[:, 1:], self.lengths)
         return gap, dv, dd
 
     def seen_state(self):
@@ -327,8 +332,7 @@ class ModuleCore:
     def observe(self) -> np.ndarray:
         x, v, a = self.seen_state()
         gap, dv, dd = self.relative_state(x, v)
-        return module_observation(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:],
-                                  self.obs_variant)
+        return self._observe(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:])
 
     # -- one transition for all B subsystems ----------------------------------------------------
     def step(self, actions):
@@ -345,8 +349,8 @@ class ModuleCore:
         sx, sv, sa = self.seen_state()
         if self.action_spec.residual:
             gap0, dv0, dd0 = self.relative_state(sx, sv)
-            cmd = module_command(out, dd0, dv0, sa[:, :-1], self.action_spec, gap=gap0,
-                                 speed=sv[:, 1:], pred_speed=sv[:, :-1])
+            cmd = self.spec.command(out, dd0, dv0, sa[:, :-1], gap=gap0, speed=sv[:, 1:],
+                                    pred_speed=sv[:, :-1])
         else:
             cmd = out
         if self.randomization is not None:

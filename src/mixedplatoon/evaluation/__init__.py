@@ -12,7 +12,7 @@ partition such as ``2-2-1`` (must sum to k). Every run goes through the experime
   directly; otherwise the shipped chains of k + 1 vehicles that start with that leader's pair
   are used (the module is re-run behind the chain's leader, over the chain's common frames).
   Leaders without such a chain are listed; when none has one, the IDM platoon stands in and the
-  output says so.
+  output says so (docs/spec.md §9).
 
 Beside them, the limits on the same leaders (evaluation.limits): the best linear law chosen on
 the training split, the full-preview QP limit and the fuel floor. Every section holds

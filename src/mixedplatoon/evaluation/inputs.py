@@ -8,7 +8,6 @@ from mixedplatoon.controllers.rl import (
     ModuleController,
     ModuleError,
     check_module_size,
-    load_module,
     load_numpy_policy,
 )
 from mixedplatoon.data.model import DataError, FieldPlatoon
@@ -67,15 +66,8 @@ class FileModuleController(ModuleController):
         self._file_policy = load_numpy_policy(self.module_file)
         self.file_k = self._file_policy.k
 
-    def reset(self, n_platoons: int, topology) -> None:
-        from mixedplatoon.topology import decompose
-
-        self.subsystems = decompose(topology, strategy=self.strategy)
-        self.policies = [
-            self._file_policy if s.size == self.file_k
-            else load_module(s.size, self.energy_weight, self.preset, self.modules_dir)
-            for s in self.subsystems
-        ]
+    def policy_for(self, k: int):
+        return self._file_policy if k == self.file_k else super().policy_for(k)
 
 
 def module_controller(k: int, strategy: str = "cooperative", energy_weight: float = 2.5,

@@ -103,11 +103,11 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
 
 def write_result(out_dir, result: dict) -> Path:
     """DIR/metrics.json (module + all sections) and DIR/baseline_<name>.json, atomically."""
-    from mixedplatoon.runner import atomic_write_json
+    from mixedplatoon.fileio import atomic_write_json, json_safe
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    clean = C._clean(result)
+    clean = json_safe(result)
     files = {}
     for name, sec in clean["baselines"].items():
         path = out / f"baseline_{name}.json"

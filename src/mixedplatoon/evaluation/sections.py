@@ -8,12 +8,13 @@ from dataclasses import replace
 
 from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
 from mixedplatoon.experiments.common import pooled_share_below
-from mixedplatoon.metrics import EXTRA_VEHICLE_KEYS, VEHICLE_KEYS, RunMetrics, evaluate, roles
+from mixedplatoon.metrics import EXTRA_VEHICLE_KEYS, VEHICLE_KEYS, RunMetrics, evaluate
+from mixedplatoon.topology import vehicle_roles
 
 
 def _records(metrics: RunMetrics, topology) -> list[dict]:
     s = metrics.summary()
-    role = roles(topology)
+    role = vehicle_roles(topology)
     veh = metrics.vehicles
     out = []
     for i, r in enumerate(role):

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-import math
+import numpy as np
 
 from mixedplatoon.evaluation.sections import last_vehicle
 from mixedplatoon.metrics import reduction_pct as reduction
@@ -19,12 +19,13 @@ BEYOND_LIMIT = "beyond limit"
 
 
 def _finite(x) -> bool:
-    return x is not None and math.isfinite(float(x))
+    return isinstance(x, (int, float, np.number)) and not isinstance(x, bool) and \
+        bool(np.isfinite(x))
 
 
 def _row(name, value, target, passed, unit="", note=""):
-    if passed and not _finite(value):
-        passed = False  # a non-finite value never passes
+    if passed and not (_finite(value) and _finite(target)):
+        passed, note = False, f"no finite value ({value}): never a pass"
     return {"target": name, "value": value, "threshold": target, "unit": unit,
             "status": "n/a" if passed is None else ("pass" if passed else "fail"), "note": note}
 
@@ -75,8 +76,10 @@ def check_targets(result: dict) -> list[dict]:
         ok = None if mine is None or theirs is None else mine < theirs * (1 - BETTER_RTOL)
         rows.append(_row(f"better than ctg on {label}", mine, theirs, ok,
                          note=f"ctg {theirs:.4g}" if theirs is not None else ""))
-    rows.append(_row("zero collisions", result["n_collided"], 0, result["n_collided"] == 0,
-                     "leaders", note=", ".join(result["collided"][:5])))
+    # zero collisions counts only on finite trajectories (NaN positions never "collide")
+    finite_run = _finite(result["platoon"].get("running_cost"))
+    rows.append(_row("zero collisions", result["n_collided"] if finite_run else None, 0,
+                     result["n_collided"] == 0, "leaders", note=", ".join(result["collided"][:5])))
     share = result["platoon"].get("share_time_gap_below_0_6_pooled")
     ok_share = None if share is None else (1.0 - share) >= TARGET_TIME_GAP_SHARE
     rows.append(_row(f"time gap >= {SAFE_TIME_GAP_S} s in >= 99 % of CAV steps",

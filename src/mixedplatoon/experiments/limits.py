@@ -94,11 +94,10 @@ def preview_cell(v: int, k: int, on: str, weight: float, leaders: list, engine: 
     from mixedplatoon.controllers.preview import PlanReplay, acceleration_weights, solve_profiles
     from mixedplatoon.engines import get_engine
     from mixedplatoon.metrics import evaluate
-    from mixedplatoon.physics.idm import idm_preset
 
     lp = _profiles(leaders)
     plans = solve_profiles(lp, k, acceleration_weights(k, weight, on))
-    m = evaluate(get_engine(engine)(lp, "0" * k, PlanReplay(plans), idm_preset("calibrated")))
+    m = evaluate(get_engine(engine)(lp, "0" * k, PlanReplay(plans), C.resolve_hdv(None)))
     out = score_metrics(m)
     out.update(weight=float(weight), on=on, n_soft=int(sum(p.soft for p in plans)),
                max_slack_m=float(max(p.max_slack_m for p in plans)),
@@ -110,7 +109,7 @@ def controller_cell(v: int, k: int, name: str, leaders: list, engine: str, hdv: 
     """One controller (or 'idm': k IDM HDVs) behind the leaders, scored."""
     from mixedplatoon.metrics import evaluate
 
-    h = C.Harness((name,), engine=engine, hdv=C.idm_preset(hdv))
+    h = C.Harness((name,), engine=engine, hdv=C.resolve_hdv(hdv))
     lp = _profiles(leaders)
     topo = "1" * k if name == C.HDV else "0" * k
     return score_metrics(evaluate(C.simulate(h, lp, topo, name, strategy="cooperative")))
@@ -134,8 +133,7 @@ def linear_cell(v: int, k: int, gains: list, leaders: list, engine: str) -> dict
     ks, kv, ka = gains
     ctrl = ConstantTimeGap(ks, kv, ka, name="ctg-ff")
     lp = _profiles(leaders)
-    return score_metrics(evaluate(get_engine(engine)(lp, "0" * k, ctrl,
-                                                     C.idm_preset("calibrated"))))
+    return score_metrics(evaluate(get_engine(engine)(lp, "0" * k, ctrl, C.resolve_hdv(None))))
 
 
 # ------------------------------------------------------------------------------ selection
@@ -209,10 +207,10 @@ def fuel_floor(leaders) -> dict:
 
 
 # ------------------------------------------------------------------------------ run
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
-        controllers=None, max_leaders: int | None = None, sizes=SIZES, workers: int = 1,
-        ray_address: str | None = None, hdv: str = "calibrated", progress: bool = False,
-        weights=None, **_ignored) -> dict:
+def run(out_dir, *, quick: bool = False, engine: str = "internal", controllers=None,
+        max_leaders: int | None = None, sizes=SIZES, workers: int = 1,
+        ray_address: str | None = None, hdv: str | None = None, progress: bool = False,
+        weights=None, skip_missing: bool = False) -> dict:
     from mixedplatoon.data import heldout_leaders, leader_profiles, training_leaders
     from mixedplatoon.runner import CellStore, run_tasks
 
@@ -222,7 +220,10 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
     for k in sizes:
         if not 1 <= k <= 5:
             raise C.ExperimentError(f"limits: module size {k} is not 1..5")
-    h = C.make_harness(controllers, engine, hdv)
+    from mixedplatoon.physics.hdv.registry import hdv_spec
+
+    hdv = hdv_spec(hdv)  # canonical 'model:preset', part of the controllers' cell keys
+    h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
     leaders = C.limit(heldout_leaders(30.0), C.quick_sizes(
         quick, max_leaders, max([QUICK_LEADERS_OTHER, *QUICK_LEADERS.values()])))
     all_ids = [p.id for p in leaders]
@@ -320,7 +321,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
             "preview_at_budget": best_at_budget(all_front, budget),
         }
     result = _assemble(per_k, floor, field, leaders, quick, engine, h, weights, grid)
-    from mixedplatoon.report.frontier_figure import plot_frontier
+    from mixedplatoon.plotting.frontier import plot_frontier
 
     figs = []
     for k in sizes:

@@ -19,6 +19,7 @@ import pandas as pd
 from mixedplatoon.data import heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments import sweep as S
+from mixedplatoon.physics.hdv.registry import hdv_spec
 from mixedplatoon.topology import check_penetration, make_topology
 
 NAME = "penetration"
@@ -105,11 +106,12 @@ def summarise(results, chunked, grid, rates, seeds, h: C.Harness, hdv: str, quic
 def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
         controllers=None, max_leaders: int | None = None, rates=RATES, seeds=None,
         topologies=None, workers: int = 1, ray_address: str | None = None,
-        leaders_per_cell: int = 16, hdv: str = "calibrated", figures: bool = True,
-        **_ignored) -> dict:
+        leaders_per_cell: int = 16, hdv: str | None = None, figures: bool = True,
+        skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
-    h = C.make_harness(controllers, engine, hdv)
+    hdv = hdv_spec(hdv)  # canonical 'model:preset', part of every cell key
+    h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
     rates = tuple(float(r) for r in rates)
     seeds = tuple(seeds) if seeds is not None else (
         tuple(range(seed, seed + 2)) if quick else tuple(range(seed, seed + 5)))
@@ -119,9 +121,9 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
                              ray_address)
     rows, _ = summarise(results, chunked, grid, rates, seeds, h, hdv, quick)
 
-    from mixedplatoon.report.experiment_figures import plot_ci
-    from mixedplatoon.report.experiment_figures import plot_heatmaps_fast as plot_heatmaps
-    from mixedplatoon.report.figures import plot_traces
+    from mixedplatoon.plotting.charts import plot_ci
+    from mixedplatoon.plotting.rollouts import plot_heatmaps_fast as plot_heatmaps
+    from mixedplatoon.plotting.rollouts import plot_traces
 
     fig_dir = out / "figures"
     figs = []

@@ -16,7 +16,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from mixedplatoon.report.figures import _save  # noqa: E402
+from mixedplatoon.plotting.save import save_figure  # noqa: E402
 
 CURVE_STYLE = {"preview": dict(color="black", lw=2.0, marker="o", ms=4),
                "last CAV": dict(color="dimgray", lw=1.4, ls="--", marker="s", ms=3),
@@ -53,4 +53,4 @@ def plot_frontier(series: Mapping, path: str | os.PathLike, title: str = "", dpi
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7, ncol=2)
     ax.set_title(title, fontsize=10)
-    return _save(fig, path, dpi)
+    return save_figure(fig, path, dpi)

@@ -1,4 +1,4 @@
-"""Calibration of ONE pooled IDM parameter set on recorded car-following pairs (SPEC 11).
+"""Calibration of ONE pooled IDM parameter set on recorded car-following pairs (docs/spec.md §11).
 
 Each recorded follower is simulated behind its recorded leader (the leader replayed by speed,
 exactly as the simulator does: data.model.leader_profiles) with the project's IDM
@@ -196,7 +196,7 @@ def result_json(result: CalibrationResult, heldout_rmse_m: float | None,
 
 def write_calibrated(data: dict, path=None) -> Path:
     if path is None:
-        path = Path(__file__).resolve().parent / "resources" / "idm_calibrated.json"
+        path = Path(__file__).resolve().parent.parent / "resources" / "idm_calibrated.json"
     path = Path(path)
     path.write_text(json.dumps(data, indent=1) + "\n")
     return path
