@@ -8,7 +8,8 @@ it, one sparse QP (OSQP) chooses every CAV acceleration at once, with the simula
 (the bounded ballistic step of physics.kinematics while 0 <= v <= v_max holds, which the QP
 imposes), a_t in [a_min, a_max], and the safe time gap g_t = 0.6 s as a hard linear constraint
 gap_j = x_p - x_j - L_p >= g_t v_j + margin for every CAV and sample t >= 1. The followers start
-in the simulator's initial equilibrium for CAVs (spacing v tau* + l_i). The cost is the
+in the simulator's initial equilibrium (physics.equilibrium.initial_spacings). The spacing error
+dd in the cost is the one the indexes score (metrics: d - (v tau* + l_i)). The cost is the
 running cost of the indexes (paper eq. 8-10; metrics), summed over the CAVs and the valid steps
 t = 0..n-2, with the comfort weight replaced by an *acceleration weight* w_j per CAV:
 
@@ -90,10 +91,15 @@ def acceleration_weights(k: int, multiplier: float, on: str = "all") -> tuple[fl
     raise ValueError(f"acceleration weight target {on!r}: use 'all' or 'last'")
 
 
-def _initial_offsets(speed0: float, k: int) -> np.ndarray:
+def _initial_offsets(speed0: float, leader_length_m: float, k: int) -> np.ndarray:
     """Positions of the k CAVs relative to the leader at t = 0: the simulator's initial
-    equilibrium for CAVs, spacing v tau* + l_i (eq. 2; physics.rollout.initial_spacings)."""
-    return -(speed0 * TIME_GAP_S + STANDSTILL_SPACING_M) * np.arange(1, k + 1)
+    equilibrium (physics.equilibrium.initial_spacings, the CAV spacing policy behind a
+    predecessor of the leader's length)."""
+    from mixedplatoon.physics.equilibrium import initial_spacings
+
+    spacing = initial_spacings(np.array([float(speed0)]), (0,) * k, None,
+                               np.array([float(leader_length_m)]))[0]
+    return -np.cumsum(spacing)
 
 
 def solve_preview(position_m: np.ndarray, speed_mps: np.ndarray, k: int,
@@ -193,7 +199,7 @@ def _solve(xl, vl, k, w, leader_length, dt, a_min, a_max, vmax, warm, soft, lead
         hi.append(np.broadcast_to(np.asarray(high, float), (size,)))
         n_rows += size
 
-    p0 = _initial_offsets(vl[0], k)
+    p0 = _initial_offsets(vl[0], leader_length, k)
     ks = np.arange(k)
     add([(P(ks, 0), 1.0)], p0, p0)  # start in equilibrium at the leader's speed
     add([(U(ks, 0), 1.0)], np.zeros(k), np.zeros(k))

@@ -34,8 +34,8 @@ from mixedplatoon.experiments import common as C
 
 NAME = "limits"
 TITLE = "Control limits: full-preview QP, fuel floor, train-selected linear frontier"
-CELL_VERSION = 1
-PREVIEW_CELL_VERSION = 2  # 2: weights as multiples of the comfort weight
+CELL_VERSION = 2  # 2: the length-aware initial equilibrium of the simulator
+PREVIEW_CELL_VERSION = 3  # 2: weights x the comfort weight; 3: the simulator's initial state
 SIZES = (1, 5)
 # acceleration weights as multiples of the comfort weight M = 0.5 (controllers.preview)
 WEIGHTS_FULL = (1.0, 2.0, 3.0, 5.0, 10.0, 25.0, 100.0)
@@ -330,8 +330,33 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", controllers=N
         figs.append(plot_frontier(frontier_series(per_k[k], k),
                                   out / "figures" / f"frontier_k{k}.png", title=title).name)
     result["figures"] = [f"figures/{f}" for f in figs]
+    from mixedplatoon.fileio import atomic_write_json
+
+    atomic_write_json(out / "linear_gains.json", linear_gains_payload(per_k, grid, quick))
+    result.setdefault("files", {})["linear_gains"] = "linear_gains.json"
     result["wall_s"] = round(time.perf_counter() - t0, 2)
     return C.write_outputs(out, NAME, result, None)
+
+
+def linear_gains_payload(per_k: dict, grid, quick: bool) -> dict:
+    """The train-selected best linear law per k, as evaluate reads it (the shipped copy is
+    resources/limits/linear_gains.json, written from a full run)."""
+    laws = {}
+    for k, d in per_k.items():
+        best = d["linear_best"]
+        if best is None:
+            continue
+        g = best["gains"]
+        laws[str(k)] = {"k_s": g[0], "k_v": g[1], "k_a": g[2],
+                        "train": {key: best["train"].get(key) for key in
+                                  ("n_leaders", "n_collided", "dr_last", "running_cost",
+                                   "fuel_ml_per_s", "share_below_0_6")}}
+    n_train = next((d["linear_grid"]["n_train_leaders"] for d in per_k.values()), 0)
+    return {"laws": laws, "quick": quick, "grid_size": len(grid),
+            "source": f"chosen on {n_train} training leaders from {len(grid)} ctg-ff gain "
+                      "triples: lowest DR at the last CAV with running cost <= ctg-ff's, 0 "
+                      "collisions, time gap >= 0.6 s in >= 99 % of CAV steps "
+                      "(mixedplatoon experiment limits --sizes 1-5)"}
 
 
 def _main(ctrl_rows: dict, h: C.Harness) -> str | None:
