@@ -1,6 +1,6 @@
 """Throughput of the module environments and of PPO training on them (medians of runs).
 
-    /work/venv/bin/python benchmarks/bench_env.py [--k 5] [--repeats 3]
+    python benchmarks/bench_env.py [--k 5] [--repeats 3]
 
 Prints env steps/s for the single gymnasium env and the batched SB3 VecEnv (B = 4, 64, 256),
 then PPO training steps/s: SB3 PPO on one plain ModuleEnv (DummyVecEnv, SB3 defaults n_steps

@@ -1,6 +1,6 @@
 """Latency of one control decision (single platoon, B = 1), in microseconds.
 
-    /work/venv/bin/python benchmarks/bench_inference.py [--calls 20000] [--modules-dir DIR]
+    python benchmarks/bench_inference.py [--calls 20000] [--modules-dir DIR]
 
 Side by side in one run, for M_1 and M_5: NumpyPolicy.act (the evaluation path), the torch
 ExportedPolicy.act, onnxruntime session.run of the exported ONNX model (policy output only, and

@@ -2,8 +2,8 @@
 scored by the docs/spec.md §8 indexes on the TRAINING leaders (whole trajectories; no held-out
 data).
 
-    /work/venv/bin/python benchmarks/bench_presets.py RUN_DIR [RUN_DIR ...]
-    /work/venv/bin/python benchmarks/bench_presets.py --ship RUN_DIR [RUN_DIR ...]
+    python benchmarks/bench_presets.py RUN_DIR [RUN_DIR ...]
+    python benchmarks/bench_presets.py --ship RUN_DIR [RUN_DIR ...]
 
 ``--ship``: each RUN_DIR named ``<preset>-M<k>`` or ``<preset>-M<k>_0`` is copied into
 ``mixedplatoon/resources/modules/<preset>/`` (module, card, ``.episodes.csv``) and the card gets

@@ -283,3 +283,23 @@ def test_no_argparse_entry_points_in_the_package():
                  or (p.name != "__main__.py" and 'if __name__ == "__main__"' in
                      p.read_text(encoding="utf-8") and p.parent.name not in ("devtools",))]
     assert offenders == [] or offenders == ["cli.py"], offenders
+
+
+def test_no_machine_paths_in_the_repository():
+    """Docs and docstrings show commands as a user types them, never one machine's paths."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        files = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True,
+                               check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout")
+    here = Path(__file__).name
+    machine = ("/work/", "/home/", "/tmp/", "/root/")
+    found = [f"{f}: {m}" for f in files if not f.endswith(here)
+             and (root / f).suffix in (".py", ".md", ".toml", ".txt", "")
+             and (root / f).is_file()
+             for m in machine if m in (root / f).read_text(encoding="utf-8", errors="ignore")]
+    assert found == []

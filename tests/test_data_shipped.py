@@ -14,7 +14,8 @@ from mixedplatoon.data.extract import chain_counts, find_chains
 from mixedplatoon.data.model import DataError, leader_profiles
 from mixedplatoon.data.records import integrated_gap_m
 
-SHARED = Path("/work/shared/data/ngsim")
+# the shared data folder beside the checkout (CI lays a copy of it there)
+SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "ngsim"
 
 
 def test_slice_counts_and_sources():

@@ -127,11 +127,12 @@ def test_cli_writes_metrics_and_user_data(mods, tmp_path):
 
 # ------------------------------------------------------------------------------ bad input
 @pytest.mark.parametrize("k", [0, 6, "x", "2.5", -1])
-def test_unknown_module_size(k):
+def test_unknown_module_size(k, tmp_path):
     with pytest.raises(ModuleError, match="module size|unknown module"):
         parse_module_size(k)
-    r = CliRunner().invoke(command, ["--module", str(k), "--out", "/tmp/never"])
+    r = CliRunner().invoke(command, ["--module", str(k), "--out", str(tmp_path / "never")])
     assert r.exit_code == 2 and "--module" in r.output
+    assert not (tmp_path / "never").exists()
 
 
 def test_model_file_missing_corrupt_or_other_k(mods, tmp_path):

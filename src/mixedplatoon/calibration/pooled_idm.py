@@ -141,9 +141,13 @@ class CalibrationResult:
 
 def calibrate(platoons: Sequence[FieldPlatoon], bounds: dict | None = None, seed: int = 42,
               maxiter: int = 60, popsize: int = 10, tol: float = 1e-6,
-              polish: bool = True) -> CalibrationResult:
-    """Fit one pooled IDM set (delta = 4) by seeded differential evolution on the gap RMSE."""
+              polish: bool = True, progress: bool | None = None) -> CalibrationResult:
+    """Fit one pooled IDM set (delta = 4) by seeded differential evolution on the gap RMSE.
+
+    ``progress``: a bar / lines over the DE generations (None: unless quiet)."""
     from scipy.optimize import differential_evolution, minimize
+
+    from mixedplatoon.progress import progress as progress_bar
 
     bounds = dict(DEFAULT_BOUNDS if bounds is None else bounds)
     batch = pair_batch(platoons)
@@ -156,8 +160,11 @@ def calibrate(platoons: Sequence[FieldPlatoon], bounds: dict | None = None, seed
         r = gap_rmse(batch, x)
         return r if np.ndim(x) == 2 else float(r[0])
 
-    res = differential_evolution(objective, lo_hi, seed=seed, maxiter=maxiter, popsize=popsize,
-                                 tol=tol, polish=False, vectorized=True, updating="deferred")
+    with progress_bar(total=maxiter, desc="IDM fit", unit="generation",
+                      quiet=None if progress is None else not progress) as bar:
+        res = differential_evolution(objective, lo_hi, seed=seed, maxiter=maxiter,
+                                     popsize=popsize, tol=tol, polish=False, vectorized=True,
+                                     updating="deferred", callback=lambda *_: bar.update())
     x, fun = res.x, float(res.fun)
     if polish:  # bounded local refinement (L-BFGS-B would need gradients; Powell does not)
         loc = minimize(lambda y: float(gap_rmse(batch, y)[0]), x, method="Powell",

@@ -4,7 +4,7 @@ resources/ngsim_slice.npz holds the validated records of set A (lanes 1-3, cars 
 (all 44 pairs) in SI, as recorded (positions and speeds; tracks are derived by the consistency
 rule of records.py when platoons are built). resources/split.json holds the split. Both are
 rebuilt from the shared data by ``mixedplatoon data build-slice SHARED_DIR``.
-Nothing here reads /work/shared.
+Nothing here reads the shared NGSIM folder.
 """
 
 from __future__ import annotations
