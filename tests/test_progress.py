@@ -113,3 +113,27 @@ def test_cli_quiet_switch_sets_the_process_wide_flag(monkeypatch):
         cli.main.commands.pop("probe-quiet", None)
         prog.set_quiet(False)
     assert isinstance(cli.main, click.Group)
+
+
+def test_reproduce_and_evaluate_show_progress_lines_unless_quiet(tmp_path):
+    from mixedplatoon.cli import main
+
+    latency = tmp_path / "latency.json"
+    latency.write_text("[]")
+    argv = ["reproduce", "--only", "training-curves", "--latency-json", str(latency)]
+    try:
+        r = CliRunner().invoke(main, [*argv, "--out", str(tmp_path / "a")])
+        assert r.exit_code == 0, r.output
+        assert "reproduce: running training_curves ..." in r.output
+        assert "reproduce: done 1/1 experiment in " in r.output
+        assert "\r" not in r.output  # not a terminal: lines, no redraws
+        r = CliRunner().invoke(main, ["--quiet", *argv, "--out", str(tmp_path / "b")])
+        assert r.exit_code == 0, r.output
+        assert "reproduce:" not in r.output and "report:" in r.output
+    finally:
+        prog.set_quiet(False)
+    r = CliRunner().invoke(main, ["evaluate", "--module", "1", "--controllers", "idm",
+                                  "--out", str(tmp_path / "e")])
+    assert r.exit_code == 0, r.output
+    # module, idm, ctg (always) and the recorded followers (M_1's targets)
+    assert "evaluate (46 leaders): done 4/4 controllers in " in r.output

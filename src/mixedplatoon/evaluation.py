@@ -238,10 +238,14 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
                     baselines: Sequence[str] = (), energy_weight: float = 2.5,
                     preset: str = "default", module_file=None, modules_dir=None,
                     engine: str = "internal", min_duration_s: float | None =
-                    DEFAULT_MIN_DURATION_S, hdv=None) -> dict:
-    """The whole evaluation as a JSON-ready dict (see the module doc)."""
+                    DEFAULT_MIN_DURATION_S, hdv=None, progress: bool | None = None) -> dict:
+    """The whole evaluation as a JSON-ready dict (see the module doc).
+
+    ``progress``: a bar / lines over the controllers, each one batched rollout over all the
+    leaders (None: unless quiet)."""
     from mixedplatoon.controllers.registry import make_controller
     from mixedplatoon.physics.idm import idm_preset
+    from mixedplatoon.progress import progress as progress_bar
 
     k = parse_module_size(k)
     strategy = strategy.strip().lower()
@@ -271,7 +275,12 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
             c = make_controller(name)
         return evaluate(run_controller(plats, k, c, engine, hdv))
 
+    needed = list(dict.fromkeys([*baselines, "ctg"]))  # ctg always: it is a target
+    bar = progress_bar(total=1 + len(needed) + (k == 1 and "field" not in needed),
+                       desc=f"evaluate ({len(platoons)} leaders)", unit="controller",
+                       quiet=None if progress is None else not progress)
     module_metrics = evaluate(run_controller(platoons, k, ctrl, engine, hdv))
+    bar.update()
     result = {
         "module": {"k": k, "strategy": strategy, "sizes": list(sizes),
                    "energy_weight": float(energy_weight), "preset": preset,
@@ -287,19 +296,22 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
     }
     result.update(section("module", module_metrics, topo))
     result["baselines"] = {}
-    needed = list(dict.fromkeys([*baselines, "ctg"]))  # ctg always: it is a target
     for name in needed:
         if name == "field":
             result["baselines"]["field"] = _field_section(platoons, k, run, notes)
+            bar.update()
             continue
         m = run(name, platoons)
         sec = section(name, m, (1,) * k if name == "idm" else topo)
         sec["requested"] = name in baselines
         result["baselines"][name] = sec
+        bar.update()
     if k == 1 and "field" not in result["baselines"]:  # the M_1 targets compare with field
         sec = _field_section(platoons, k, run, notes)
         sec["requested"] = False
         result["baselines"]["field"] = sec
+        bar.update()
+    bar.close()
     result["targets"] = check_targets(result)
     result["notes"] = notes
     return result
