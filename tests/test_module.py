@@ -13,6 +13,7 @@ from click.testing import CliRunner
 
 from mixedplatoon.baselines import write_linear_module
 from mixedplatoon.controllers.rl import ModuleController, load_numpy_policy, module_path
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.module import decision as decision_mod
 from mixedplatoon.module.cap import NUMPY, SCALAR, capped_command
 from mixedplatoon.module.card import CARD_SCHEMA, CardError, validate_card
@@ -20,7 +21,7 @@ from mixedplatoon.module.decision import NonFiniteCommandError
 from mixedplatoon.module.shipped import shipped_spec
 from mixedplatoon.module.spec import ActionSpec, ModuleSpec, ObservationLayout
 from mixedplatoon.physics.idm import TREIBER2000
-from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles
 
 FIXTURES = Path(__file__).with_name("fixtures")
 sys.path.insert(0, str(FIXTURES))

@@ -27,7 +27,7 @@ import numpy as np
 from mixedplatoon.calibration.fit import simulate_followers
 from mixedplatoon.calibration.pooled_idm import pair_batch
 from mixedplatoon.data.model import FieldPlatoon, leader_profiles
-from mixedplatoon.physics.rollout import simulate
+from mixedplatoon.engines.internal import simulate
 
 # Set A's EMD smoothing leaves acceleration spikes at both ends of each record; until the
 # loader trims them (data item 10.1), the validation drops this much at each end.
