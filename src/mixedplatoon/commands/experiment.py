@@ -148,13 +148,15 @@ def run_parameters(name: str) -> list[str]:
 
 
 def _format_string_stability(result: dict) -> str:
-    """One verdict line per controller (its last vehicle's gains)."""
+    """One verdict line per controller: the worst link of the platoon, the last vehicle's
+    head-to-tail gain."""
     lines = []
     for r in result.get("table", []):
         verdict = "string stable" if r.get("platoon_string_stable") else "NOT string stable"
-        lines.append(f"{r['controller']}: {verdict} (max link gain {r['max_link_gain']:.4f}, "
-                     f"max head-to-tail gain {r['max_gain']:.4f} at {r['f_max_gain_hz']:.3g} "
-                     "Hz)")
+        worst = r.get("platoon_max_link_gain", r["max_link_gain"])
+        lines.append(f"{r['controller']}: {verdict} (max link gain {worst:.4f}; head-to-tail "
+                     f"gain at vehicle {r['vehicle']} up to {r['max_gain']:.4f}, at "
+                     f"{r['f_max_gain_hz']:.3g} Hz)")
     return "\n".join(lines)
 
 

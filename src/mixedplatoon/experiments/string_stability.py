@@ -622,12 +622,15 @@ def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5,
     files = write_outputs(results, out / "sweep", config, figures=figures)
     table = summary_table(results, config.tolerance)
     rows = table[table["vehicle"] == followers].to_dict(orient="records")
+    worst_link = table.groupby("controller", sort=False)["max_link_gain"].max()
+    for row in rows:  # the verdict is over every link of the platoon
+        row["platoon_max_link_gain"] = float(worst_link[row["controller"]])
     notes = list(harness.notes) + [
         f"{len(config.frequencies_hz)} frequencies {config.f_min_hz}-{config.f_max_hz} Hz, "
         f"{followers} followers at {config.speed_mps} m/s; gain = |A_i / A_0| by least squares "
         "on sin/cos at the forcing frequency; string stable iff every link gain <= 1 + "
         f"{config.tolerance}",
-    ]
+    ] + [f"{r.name}: {n}" for r in results for n in r.notes]
     if quick and controllers is None and "mpc" in wanted:
         notes.append("quick mode: mpc left out of the sweep (several minutes)")
     by_name = {r["controller"]: r for r in rows}
@@ -642,7 +645,7 @@ def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5,
         "title": TITLE,
         "table": rows,
         "table_columns": ["controller", "vehicle", "max_gain", "f_max_gain_hz", "max_link_gain",
-                          "f_max_link_hz", "platoon_string_stable"],
+                          "f_max_link_hz", "platoon_max_link_gain", "platoon_string_stable"],
         "figures": [f"sweep/{f}" for f in files if f.endswith(".png")],
         "notes": notes,
         "skipped": dict(harness.skipped),
