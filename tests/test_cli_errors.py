@@ -41,6 +41,8 @@ def _commands_with_out(out):
         ("train", ["train", "--module", "1", "--out", out]),
         ("tune-baselines", ["tune-baselines", "--out", f"{out}/tune.json"]),
         ("calibrate-idm", ["calibrate-idm", "--out", f"{out}/idm.json"]),
+        ("calibrate fit", ["calibrate", "fit", "--out", out]),
+        ("calibrate validate", ["calibrate", "validate", "--out", out]),
         ("export", ["export", "--module", "1", "--out", f"{out}/m1.onnx"]),
         ("data export", ["data", "export", "heldout", out]),
         ("robustness", ["robustness", "--out", out]),

@@ -6,8 +6,8 @@ import json
 
 import click
 
-from mixedplatoon.commands.errors import Command
-from mixedplatoon.commands.options import OUT_FILE
+from mixedplatoon.commands.errors import Command, Group
+from mixedplatoon.commands.options import OUT_DIR, OUT_FILE
 
 
 @click.command("calibrate-idm", cls=Command)
@@ -70,7 +70,7 @@ def command(source, seed, maxiter, popsize, tol, no_polish, out, dry_run, as_jso
 MODEL_CHOICES = ("idm", "gipps", "hdm", "fvd")
 
 
-@click.group("calibrate")
+@click.group("calibrate", cls=Group)
 def group():
     """HDV car-following models: fit on the training pairs, validate on the held-out split."""
 
@@ -83,7 +83,7 @@ def group():
               help="DE population per fit (per driver for the population).")
 @click.option("--seed", type=int, default=42, show_default=True)
 @click.option("--no-drivers", is_flag=True, help="Skip the per-driver population fits.")
-@click.option("--out-dir", type=click.Path(file_okay=False), default=None,
+@click.option("--out", "--out-dir", "out_dir", type=OUT_DIR, default=None,
               help="Where to write <model>.json (default: the package's resources/hdv/).")
 def fit_command(models, generations, members, seed, no_drivers, out_dir):
     """Global and per-driver fits of each model on the training pairs (set A), the reaction
@@ -106,7 +106,7 @@ def fit_command(models, generations, members, seed, no_drivers, out_dir):
 @group.command("validate")
 @click.option("--hdv", "specs", multiple=True,
               help="model[:preset] rows (default: every model's calibrated set).")
-@click.option("--out-dir", type=click.Path(file_okay=False), default=None,
+@click.option("--out", "--out-dir", "out_dir", type=OUT_DIR, default=None,
               help="Write validation.json and dr_by_position.png here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def validate_command(specs, out_dir, as_json):
