@@ -46,6 +46,23 @@ from mixedplatoon.physics.rollout import (  # noqa: E402
 WARMUP = 20
 
 
+class BackendController(ModuleController):
+    """ModuleController whose decisions use one module.decision backend."""
+
+    def __init__(self, backend: str):
+        super().__init__(energy_weight=2.5)
+        self.backend = backend
+
+    def reset(self, n_platoons, topology):
+        from mixedplatoon.module import decision
+
+        default, decision.BACKEND = decision.BACKEND, self.backend
+        try:
+            super().reset(n_platoons, topology)
+        finally:
+            decision.BACKEND = default
+
+
 @dataclass
 class Bench:
     factory: Callable[[], object]  # -> a fresh Controller
@@ -62,8 +79,11 @@ BENCHMARKS: dict[str, Bench] = {
     "mpc H=50 h=0.1": Bench(lambda: MPCController(horizon=50, step_s=0.1)),
     "mpc H=25 h=0.2": Bench(lambda: MPCController(horizon=25, step_s=0.2)),
     # the shipped RL modules (M_1 and M_5, F = 2.5), full decision: observation, policy,
-    # residual prior and safety cap
+    # residual prior and safety cap (module.decision; default backend: scalar math)
     "rl (shipped M_k)": Bench(lambda: ModuleController(energy_weight=2.5)),
+    # the same decision with the prior and cap compiled by numba / vectorised in numpy
+    "rl numba backend": Bench(lambda: BackendController("numba"), sizes=(5,)),
+    "rl numpy backend": Bench(lambda: BackendController("numpy"), sizes=(5,)),
 }
 
 

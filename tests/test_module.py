@@ -2,6 +2,7 @@
 pre-module path, the shipped law from a preset name, the card schema and the refusal of
 modules that cannot control (non-finite weights, statistics, gains; non-finite commands)."""
 
+import importlib.util
 import json
 import math
 import sys
@@ -14,7 +15,7 @@ from click.testing import CliRunner
 from mixedplatoon.baselines import write_linear_module
 from mixedplatoon.controllers.rl import ModuleController, load_numpy_policy, module_path
 from mixedplatoon.module import decision as decision_mod
-from mixedplatoon.module.cap import NUMPY, SCALAR, capped_command
+from mixedplatoon.module.cap import backend
 from mixedplatoon.module.card import CARD_SCHEMA, CardError, validate_card
 from mixedplatoon.module.decision import NonFiniteCommandError
 from mixedplatoon.module.shipped import shipped_spec
@@ -26,6 +27,8 @@ FIXTURES = Path(__file__).with_name("fixtures")
 sys.path.insert(0, str(FIXTURES))
 import make_module_reference as ref  # noqa: E402
 
+# the decision backends (numba is an optional extra), numpy last
+BACKENDS = ["scalar", *(["numba"] if importlib.util.find_spec("numba") else []), "numpy"]
 REFERENCE = np.load(FIXTURES / "module_reference.npz", allow_pickle=False)
 
 
@@ -46,23 +49,31 @@ def test_env_observations_and_commands_bit_identical(case):
     np.testing.assert_array_equal(ref.run_env_case(*case), REFERENCE[ref.env_key(*case)])
 
 
-def test_scalar_and_vector_decisions_agree_bit_for_bit(leaders, monkeypatch):
-    """B = 1 runs the scalar prior + cap; forcing the numpy path must not change a bit."""
-    one = LeaderProfiles.from_speeds([leaders.speed_mps[0]])
-    scalar = simulate(one, "00000", ModuleController(), TREIBER2000).accel
-    monkeypatch.setattr(decision_mod, "SCALAR_MAX_CAVS", 0)
-    vector = simulate(one, "00000", ModuleController(), TREIBER2000).accel
-    np.testing.assert_array_equal(scalar, vector)
-    assert np.abs(scalar).max() > 0.1
+@pytest.mark.parametrize("n_leaders", [1, 3])
+def test_every_decision_backend_gives_the_same_bits(leaders, monkeypatch, n_leaders):
+    """numba (default), Python scalar math and the numpy path: identical closed loops."""
+    some = LeaderProfiles.from_speeds(list(leaders.speed_mps[:n_leaders]))
+    runs = {}
+    for name in BACKENDS:
+        monkeypatch.setattr(decision_mod, "BACKEND", name)
+        ctrl = ModuleController()
+        runs[name] = simulate(some, "0000000", ctrl, TREIBER2000).accel  # M_5 + M_2
+        assert {d.backend for d in ctrl.decisions} <= {name, "numpy"}
+    for name in BACKENDS:
+        np.testing.assert_array_equal(runs[name], runs["numpy"])
+    assert np.abs(runs["numpy"]).max() > 0.1
 
 
-def test_cap_scalar_equals_numpy_on_random_states():
+def test_cap_backends_agree_on_random_states():
     rng = np.random.default_rng(0)
     g, v = rng.uniform(-1, 60, 2000), rng.uniform(0, 35, 2000)
     vp, cmd = np.maximum(v + rng.normal(0, 3, 2000), 0), rng.uniform(-4, 4, 2000)
-    vec = capped_command(cmd, g, v, vp, 0.5, ops=NUMPY)
-    sca = [capped_command(*x, 0.5, ops=SCALAR) for x in zip(cmd, g, v, vp, strict=True)]
-    np.testing.assert_array_equal(vec, np.array(sca))
+    vec = backend("numpy").capped_command(cmd, g, v, vp, 0.5)
+    for name in BACKENDS[:-1]:
+        f = backend(name).capped_command
+        got = [f(*x, 0.5) for x in zip(cmd.tolist(), g.tolist(), v.tolist(), vp.tolist(),
+                                        strict=True)]
+        np.testing.assert_array_equal(vec, np.array(got))
     assert (vec < cmd).mean() > 0.1  # the cap binds on part of the states
 
 
@@ -246,3 +257,61 @@ def test_a_target_without_a_finite_value_never_passes():
     assert _row("x", None, 1.0, True)["status"] == "fail"
     assert _row("x", 0.5, 1.0, True)["status"] == "pass"
     assert _row("x", None, 1.0, None)["status"] == "n/a"
+
+
+@pytest.mark.parametrize("damage", ["nan_weights", "unknown_activation"])
+def test_cli_refuses_modules_that_cannot_control_with_exit_2(tmp_path, damage):
+    from safetensors.numpy import load_file, save
+
+    from mixedplatoon.commands.export import command as export_command
+
+    base = write_linear_module(tmp_path / "M1", 1)
+    if damage == "nan_weights":
+        t = load_file(str(base) + ".safetensors")
+        t["action.bias"] = np.full_like(t["action.bias"], np.inf)
+        base.with_suffix(".safetensors").write_bytes(save(t))
+    else:
+        card = json.loads(base.with_suffix(".json").read_text())
+        _write(base, {**card, "activation": "swish"})
+    r = CliRunner().invoke(export_command, ["--module-file", str(base) + ".json", "--out",
+                                            str(tmp_path / "m.onnx")])
+    assert r.exit_code == 2, r.output
+    assert ("action.bias" if damage == "nan_weights" else "activation") in r.output
+    assert not (tmp_path / "m.onnx").exists()
+
+
+# ------------------------------------------------------------------ the layout's extension point
+def test_extra_observation_block_extends_env_and_card(tmp_path):
+    """A registered block appends its columns, keeps state per row, and names itself in the
+    card; a card naming an unknown block is refused."""
+    from mixedplatoon.env.core import ModuleCore
+    from mixedplatoon.env.leaders import synthetic_profiles
+    from mixedplatoon.module.blocks import BLOCKS, ObservationBlock, register_block
+
+    def fill(state, out, q):  # previous step's leader acceleration (m/s^2 / a_max)
+        out[:, 0] = state["prev"] / 3.9624
+        state["prev"] = q["leader_accel"].copy()
+
+    def reset_rows(state, mask):
+        state["prev"][mask] = 0.0
+
+    register_block(ObservationBlock("test_prev_leader_accel", lambda k: 1,
+                                    lambda n, k: {"prev": np.zeros(n)}, fill, reset_rows))
+    try:
+        spec = ModuleSpec(2, ObservationLayout("v2", extra=("test_prev_leader_accel",)))
+        assert spec.obs_dim == 4 * 2 + 1 + 2 + 1
+        core = ModuleCore(2, synthetic_profiles(2, 200, seed=3), num_envs=2, spec=spec,
+                          episode_steps=50)
+        first = core.reset(seeds=[1, 2])
+        assert first.shape == (2, spec.obs_dim) and np.all(first[:, -1] == 0.0)
+        lead_now = first[:, 8].copy()  # the v2 column of the leader's acceleration
+        nxt = core.step(np.zeros((2, 2)))[0]
+        np.testing.assert_allclose(nxt[:, -1], lead_now, rtol=1e-6)  # one step later
+        card = {"format": "mixedplatoon-module-v1", "activation": "tanh", "n_layers": 0,
+                "obs_normalized": False, "action_low": [-3.9624] * 2,
+                "action_high": [3.9624] * 2, **spec.to_card()}
+        assert ModuleSpec.from_card(card) == spec
+    finally:
+        BLOCKS.pop("test_prev_leader_accel")
+    with pytest.raises(CardError, match="unknown observation block 'test_prev_leader_accel'"):
+        ModuleSpec.from_card(card)

@@ -18,12 +18,14 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "ray": "ray",
     "onnx": "onnx",
     "onnxruntime": "onnx",
+    "numba": "numba",
 }
 EXTRA_PURPOSE = {
     "rl": "training (PyTorch, Stable-Baselines3)",
     "sumo": "the SUMO engine (eclipse-sumo, libsumo)",
     "ray": "Ray scale-out",
     "onnx": "ONNX export (onnx, onnxruntime)",
+    "numba": "the compiled backend of the module decision (numba)",
 }
 
 

@@ -58,7 +58,7 @@ def _torch_guard(cmd64, obs64, spec):
     the observation through the layout's column map."""
     import torch
 
-    from mixedplatoon.module.cap import capped_command, torch_ops
+    from mixedplatoon.module.cap import backend
 
     lay, k = spec.observation, spec.k
 
@@ -67,8 +67,8 @@ def _torch_guard(cmd64, obs64, spec):
         return obs64[:, idx] * lay.scale_of(quantity)
 
     v, g = col("v"), col("g")
-    return capped_command(cmd64, g, v, v + col("dv"), spec.action.guard_margin_m,
-                          ops=torch_ops())
+    return backend("torch").capped_command(cmd64, g, v, v + col("dv"),
+                                           spec.action.guard_margin_m)
 
 
 def torch_actor(path, include_prior: bool = True):

@@ -58,6 +58,7 @@ from mixedplatoon.physics.rollout import (
     _observe,
     _params_for,
     _Workspace,
+    check_commands,
     finish_rollout,
     initial_spacings,
     mark_collisions,
@@ -445,6 +446,9 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
             break
         if cav_cols.size:
             cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
+            cav_only = np.zeros_like(cav_cmd)
+            cav_only[:, cav_cols] = cav_cmd[:, cav_cols]
+            check_commands(cav_only[:, 1:], cav_controller, t)
             v_next = _bounded_next_speed(speed[:, cav_cols], cav_cmd[:, cav_cols], opts)
             for vid, vn in zip(cav_ids, v_next.ravel().tolist(), strict=True):
                 set_speed(vid, vn)

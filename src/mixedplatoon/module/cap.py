@@ -1,4 +1,4 @@
-"""The braking-distance safety cap: ONE definition, evaluated in numpy, in scalar math, in torch.
+"""The residual prior and the braking-distance safety cap: ONE text, several backends.
 
 Derivation and proof of invariance: docs/safety.md. In this simulator's discrete ballistic
 update, full braking at b from speed u lasts n = floor(u / (b h)) full steps plus one partial
@@ -9,94 +9,163 @@ keeps the next state safe for every predecessor step down to -b_p (margin m) is
     u* = min(2 R / h, F^-1(R + D_bp(v_p'))),    F(u) = u h / 2 + D_b(u)
 
 and the cap on the command is a* = (u* - v) / h; u* < 0 means that no admissible command is
-safe. ``next_speed_bound`` writes these formulas once against a small operator set (``Ops``),
-so the same text runs on numpy arrays (the env, the safety filter, batched evaluation), on
-Python floats (the compiled decision of one platoon: a few CAVs cost less in scalar math
-than in numpy calls) and on torch tensors (the ONNX export). Every backend performs the same
-IEEE double operations in the same order, so numpy and scalar results are bit-identical.
+safe.
+
+The functions below are written once against five element-wise names (``floor``, ``sqrt``,
+``minimum``, ``clamp_min``, ``where``). As defined in this file they run on numpy arrays (the
+env, the safety filter, batched evaluation). ``backend(name)`` recompiles the same code objects
+against another namespace: 'scalar' (Python floats, math), 'numba' (the same scalar code
+compiled by numba: the per-platoon decision) and 'torch' (tensors: the ONNX export). Every
+backend performs the same IEEE double operations in the same order, so numpy, scalar and
+numba results are bit-identical (tests/test_module.py).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
-from typing import Any
+import types
 
 import numpy as np
 
 from mixedplatoon.units import ACCEL_MIN_MPS2, DT_S
 
 BRAKE_DECEL_MPS2 = -ACCEL_MIN_MPS2  # b: every simulated vehicle brakes at most at -a_min
+NAN = float("nan")
+
+# the numpy namespace of the formulas (the other backends rebind these names)
+floor, sqrt, minimum, clamp_min, where = np.floor, np.sqrt, np.minimum, np.maximum, np.where
 
 
-@dataclass(frozen=True)
-class Ops:
-    """The element-wise operations the cap needs, for one array backend."""
-
-    floor: Callable[[Any], Any]
-    sqrt: Callable[[Any], Any]
-    minimum: Callable[[Any, Any], Any]  # both arguments of the backend's type
-    clamp_min: Callable[[Any, float], Any]  # max(x, c) with a Python float c
-    where: Callable[[Any, Any, Any], Any]  # where(cond, x, y), y may be a Python float
-
-
-NUMPY = Ops(np.floor, np.sqrt, np.minimum, np.maximum, np.where)
-SCALAR = Ops(math.floor, math.sqrt, lambda a, b: a if a < b else b,
-             lambda x, c: x if x > c else c, lambda c, x, y: x if c else y)
-
-
-def torch_ops() -> Ops:
-    import torch
-
-    return Ops(torch.floor, torch.sqrt, torch.minimum, lambda x, c: torch.clamp(x, min=c),
-               torch.where)
-
-
-def braking_distance(speed_mps, decel_mps2=BRAKE_DECEL_MPS2, dt_s: float = DT_S,
-                     ops: Ops = NUMPY):
+def braking_distance(speed_mps, decel_mps2=BRAKE_DECEL_MPS2, dt_s: float = DT_S):
     """D(u) = h [u/2 + n u - b h n (n + 1) / 2], n = floor(u / (b h)): the distance covered
     braking at ``decel`` from ``speed`` to standstill in the discrete ballistic update (last
     step clipped to land on v = 0); between u^2 / (2 b) and u^2 / (2 b) + b h^2 / 8."""
-    u = ops.clamp_min(speed_mps, 0.0)
-    n = ops.floor(u / (decel_mps2 * dt_s))
+    u = clamp_min(speed_mps, 0.0)
+    n = floor(u / (decel_mps2 * dt_s))
     return dt_s * (0.5 * u + n * u - 0.5 * decel_mps2 * dt_s * n * (n + 1.0))
 
 
-def inverse_reach(c, decel_mps2: float, dt_s: float, ops: Ops = NUMPY):
+def inverse_reach(c, decel_mps2: float, dt_s: float):
     """The largest u >= 0 with F(u) = u h / 2 + D(u) <= c (F continuous, strictly increasing,
     F(0) = 0); -1 where c < 0 (no admissible speed)."""
     unit = decel_mps2 * dt_s * dt_s  # F at u = n b h is unit * n (n + 1) / 2
-    cc = ops.clamp_min(c, 0.0) / unit
-    n = ops.floor((ops.sqrt(8.0 * cc + 1.0) - 1.0) / 2.0)
+    cc = clamp_min(c, 0.0) / unit
+    n = floor((sqrt(8.0 * cc + 1.0) - 1.0) / 2.0)
     # guard the floor against rounding: want n (n + 1) / 2 <= cc < (n + 1) (n + 2) / 2
-    n = ops.where((n + 1.0) * (n + 2.0) / 2.0 <= cc, n + 1.0, n)
-    n = ops.where(n * (n + 1.0) / 2.0 > cc, ops.clamp_min(n - 1.0, 0.0), n)
+    n = where((n + 1.0) * (n + 2.0) / 2.0 <= cc, n + 1.0, n)
+    n = where(n * (n + 1.0) / 2.0 > cc, clamp_min(n - 1.0, 0.0), n)
     u = c / (dt_s * (n + 1.0)) + 0.5 * decel_mps2 * dt_s * n
-    return ops.where(c < 0.0, -1.0, u)
+    return where(c < 0.0, -1.0, u)
 
 
 def next_speed_bound(gap_m, speed_mps, pred_speed_mps, margin_m: float,
                      decel_mps2: float = BRAKE_DECEL_MPS2, pred_decel_mps2=None,
-                     dt_s: float = DT_S, ops: Ops = NUMPY):
-    """u*: the largest next speed that keeps the state safe (module doc); < 0: none is."""
+                     dt_s: float = DT_S):
+    """(u*, max(v, 0)): the largest next speed that keeps the state safe (module doc; < 0:
+    none is) and the CAV's speed."""
     b = float(decel_mps2)
     bp = b if pred_decel_mps2 is None else pred_decel_mps2
     h = float(dt_s)
-    v = ops.clamp_min(speed_mps, 0.0)
-    vp = ops.clamp_min(pred_speed_mps, 0.0)
-    vp_next = ops.clamp_min(vp - bp * h, 0.0)
+    v = clamp_min(speed_mps, 0.0)
+    vp = clamp_min(pred_speed_mps, 0.0)
+    vp_next = clamp_min(vp - bp * h, 0.0)
     r = gap_m + 0.5 * h * (vp + vp_next) - 0.5 * h * v - margin_m
     u_gap = 2.0 * r / h
-    u_stop = inverse_reach(r + braking_distance(vp_next, bp, h, ops), b, h, ops)
-    return ops.minimum(u_gap, u_stop), v
+    u_stop = inverse_reach(r + braking_distance(vp_next, bp, h), b, h)
+    return minimum(u_gap, u_stop), v
 
 
 def capped_command(cmd, gap_m, speed_mps, pred_speed_mps, margin_m: float,
-                   a_min_mps2: float = ACCEL_MIN_MPS2, dt_s: float = DT_S, ops: Ops = NUMPY):
+                   a_min_mps2: float = ACCEL_MIN_MPS2, dt_s: float = DT_S):
     """min(cmd, max(a*, a_min)): the module's safety cap (a* = -inf when no command is safe,
     so the cap is then a_min, full braking)."""
     u, v = next_speed_bound(gap_m, speed_mps, pred_speed_mps, margin_m, -a_min_mps2, None,
-                            dt_s, ops)
-    cap = ops.where(u < 0.0, a_min_mps2, ops.clamp_min((u - v) / dt_s, a_min_mps2))
-    return ops.minimum(cmd, cap)
+                            dt_s)
+    cap = where(u < 0.0, a_min_mps2, clamp_min((u - v) / dt_s, a_min_mps2))
+    return minimum(cmd, cap)
+
+
+def residual_command(u, dd_m, dv_mps, pred_accel_mps2, k_s, k_v, k_a, u_min, u_max):
+    """The residual-ctgff law before the cap: k_s dd + k_v dv + k_a a_pred + clip(u)."""
+    return (k_s * dd_m + k_v * dv_mps + k_a * pred_accel_mps2
+            + minimum(clamp_min(u, u_min), u_max))
+
+
+def decide_rows(u, dd, dv, accel, gap, speed, first, k, k_s, k_v, k_a, u_min, u_max, margin_m,
+                capped, a_min_mps2, dt_s, out):
+    """Commands of CAV columns first..first+k-1 (predecessors one column to the left) for
+    every row, element by element (the scalar backends' loop); u is (rows, k), the state
+    arrays (rows, V). A non-finite input gives NaN (scalar min/max would hide it, numpy's
+    propagate it), which the caller reports."""
+    for row in range(len(u)):
+        for i in range(k):
+            j = first + i
+            x = (u[row][i], dd[row][j], dv[row][j], accel[row][j - 1], gap[row][j],
+                 speed[row][j], speed[row][j - 1])
+            total = x[0] + x[1] + x[2] + x[3] + x[4] + x[5] + x[6]
+            if not total - total == 0.0:  # NaN or inf among the inputs
+                out[row][j] = NAN
+                continue
+            c = residual_command(x[0], x[1], x[2], x[3], k_s, k_v, k_a, u_min, u_max)
+            if capped:
+                c = capped_command(c, x[4], x[5], x[6], margin_m, a_min_mps2, dt_s)
+            out[row][j] = c
+
+
+_FORMULAS = ("braking_distance", "inverse_reach", "next_speed_bound", "capped_command",
+             "residual_command", "decide_rows")
+_BACKENDS: dict[str, types.SimpleNamespace] = {}
+
+
+def _scalar_ops() -> dict:
+    def _min(a, b):
+        return a if a < b else b
+
+    def _clamp(x, c):
+        return x if x > c else c
+
+    def _where(cond, x, y):
+        return x if cond else y
+
+    return {"floor": math.floor, "sqrt": math.sqrt, "minimum": _min, "clamp_min": _clamp,
+            "where": _where}
+
+
+def _rebind(ops: dict, wrap=None) -> types.SimpleNamespace:
+    namespace = dict(globals())
+    namespace.update(ops)
+    for name in _FORMULAS:
+        f = globals()[name]
+        g = types.FunctionType(f.__code__, namespace, name, f.__defaults__)
+        namespace[name] = wrap(g) if wrap is not None else g
+    return types.SimpleNamespace(**{n: namespace[n] for n in _FORMULAS})
+
+
+def backend(name: str) -> types.SimpleNamespace:
+    """The formulas compiled for 'numpy', 'scalar', 'numba' or 'torch' (built once)."""
+    if name not in _BACKENDS:
+        if name == "numpy":
+            ns = types.SimpleNamespace(**{n: globals()[n] for n in _FORMULAS})
+        elif name == "scalar":
+            ns = _rebind(_scalar_ops())
+        elif name == "numba":
+            try:
+                import numba
+            except ImportError as exc:
+                from mixedplatoon.extras import MissingExtraError
+
+                raise MissingExtraError("numba", "the numba decision backend") from exc
+
+            jit = numba.njit(cache=False, nogil=True)  # no fastmath: IEEE order kept
+            ops = {n: jit(f) for n, f in _scalar_ops().items() if n not in ("floor", "sqrt")}
+            ns = _rebind({"floor": math.floor, "sqrt": math.sqrt, **ops}, jit)
+        elif name == "torch":
+            import torch
+
+            ns = _rebind({"floor": torch.floor, "sqrt": torch.sqrt, "minimum": torch.minimum,
+                          "clamp_min": lambda x, c: torch.clamp(x, min=c),
+                          "where": torch.where})
+        else:
+            raise ValueError(f"unknown backend {name!r}: numpy, scalar, numba or torch")
+        _BACKENDS[name] = ns
+    return _BACKENDS[name]

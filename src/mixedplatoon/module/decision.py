@@ -3,28 +3,34 @@
 ``compile_decision(policy, subsystem, n_rows)`` runs at the controller's reset. It fixes the
 subsystem's column slices (the module leader and its k CAVs are consecutive vehicles), one
 observation buffer and the policy's work buffers, so a step does no index building and no
-allocation in numpy. The residual prior and the braking-distance cap of a single platoon
-(n_rows * k <= SCALAR_MAX_CAVS) run in Python scalar math on the same formulas as module.cap
-(a handful of CAVs cost far less in float operations than in numpy calls); larger batches use
-the vectorised module.ops.command. Both give the numbers of the reference path bit for bit
-(tests/test_module.py).
+allocation in numpy. The residual prior and the braking-distance cap of one platoon
+(rows * k <= SCALAR_MAX_CAVS) then run element by element (module.cap.decide_rows) in Python
+scalar math: the same formula text as the numpy path, with the same IEEE operations in the
+same order (a few CAVs cost far less in float operations than in numpy calls). Larger batches
+use the vectorised module.ops.command. The 'numba' backend compiles the same loop. Every
+backend gives the numbers of the reference path bit for bit (tests/test_module.py);
+benchmarks/bench_controllers.py times them side by side.
 """
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from mixedplatoon.module.cap import SCALAR, capped_command
+from mixedplatoon.module.cap import backend
 from mixedplatoon.module.ops import command as vector_command
 from mixedplatoon.module.policy import NumpyPolicy
 from mixedplatoon.module.spec import ModuleError
+from mixedplatoon.physics.rollout import NonFiniteCommandError as _RolloutNonFinite
+from mixedplatoon.units import ACCEL_MIN_MPS2, DT_S
 
-SCALAR_MAX_CAVS = 5  # rows * k up to this: prior and cap in scalar math
+SCALAR_MAX_CAVS = 5  # scalar backend: rows * k up to this in Python floats, else numpy
+# Backend of new decisions: 'scalar' (Python floats; numpy for larger batches), 'numpy'
+# (vectorised) or 'numba' (the same loop compiled: faster per call, but the compilation costs
+# seconds in every process, and a cache would load compiled code from disk: docs/modules.md).
+BACKEND = "scalar"
 
 
-class NonFiniteCommandError(ModuleError):
+class NonFiniteCommandError(ModuleError, _RolloutNonFinite):
     """A controller produced a NaN/inf command (names the controller, step and vehicle)."""
 
 
@@ -63,10 +69,14 @@ class CompiledDecision:
         self.work = policy.buffers(self.n_rows)
         law = spec.action
         self.residual = law.residual
-        self.scalar = self.residual and self.n_rows * k <= SCALAR_MAX_CAVS
+        self.backend = BACKEND
+        if self.backend == "scalar" and self.n_rows * k > SCALAR_MAX_CAVS:
+            self.backend = "numpy"
+        self.kernel = backend(self.backend).decide_rows if self.backend != "numpy" else None
         lo, hi = law.bounds()
-        self.gains = (law.spacing_gain, law.speed_gain, law.feedforward_gain, float(lo),
-                      float(hi), law.guard_margin_m, law.capped)
+        self.law_args = (leader + 1, k, law.spacing_gain, law.speed_gain, law.feedforward_gain,
+                         float(lo), float(hi), law.guard_margin_m, law.capped, ACCEL_MIN_MPS2,
+                         DT_S)
 
     def observe(self, obs) -> np.ndarray:
         """The policy input (n_rows, obs_dim) float32 of this step (the shared buffer)."""
@@ -90,8 +100,11 @@ class CompiledDecision:
         u = self.policy.act_into(self.observe(obs), self.work)
         if not self.residual:
             out[:, self.cav] = u
-        elif self.scalar:
-            self._scalar_command(u, obs, out)
+        elif self.backend == "numba":
+            self.kernel(u, obs.dd, obs.dv, obs.accel, obs.gap, obs.speed, *self.law_args, out)
+        elif self.backend == "scalar":  # Python floats read from lists
+            self.kernel(u.tolist(), obs.dd.tolist(), obs.dv.tolist(), obs.accel.tolist(),
+                        obs.gap.tolist(), obs.speed.tolist(), *self.law_args, out)
         else:
             out[:, self.cav] = vector_command(
                 self.spec.action, u, obs.dd[:, self.cav], obs.dv[:, self.cav],
@@ -100,29 +113,6 @@ class CompiledDecision:
         cmd = out[:, self.cav]
         if not np.isfinite(cmd).all():
             self._raise(obs, cmd)
-
-    def _scalar_command(self, u: np.ndarray, obs, out: np.ndarray) -> None:
-        ks, kv, ka, lo, hi, margin, capped = self.gains
-        cav, pred = self.cav, self.pred
-        for row in range(self.n_rows):
-            res, dd, dv = u[row].tolist(), obs.dd[row, cav].tolist(), obs.dv[row, cav].tolist()
-            pa = obs.accel[row, pred].tolist()
-            if capped:
-                gap, speed = obs.gap[row, cav].tolist(), obs.speed[row, cav].tolist()
-                ps = obs.speed[row, pred].tolist()
-            cmds = []
-            for i in range(self.k):
-                r = res[i]
-                r = lo if r < lo else (hi if r > hi else r)  # np.clip(u, lo, hi)
-                c = ks * dd[i] + kv * dv[i] + ka * pa[i] + r
-                if capped:
-                    if not (math.isfinite(c) and math.isfinite(gap[i])
-                            and math.isfinite(speed[i]) and math.isfinite(ps[i])):
-                        c = math.nan  # reported below, with the step
-                    else:
-                        c = capped_command(c, gap[i], speed[i], ps[i], margin, ops=SCALAR)
-                cmds.append(c)
-            out[row, cav] = cmds
 
     def _raise(self, obs, cmd: np.ndarray) -> None:
         rows, cols = np.nonzero(~np.isfinite(cmd))

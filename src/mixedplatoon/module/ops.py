@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from mixedplatoon.module.blocks import get_block
-from mixedplatoon.module.cap import capped_command
+from mixedplatoon.module.cap import capped_command, residual_command
 from mixedplatoon.module.errors import ActionError, ObservationError
 
 # ``spec`` below is a module.spec.ModuleSpec and ``law`` its ActionSpec (not imported here:
@@ -110,7 +110,9 @@ def command(law, output, dd, dv, pred_accel, gap=None, speed=None,
     if not law.residual:
         return u
     lo, hi = law.bounds()
-    cmd = ctgff_prior(dd, dv, pred_accel, law) + np.clip(u, lo, hi)
+    cmd = residual_command(u, np.asarray(dd, dtype=float), np.asarray(dv, dtype=float),
+                           np.asarray(pred_accel, dtype=float), law.spacing_gain,
+                           law.speed_gain, law.feedforward_gain, lo, hi)
     if law.safety_guard:
         if gap is None or speed is None or pred_speed is None:
             raise ActionError("the safety guard needs gap, speed and pred_speed")
