@@ -8,8 +8,9 @@ pytest.importorskip("libsumo")
 
 from mixedplatoon.controllers.linear import ConstantTimeGap  # noqa: E402
 from mixedplatoon.engines import get_engine  # noqa: E402
+from mixedplatoon.engines.internal import simulate  # noqa: E402
 from mixedplatoon.physics.hdv import FVDParams, GippsParams, HDMParams  # noqa: E402
-from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions, simulate  # noqa: E402
+from mixedplatoon.physics.rollout import LeaderProfiles, SimulationOptions  # noqa: E402
 
 # measured: max |dx| 1.6e-12 m, |dv| 3.5e-13 m/s over 1000 steps (rounding order only)
 POS_TOL_M = 2e-11
