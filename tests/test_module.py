@@ -236,9 +236,19 @@ def test_non_finite_command_at_run_time_names_controller_and_step(leaders):
         ctrl(obs)
 
 
-def test_simulate_refuses_a_controller_that_commands_nan(leaders):
+@pytest.mark.parametrize("engine", ["internal", "sumo"])
+def test_simulate_refuses_a_controller_that_commands_nan(leaders, engine):
     from mixedplatoon.controllers.linear import ConstantTimeGap
     from mixedplatoon.physics.rollout import NonFiniteCommandError as RolloutNonFinite
+
+    run = simulate
+    if engine == "sumo":
+        from mixedplatoon.engines.sumo import simulate_sumo, sumo_available
+
+        if not sumo_available():
+            pytest.skip("SUMO not installed")
+        run = simulate_sumo
+    short = LeaderProfiles.from_speeds([leaders.speed_mps[0, :40]])
 
     class Broken(ConstantTimeGap):
         def __call__(self, obs):
@@ -248,7 +258,7 @@ def test_simulate_refuses_a_controller_that_commands_nan(leaders):
             return a
 
     with pytest.raises(RolloutNonFinite, match=r"controller broken: .*vehicle 2 .*step 12"):
-        simulate(leaders, "000", Broken(name="broken"), TREIBER2000)
+        run(short, "000", Broken(name="broken"), TREIBER2000)
 
 
 def test_a_target_without_a_finite_value_never_passes():
