@@ -137,3 +137,17 @@ def test_reproduce_and_evaluate_show_progress_lines_unless_quiet(tmp_path):
     assert r.exit_code == 0, r.output
     # module, idm, ctg (always) and the recorded followers (M_1's targets)
     assert "evaluate (46 leaders): done 4/4 controllers in " in r.output
+
+
+def test_postfix_and_resumed_steps_in_log_lines():
+    out = io.StringIO()
+    bar = progress(total=10, desc="train", file=out, skipped=4,
+                   skipped_why="resumed from the checkpoint")
+    bar.set_postfix(ep_rew="1.50", eps=3, refresh=False)
+    bar.update(2)
+    assert bar.n == 6
+    bar.close()
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "train: skipped 4 steps (resumed from the checkpoint)"
+    assert lines[1].startswith("train: 6/10 (60 %)") and lines[1].endswith("ep_rew=1.50, eps=3")
+    assert lines[-1].endswith("4 skipped, ep_rew=1.50, eps=3")

@@ -59,7 +59,8 @@ class Progress:
     """One unit of long work with ``total`` steps (None if unknown). Use :func:`progress`."""
 
     def __init__(self, total: int | None = None, desc: str = "", *, skipped: int = 0,
-                 quiet: bool | None = None, file: IO[str] | None = None, unit: str = "step"):
+                 quiet: bool | None = None, file: IO[str] | None = None, unit: str = "step",
+                 skipped_why: str = "already done"):
         self.total = None if total is None else int(total)
         self.desc = desc
         self.unit = unit
@@ -79,7 +80,7 @@ class Progress:
             self._bar = tqdm(total=self.total, desc=desc, file=self.file, unit=unit,
                              dynamic_ncols=True, leave=True)
         if skipped:
-            self.skip(skipped)
+            self.skip(skipped, skipped_why)
 
     # -- reporting -----------------------------------------------------------------------
     def skip(self, n: int, why: str = "already done") -> None:
@@ -104,9 +105,15 @@ class Progress:
         elif not self.quiet and self._due():
             self._line(self._status())
 
-    def set_postfix(self, text: str) -> None:
-        """A short status shown beside the count (e.g. the mean episode reward)."""
-        self.postfix = str(text)
+    @property
+    def n(self) -> int:
+        """Steps done so far (skipped ones included), as tqdm's ``n``."""
+        return self.done
+
+    def set_postfix(self, text: str = "", refresh: bool = False, **fields: object) -> None:
+        """A short status shown beside the count (e.g. the mean episode reward); ``refresh``
+        is accepted for tqdm's signature (the next update shows it)."""
+        self.postfix = ", ".join([str(text)] * bool(text) + [f"{k}={v}" for k, v in fields.items()])
         if self._bar is not None:
             self._bar.set_postfix_str(self.postfix, refresh=False)
 
@@ -208,7 +215,8 @@ class _Iterating(Progress):
 
 def progress(iterable: Iterable[T] | int | None = None, desc: str = "", *,
              total: int | None = None, skipped: int = 0, quiet: bool | None = None,
-             file: IO[str] | None = None, unit: str = "step") -> Any:
+             file: IO[str] | None = None, unit: str = "step",
+             skipped_why: str = "already done") -> Any:
     """Progress over an iterable (iterate it) or over ``total`` steps (call ``.update()``).
 
     ``progress(10, "cells")`` is ``progress(total=10, desc="cells")``. Returns a
@@ -216,7 +224,8 @@ def progress(iterable: Iterable[T] | int | None = None, desc: str = "", *,
     """
     if isinstance(iterable, int) and not isinstance(iterable, bool):
         total, iterable = iterable, None
-    kwargs = dict(total=total, desc=desc, skipped=skipped, quiet=quiet, file=file, unit=unit)
+    kwargs = dict(total=total, desc=desc, skipped=skipped, quiet=quiet, file=file, unit=unit,
+                  skipped_why=skipped_why)
     if iterable is None:
         return Progress(**kwargs)
     return _Iterating(iterable, **kwargs)

@@ -18,13 +18,13 @@ class TrainingInterrupted(RuntimeError):
 
 
 class EpisodeLog:
-    """episodes.csv (truncated to the checkpoint's rows on resume) + a tqdm progress bar with
-    the mean episode reward. ``wall_s`` counts from the run's first start (``wall_offset_s``
-    is the time spent before this process)."""
+    """episodes.csv (truncated to the checkpoint's rows on resume) + progress (a bar, or lines
+    in logs) with the mean episode reward. ``wall_s`` counts from the run's first start
+    (``wall_offset_s`` is the time spent before this process)."""
 
     def __init__(self, out_dir: Path, budget: int, start_steps: int, csv_rows: int,
                  progress: bool, wall_offset_s: float = 0.0):
-        from tqdm.auto import tqdm
+        from mixedplatoon.progress import progress as progress_bar
 
         self.path = Path(out_dir) / "episodes.csv"
         rows = []
@@ -39,8 +39,10 @@ class EpisodeLog:
         self.writer = csv.DictWriter(self.fh, fieldnames=CSV_FIELDS)
         self.episodes = len(rows)
         self.recent = [float(r["reward"]) for r in rows[-100:]]
-        self.bar = tqdm(total=budget, initial=start_steps, disable=not progress, unit="step",
-                        dynamic_ncols=True, desc="train")
+        # a bar on a terminal, sparse lines in logs; the resumed steps are named
+        self.bar = progress_bar(total=budget, desc="train", unit="step", skipped=start_steps,
+                                skipped_why="resumed from the checkpoint",
+                                quiet=None if progress else True)
         self.t0 = time.perf_counter() - wall_offset_s
 
     def wall_s(self) -> float:
