@@ -9,7 +9,6 @@ from click.testing import CliRunner
 
 from mixedplatoon.cli import main
 from mixedplatoon.controllers.linear import ConstantTimeGap, MilanesACC
-from mixedplatoon.experiments import string_stability as ss
 from mixedplatoon.experiments.string_stability import (
     LinearLaw,
     SweepConfig,
@@ -22,6 +21,7 @@ from mixedplatoon.experiments.string_stability import (
     summary_table,
     write_outputs,
 )
+from mixedplatoon.experiments.string_stability import sweep as ss
 from mixedplatoon.physics.idm import SETA_LANE2_QUICKFIT, TREIBER2000, idm_acceleration
 from mixedplatoon.physics.idm import idm_equilibrium_gap as s_e
 

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from mixedplatoon.physics.rollout import LeaderProfiles, Observation
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 DEFAULT_GAINS = {"ctg": (0.2, 0.6, 0.0), "ctg-ff": (0.2, 0.6, 0.4)}
 GRID_KS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 1.5)
@@ -162,7 +163,7 @@ def training_profiles(max_leaders: int | None = None) -> LeaderProfiles:
     """The training split's leaders (>= 30 s): the only data tuning may see."""
     from mixedplatoon.data import leader_profiles, training_leaders
 
-    plats = training_leaders(30.0)
+    plats = training_leaders(MIN_LEADER_DURATION_S)
     return leader_profiles(plats[:max_leaders] if max_leaders else plats)
 
 
@@ -201,7 +202,7 @@ def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
         if heldout_check:
             from mixedplatoon.data import heldout_leaders, leader_profiles
 
-            hp = leader_profiles(heldout_leaders(30.0))
+            hp = leader_profiles(heldout_leaders(MIN_LEADER_DURATION_S))
             d, b = score_gains(hp, [default, (best["k_s"], best["k_v"], best["k_a"])])
             entry["heldout"] = {"default": d, "tuned": b,
                                 "note": "reported only; the gains were chosen on train"}

@@ -37,10 +37,10 @@ from mixedplatoon.data.model import DataError, FieldPlatoon, VehicleTrack, leade
 from mixedplatoon.metrics import EXTRA_VEHICLE_KEYS, VEHICLE_KEYS, RunMetrics, evaluate
 from mixedplatoon.metrics import reduction_pct as reduction
 from mixedplatoon.topology import TopologyError, strategy_partition, vehicle_roles
-from mixedplatoon.units import SAFE_TIME_GAP_S
+from mixedplatoon.units import MIN_LEADER_DURATION_S, SAFE_TIME_GAP_S
 
 BASELINES = ("field", "idm", "ctg", "ctg-ff")
-DEFAULT_MIN_DURATION_S = 30.0
+DEFAULT_MIN_DURATION_S = MIN_LEADER_DURATION_S
 
 # Targets of the held-out evaluation (paper Sec. 4.2; docs/spec.md §10).
 TARGET_DR_CAV5 = 0.32
@@ -220,7 +220,7 @@ def field_platoons(leaders: Sequence[FieldPlatoon], k: int) -> tuple[list, list[
     by_pair: dict[str, FieldPlatoon] = {}
     if need:
         ids = {p.id for p in need}
-        for c in shipped_chains("all", "all", 30.0, k + 1, k + 1):
+        for c in shipped_chains("all", "all", MIN_LEADER_DURATION_S, k + 1, k + 1):
             rid = c.records[0].id
             if rid in ids and (rid not in by_pair or c.n_samples > by_pair[rid].n_samples):
                 by_pair[rid] = c.to_platoon()

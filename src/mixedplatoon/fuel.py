@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, FREE_FLOW_SPEED_MPS, KMH_PER_MPS
+from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, FREE_FLOW_SPEED_MPS, mps_to_kmh
 
 # Row i = power of speed (km/h), column j = power of acceleration (km/h/s).
 K_ACCEL = np.array(
@@ -47,8 +47,8 @@ def vt_micro(speed_mps, accel_mps2):
     v = np.clip(np.asarray(speed_mps, dtype=float), 0.0, FREE_FLOW_SPEED_MPS)
     a = np.clip(np.asarray(accel_mps2, dtype=float), ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)
     v, a = np.broadcast_arrays(v, a)
-    v_kmh = v * KMH_PER_MPS
-    a_kmhs = a * KMH_PER_MPS
+    v_kmh = mps_to_kmh(v)
+    a_kmhs = mps_to_kmh(a)  # m/s^2 -> km/h/s
     log_rate = np.where(
         a >= 0.0, _log_rate(K_ACCEL, v_kmh, a_kmhs), _log_rate(K_DECEL, v_kmh, a_kmhs)
     )

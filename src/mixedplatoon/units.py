@@ -21,7 +21,12 @@ FREE_FLOW_SPEED_MPS = 124 * FT_M  # v_f = 124 ft/s = 37.7952 m/s
 ACCEL_MIN_MPS2 = -13 * FT_M  # -3.9624 m/s^2
 ACCEL_MAX_MPS2 = 13 * FT_M  # +3.9624 m/s^2
 MAX_MODULE_SIZE = 5  # N
+MODULE_SIZES = tuple(range(1, MAX_MODULE_SIZE + 1))  # k = 1..N
 STABILITY_WINDOW_STEPS = 50  # n_d (5 s)
+
+# The project's own sizes (docs/spec.md §3)
+MIN_LEADER_DURATION_S = 30.0  # shortest leader trajectory / common frames scored (Sec. 4.2.2)
+LONG_PLATOON_FOLLOWERS = 15  # followers of the long-platoon experiments (Sec. 4.3)
 
 # Reward / cost weights (Table 2); they act on feet units.
 Q_SPACING = 1.0  # alpha_1 on dd^2 (ft^2)

@@ -23,6 +23,7 @@ import numpy as np
 from mixedplatoon.calibration import field
 from mixedplatoon.calibration.fit import FIT_BOUNDS, fit_drivers, fit_global, pooled_rmse
 from mixedplatoon.physics.hdv.registry import get_model, hdv_preset
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 SOURCE = "A"
 MAX_DR_LAST = 2.0
@@ -52,7 +53,7 @@ def split_data(split: str, source: str = SOURCE) -> SplitData:
 
     pairs = field.trim_all(shipped_platoons(split, source))
     ch = field.trim_all(chains(split, source))
-    leaders = field.trim_all(shipped_platoons(split, source, 30.0))
+    leaders = field.trim_all(shipped_platoons(split, source, MIN_LEADER_DURATION_S))
     return SplitData(pairs, ch, leaders, split)
 
 

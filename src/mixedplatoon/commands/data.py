@@ -8,6 +8,7 @@ import click
 
 from mixedplatoon.commands.errors import Group
 from mixedplatoon.commands.options import OUT_DIR
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 PAPER_COUNTS = {
     "leaders_ge_30s": 333, "leaders_ge_50s": 180,
@@ -34,7 +35,7 @@ def summary_data() -> dict:
             counts = chain_counts(shipped_chains(split, source))
             rows.append({
                 "source": source, "split": split, "pairs": len(recs),
-                "leaders_ge_30s": sum(x >= 30 - 1e-9 for x in d),
+                "leaders_ge_30s": sum(x >= MIN_LEADER_DURATION_S - 1e-9 for x in d),
                 "leaders_ge_50s": sum(x >= 50 - 1e-9 for x in d),
                 "chains_ge_30s": {str(k): counts.get(k, 0) for k in range(3, 7)}
                 | {str(k): v for k, v in counts.items() if k > 6},

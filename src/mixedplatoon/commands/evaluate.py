@@ -12,6 +12,7 @@ import click
 
 from mixedplatoon.commands.errors import Command, InputError
 from mixedplatoon.commands.options import controllers_list, engine_option, out_option
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 
 @click.command("evaluate", cls=Command)
@@ -38,7 +39,7 @@ from mixedplatoon.commands.options import controllers_list, engine_option, out_o
               help="Comma list of baselines on the same leaders: field, idm, ctg, ctg-ff. "
                    "ctg always runs (a target).")
 @engine_option()
-@click.option("--min-duration", "min_duration_s", default=30.0, show_default=True,
+@click.option("--min-duration", "min_duration_s", default=MIN_LEADER_DURATION_S, show_default=True,
               type=click.FloatRange(min=0.0), help="Leaders shorter than this are left out (s).")
 def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, module_file,
             modules_dir, controllers, engine, min_duration_s):

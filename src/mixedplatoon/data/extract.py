@@ -13,10 +13,9 @@ from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 from mixedplatoon.data.model import FieldPlatoon
 from mixedplatoon.data.records import PairRecord, consistent_track
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 
 @dataclass(frozen=True)
@@ -65,7 +64,7 @@ class Chain:
                             r0.dt_s)
 
 
-def find_chains(records: Sequence[PairRecord], min_common_s: float = 30.0,
+def find_chains(records: Sequence[PairRecord], min_common_s: float = MIN_LEADER_DURATION_S,
                 min_vehicles: int = 3, max_vehicles: int | None = None) -> list[Chain]:
     """All chains (sub-chains included) with >= min_common_s of common frames.
 
@@ -135,8 +134,3 @@ def _id_key(x: str):
 
 def min_duration(platoons: Sequence[FieldPlatoon], min_duration_s: float) -> list[FieldPlatoon]:
     return [p for p in platoons if p.duration_s >= min_duration_s - 1e-9]
-
-
-def duration_counts(records: Sequence[PairRecord], thresholds=(30.0, 50.0)) -> dict[str, int]:
-    d = np.array([r.duration_s for r in records])
-    return {f">={t:g}s": int(np.sum(d >= t - 1e-9)) for t in thresholds}

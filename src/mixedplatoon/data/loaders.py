@@ -22,7 +22,6 @@ Policies (the same for every format):
 
 from __future__ import annotations
 
-import json
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -485,8 +484,3 @@ def load_any(path, min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> list[FieldPl
     """FieldPlatoons from any supported file or directory; DataError naming the file if the
     format cannot be recognised or the content is invalid."""
     return records_to_platoons(load_records(path, min_segment_s).records)
-
-
-def describe_formats() -> str:
-    return json.dumps({"A": SET_A_COLUMNS, "B": SET_B_COLUMNS, "raw": RAW_COLUMNS,
-                       "plain": PLAIN_REQUIRED + PLAIN_FOLLOWER + PLAIN_OPTIONAL}, indent=1)

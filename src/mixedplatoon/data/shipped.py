@@ -20,6 +20,7 @@ import numpy as np
 from mixedplatoon.data.extract import Chain, find_chains, vehicle_groups
 from mixedplatoon.data.model import DataError, FieldPlatoon
 from mixedplatoon.data.records import PairRecord, record_to_platoon
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 SLICE_NAME = "ngsim_slice.npz"
 SPLIT_NAME = "split.json"
@@ -84,10 +85,6 @@ def read_slice(path) -> list[PairRecord]:
             d["follower_length_m"], d["upstream_split"], float(d["dt_s"]),
         ))
     return out
-
-
-def slice_meta(path) -> dict:
-    return json.loads(str(np.load(path, allow_pickle=False)["meta"]))
 
 
 def make_split(records: Sequence[PairRecord], seed: int = SPLIT_SEED,
@@ -177,18 +174,21 @@ def shipped_platoons(split: str = "all", source: str = "all",
             if r.duration_s >= min_duration_s - 1e-9]
 
 
-def training_leaders(min_duration_s: float = 30.0, source: str = "all") -> list[FieldPlatoon]:
+def training_leaders(min_duration_s: float = MIN_LEADER_DURATION_S,
+                     source: str = "all") -> list[FieldPlatoon]:
     """Training-split pairs of at least min_duration_s (use .leader; the follower is kept)."""
     return shipped_platoons("train", source, min_duration_s)
 
 
-def heldout_leaders(min_duration_s: float = 30.0, source: str = "all") -> list[FieldPlatoon]:
+def heldout_leaders(min_duration_s: float = MIN_LEADER_DURATION_S,
+                    source: str = "all") -> list[FieldPlatoon]:
     """Held-out pairs of at least min_duration_s: never for training or tuning."""
     return shipped_platoons("heldout", source, min_duration_s)
 
 
-def shipped_chains(split: str = "all", source: str = "all", min_common_s: float = 30.0,
-                   min_vehicles: int = 3, max_vehicles: int | None = None) -> list[Chain]:
+def shipped_chains(split: str = "all", source: str = "all",
+                   min_common_s: float = MIN_LEADER_DURATION_S, min_vehicles: int = 3,
+                   max_vehicles: int | None = None) -> list[Chain]:
     _check(split, source)
     out: list[Chain] = []
     for src in (("A", "B") if source == "all" else (source,)):
@@ -198,7 +198,8 @@ def shipped_chains(split: str = "all", source: str = "all", min_common_s: float 
 
 
 def chains(split: str = "all", source: str = "all", min_vehicles: int = 3,
-           max_vehicles: int | None = None, min_common_s: float = 30.0) -> list[FieldPlatoon]:
+           max_vehicles: int | None = None,
+           min_common_s: float = MIN_LEADER_DURATION_S) -> list[FieldPlatoon]:
     """Field platoons of chained pairs (leader + n recorded followers), sub-chains included."""
     return [c.to_platoon() for c in shipped_chains(split, source, min_common_s, min_vehicles,
                                                    max_vehicles)]

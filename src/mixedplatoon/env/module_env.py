@@ -13,7 +13,7 @@ import numpy as np
 
 from mixedplatoon.env.core import PAPER_EPISODE_STEPS, ModuleCore
 from mixedplatoon.env.reward import RewardConfig
-from mixedplatoon.units import ENERGY_WEIGHT_F
+from mixedplatoon.units import DT_S, ENERGY_WEIGHT_F
 
 
 def module_spec_for(k: int, obs_variant: str | None = None, action_variant: str | None = None,
@@ -61,7 +61,7 @@ def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY
     if leaders is None:
         from mixedplatoon.env.leaders import training_pool
 
-        leaders = training_pool(min_duration_s=(episode_steps or 1) * 0.1)
+        leaders = training_pool(min_duration_s=(episode_steps or 1) * DT_S)
     cfg = reward or RewardConfig(variant=reward_variant, energy_weight=float(energy_weight),
                                  stability_check=stability_check,
                                  exponent_scale=float(exponent_scale))

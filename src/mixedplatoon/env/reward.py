@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mixedplatoon import units
-from mixedplatoon.fuel import vt_micro
+from mixedplatoon.fuel import excess_fuel, vt_micro
 
 REWARD_VARIANTS = ("paper", "v2", "v3")
 STABILITY_CHECKS = ("window", "trailing")
@@ -104,11 +104,10 @@ def running_cost_ft(dd_m, dv_mps, accel_mps2, q_spacing=units.Q_SPACING, q_speed
 
 def energy_term(speed_mps, accel_mps2, variant: str = "paper"):
     """The fuel term of r_o in ml/s: e(v, a) ('paper') or e(v, a) - e(v, 0) ('v2')."""
-    e = vt_micro(speed_mps, accel_mps2)
     if variant == "paper":
-        return e
+        return vt_micro(speed_mps, accel_mps2)
     if variant in ("v2", "v3"):
-        return e - vt_micro(speed_mps, np.zeros_like(np.asarray(accel_mps2, dtype=float)))
+        return excess_fuel(speed_mps, accel_mps2)
     raise RewardError(
         f"unknown reward variant {variant!r}: use one of {', '.join(REWARD_VARIANTS)}"
     )

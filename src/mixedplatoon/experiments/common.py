@@ -10,7 +10,6 @@ controller at all raises ``UnknownControllerError``.
 from __future__ import annotations
 
 import inspect
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,6 +31,7 @@ from mixedplatoon.metrics import (
 )
 from mixedplatoon.physics.hdv.registry import resolve_hdv
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
+from mixedplatoon.units import MODULE_SIZES
 
 # Controllers every experiment tries, in table order ("idm": all followers HDV by IDM).
 DEFAULT_CONTROLLERS = ("rl", "rl0", "ctg", "ctg-ff", "acc", "cacc", "mpc")
@@ -111,7 +111,7 @@ def make_harness(controllers=None, engine: str = "internal", hdv=None,
             continue
         try:
             probe = make_controller(n)
-            for k in range(1, 6):  # loads every module size an experiment may need
+            for k in MODULE_SIZES:  # loads every module size an experiment may need
                 probe.reset(1, (0,) * k)
         except Exception as exc:  # noqa: BLE001 - an error, or recorded with skip_missing
             why = f"{n}: could not be built: {type(exc).__name__}: {exc}"
@@ -238,13 +238,6 @@ def write_outputs(out_dir, name: str, result: dict, vehicles: pd.DataFrame | Non
     return result
 
 
-def load_result(out_dir) -> dict:
-    from pathlib import Path
-
-    return json.loads((Path(out_dir) / "metrics.json").read_text())
-
-
-# ------------------------------------------------------------------------------ result parts
 def comparison(quantity: str, paper, project, unit: str = "%",
                higher_is_better: bool | None = True,
                note: str = "") -> dict:

@@ -20,6 +20,7 @@ from mixedplatoon.data import chains, heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments.field import field_rollout
 from mixedplatoon.metrics import evaluate
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 NAME = "generalisation"
 TITLE = "Generalisation on held-out platoons, M_3 / M_4 / M_5 (Figs. 14-15)"
@@ -41,7 +42,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
     (module,) = C.check_controllers([module_controller]) or ("rl",)
     h = C.make_harness(tuple(dict.fromkeys((module, *C.check_controllers(controllers)))),
                        engine, hdv, skip_missing=skip_missing)
-    leaders = C.limit(heldout_leaders(30.0), C.quick_sizes(quick, max_leaders, 4))
+    leaders = C.limit(heldout_leaders(MIN_LEADER_DURATION_S), C.quick_sizes(quick, max_leaders, 4))
     lp = leader_profiles(leaders)
     all_idx = list(range(len(leaders)))
     rows, frames, per_k = [], [], {}

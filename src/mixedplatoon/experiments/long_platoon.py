@@ -18,10 +18,11 @@ import pandas as pd
 from mixedplatoon.data import heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
 from mixedplatoon.metrics import evaluate, improvement_ratios
+from mixedplatoon.units import LONG_PLATOON_FOLLOWERS
 
 NAME = "long_platoon"
 TITLE = "Pure CAV platoon vs IDM HDV platoon, 15 followers (Figs. 16-17)"
-N_FOLLOWERS = 15
+N_FOLLOWERS = LONG_PLATOON_FOLLOWERS
 
 
 def run(out_dir, *, quick: bool = False, engine: str = "internal",

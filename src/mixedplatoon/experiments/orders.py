@@ -19,9 +19,9 @@ import pandas as pd
 from mixedplatoon.data import heldout_leaders
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments import sweep as S
-from mixedplatoon.experiments.penetration import N_FOLLOWERS
 from mixedplatoon.physics.hdv.registry import hdv_spec
 from mixedplatoon.topology import ORDERS, TopologyError, make_topology
+from mixedplatoon.units import LONG_PLATOON_FOLLOWERS
 
 NAME = "orders"
 TITLE = "Orders of CAVs and HDVs at 20 / 47 / 80 % (Figs. 21-22)"
@@ -48,10 +48,11 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
         tuple(range(seed, seed + 2)) if quick else tuple(range(seed, seed + 5)))
     leaders = C.limit(heldout_leaders(50.0), C.quick_sizes(quick, max_leaders, 4))
     ids = [p.id for p in leaders]
-    grid = {(o, p, s): make_topology(N_FOLLOWERS, p, o, seed=s)
+    grid = {(o, p, s): make_topology(LONG_PLATOON_FOLLOWERS, p, o, seed=s)
             for o in orders for p in rates for s in (seeds if o == "random" else seeds[:1])}
     chunked = {C.HDV: S.chunks(ids, leaders_per_cell)}
-    cells = [S.cell_key(C.HDV, "1" * N_FOLLOWERS, ch, engine, hdv) for ch in chunked[C.HDV]]
+    all_hdv = "1" * LONG_PLATOON_FOLLOWERS
+    cells = [S.cell_key(C.HDV, all_hdv, ch, engine, hdv) for ch in chunked[C.HDV]]
     for name in h.available:
         idx = C.leaders_for(name, range(len(ids)), quick, h, sweep=True)
         chunked[name] = S.chunks([ids[i] for i in idx], leaders_per_cell)
@@ -60,7 +61,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
                   for topo in dict.fromkeys(t for (_, _, s), t in grid.items() if s in mine)
                   for ch in chunked[name]]
     results = S.run_cells(out, cells, workers=workers, ray_address=ray_address)
-    ref = S.per_leader(results, C.HDV, "1" * N_FOLLOWERS, chunked[C.HDV], engine, hdv)
+    ref = S.per_leader(results, C.HDV, "1" * LONG_PLATOON_FOLLOWERS, chunked[C.HDV], engine, hdv)
     rows, per_leader_means = [], {}
     for name in h.available:
         for p in rates:

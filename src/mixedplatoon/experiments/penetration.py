@@ -21,11 +21,12 @@ from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments import sweep as S
 from mixedplatoon.physics.hdv.registry import hdv_spec
 from mixedplatoon.topology import check_penetration, make_topology
+from mixedplatoon.units import LONG_PLATOON_FOLLOWERS
 
 NAME = "penetration"
 TITLE = "Mixed platoons at 0-100 % CAV penetration, random order (Figs. 18-20)"
 RATES = (0.0, 0.2, 0.4, 0.6, 0.8, 1.0)
-N_FOLLOWERS = 15
+N_FOLLOWERS = LONG_PLATOON_FOLLOWERS
 PAPER = {"travel_efficiency_pct_at_100": 3.87, "energy_efficiency_pct_at_100": 8.14}
 
 

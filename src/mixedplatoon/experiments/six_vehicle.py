@@ -19,7 +19,7 @@ from mixedplatoon.data import chains, heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments.field import field_rollout
 from mixedplatoon.metrics import evaluate
-from mixedplatoon.units import equilibrium_spacing_m, m_to_ft
+from mixedplatoon.units import DT_S, MIN_LEADER_DURATION_S, equilibrium_spacing_m, m_to_ft
 
 NAME = "six_vehicle"
 TITLE = "Six-vehicle platoon: M_5 and M_5^0 vs reference followers (Figs. 11-12)"
@@ -41,7 +41,8 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
         ref_note = (f"reference: {len(platoons)} held-out six-vehicle field chain(s) "
                     f"({', '.join(p.id for p in platoons)}); the data has {len(field)}")
     else:
-        platoons = C.limit(heldout_leaders(30.0), C.quick_sizes(quick, max_leaders, 4, 20))
+        platoons = C.limit(heldout_leaders(MIN_LEADER_DURATION_S),
+                           C.quick_sizes(quick, max_leaders, 4, 20))
         reference = C.HDV
         ref_note = ("reference: IDM HDV platoon (calibrated): the held-out data has no "
                     "six-vehicle chain")
@@ -73,7 +74,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
 
     fig_dir = out / "figures"
     figs = []
-    t = np.arange(runs[C.HDV].speed.shape[1]) * 0.1
+    t = np.arange(runs[C.HDV].speed.shape[1]) * DT_S
     n = int(lp.n_samples[0])
     for name, r in runs.items():
         series = {("leader" if i == 0 else f"veh {i}"): {

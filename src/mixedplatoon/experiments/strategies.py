@@ -19,6 +19,7 @@ from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments.field import field_rollout
 from mixedplatoon.metrics import evaluate
 from mixedplatoon.topology import strategy_partition
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 NAME = "strategies"
 TITLE = "Cooperative vs non-cooperative vs 2-2-1 control (Fig. 13)"
@@ -49,7 +50,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
     modules = C.check_controllers(module_controllers)
     h = C.make_harness(tuple(dict.fromkeys((*C.check_controllers(controllers), *modules))),
                        engine, hdv, skip_missing=skip_missing)
-    leaders = C.limit(heldout_leaders(30.0), C.quick_sizes(quick, max_leaders, 4))
+    leaders = C.limit(heldout_leaders(MIN_LEADER_DURATION_S), C.quick_sizes(quick, max_leaders, 4))
     lp = leader_profiles(leaders)
     rows, frames = [], []
     field = chains("heldout", min_vehicles=N_CAVS + 1, max_vehicles=N_CAVS + 1)

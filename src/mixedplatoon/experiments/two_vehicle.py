@@ -20,6 +20,7 @@ from mixedplatoon.data import heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments.field import field_rollout
 from mixedplatoon.metrics import evaluate
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 NAME = "two_vehicle"
 TITLE = "Two-vehicle platoon: M_1 vs the recorded follower (Fig. 10)"
@@ -28,7 +29,8 @@ KEYS = ("dampening_ratio", "comfort_cost", "fuel_ml_per_s")
 
 
 def run(out_dir, *, quick: bool = False, engine: str = "internal",
-        controllers=None, max_leaders: int | None = None, min_duration_s: float = 30.0,
+        controllers=None, max_leaders: int | None = None,
+        min_duration_s: float = MIN_LEADER_DURATION_S,
         hdv=None, skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)

@@ -17,6 +17,7 @@ import numpy as np
 
 from mixedplatoon.experiments import catalog
 from mixedplatoon.fileio import atomic_write_json
+from mixedplatoon.units import DT_S, MIN_LEADER_DURATION_S
 
 
 def measure_latency(controllers, k: int = 5, steps: int = 300) -> list[dict]:
@@ -26,7 +27,7 @@ def measure_latency(controllers, k: int = 5, steps: int = 300) -> list[dict]:
     from mixedplatoon.experiments import common as C
     from mixedplatoon.physics.rollout import LeaderProfiles
 
-    t = np.arange(steps) * 0.1
+    t = np.arange(steps) * DT_S
     leaders = LeaderProfiles.from_speeds([10.0 + 2.0 * np.sin(2 * np.pi * t / 20.0)])
     h = C.make_harness(controllers)
     rows = []
@@ -57,7 +58,7 @@ def data_counts() -> list[dict]:
 
     rows = [
         {"quantity": "held-out leader trajectories >= 30 s", "paper": 333,
-         "project": len(heldout_leaders(30.0))},
+         "project": len(heldout_leaders(MIN_LEADER_DURATION_S))},
         {"quantity": "held-out leader trajectories >= 50 s", "paper": 180,
          "project": len(heldout_leaders(50.0))},
     ]

@@ -45,6 +45,7 @@ from mixedplatoon.train.episode_log import (
     make_callback,
 )
 from mixedplatoon.train.presets import TrainPreset, get_preset
+from mixedplatoon.units import DT_S
 
 __all__ = ["CSV_FIELDS", "CheckpointError", "ResumeError", "TrainResult", "TrainingInterrupted",
            "build_venv", "latest_checkpoint", "make_model", "save_checkpoint", "train_module"]
@@ -159,7 +160,7 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
               "seed": int(seed), "timesteps": budget, "max_episodes": max_episodes}
     notes: list[str] = []
     ckpt = _open_run(out, config, resume, notes)
-    pool = training_pool(p.episode_steps * 0.1) if leaders is None else LeaderPool.coerce(leaders)
+    pool = training_pool(p.episode_steps * DT_S) if leaders is None else LeaderPool.coerce(leaders)
 
     guided, guided_per_env = None, 0
     if p.guided_start and k >= 2:

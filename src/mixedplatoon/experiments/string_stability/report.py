@@ -1,0 +1,101 @@
+"""String stability as an experiment of the report (``mixedplatoon experiment
+string-stability``)."""
+
+from __future__ import annotations
+
+from mixedplatoon.experiments.string_stability.outputs import summary_table, write_outputs
+from mixedplatoon.experiments.string_stability.sweep import (
+    DEFAULT_TOLERANCE,
+    ControllerSpec,
+    SweepConfig,
+    run_sweeps,
+)
+
+# ------------------------------------------------------------------------- report experiment
+REPORT_CONTROLLERS = ("rl", "ctg", "ctg-ff", "acc", "cacc", "mpc", "idm")
+TITLE = "String stability in the frequency domain (head-to-tail gain per vehicle)"
+
+
+def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5,
+        speed_mps: float = 10.0, f_min_hz: float = 0.01, f_max_hz: float = 1.0,
+        n_frequencies: int | None = None, speed_amplitude_mps: float = 0.1,
+        accel_amplitude_mps2: float = 0.05, warmup_s: float = 150.0,
+        tolerance: float = DEFAULT_TOLERANCE, safety: bool = False, figures: bool = True,
+        skip_missing: bool = False) -> dict:
+    """The string-stability study: sweeps of the registry controllers (RL modules included) and
+    the IDM platoon; writes the sweep files and an experiment-style metrics.json.
+
+    It runs on the internal engine only (a frequency sweep is a property of the control law).
+    ``safety`` adds each CAV controller wrapped in the SafetyFilter, labelled '<name>+safety'.
+    ``n_frequencies`` defaults to 25 (quick: 8). A controller that cannot be built is an error,
+    or with ``skip_missing`` skipped with a note.
+    """
+    import time
+    from pathlib import Path
+
+    from mixedplatoon.experiments import common
+
+    t0 = time.perf_counter()
+    if isinstance(controllers, str):
+        controllers = controllers.split(",")
+    wanted = [c.strip().lower() for c in (controllers or REPORT_CONTROLLERS)
+              if c.strip() and c.strip().lower() != "field"]
+    cav_names = [c for c in wanted if not c.startswith("idm")]
+    if quick and controllers is None:
+        cav_names = [c for c in cav_names if c != "mpc"]  # the QP sweep takes minutes
+    harness = common.make_harness(cav_names, skip_missing=skip_missing)
+    specs: dict[str, ControllerSpec] = {}
+    for name in cav_names:
+        if name not in harness.available:
+            continue
+        specs[name] = name
+        if safety:
+            from mixedplatoon.controllers.registry import make_controller
+            from mixedplatoon.controllers.safety import SafetyFilter
+
+            specs[f"{name}+safety"] = SafetyFilter(make_controller(name))
+    specs.update({c: c for c in wanted if c.startswith("idm")})
+    try:
+        config = SweepConfig(f_min_hz=f_min_hz, f_max_hz=f_max_hz,
+                             n_frequencies=n_frequencies or (8 if quick else 25),
+                             n_followers=followers, speed_mps=speed_mps,
+                             speed_amplitude_mps=speed_amplitude_mps,
+                             accel_amplitude_mps2=accel_amplitude_mps2, warmup_s=warmup_s,
+                             ramp_s=min(60.0, warmup_s), tolerance=tolerance)
+    except ValueError as exc:
+        raise common.ExperimentError(f"string stability: {exc}") from exc
+    results = run_sweeps(specs, config)
+    out = Path(out_dir)
+    files = write_outputs(results, out / "sweep", config, figures=figures)
+    table = summary_table(results, config.tolerance)
+    rows = table[table["vehicle"] == followers].to_dict(orient="records")
+    notes = list(harness.notes) + [
+        f"{len(config.frequencies_hz)} frequencies {config.f_min_hz}-{config.f_max_hz} Hz, "
+        f"{followers} followers at {config.speed_mps} m/s; gain = |A_i / A_0| by least squares "
+        "on sin/cos at the forcing frequency; string stable iff every link gain <= 1 + "
+        f"{config.tolerance}",
+    ]
+    if quick and controllers is None and "mpc" in wanted:
+        notes.append("quick mode: mpc left out of the sweep (several minutes)")
+    by_name = {r["controller"]: r for r in rows}
+    rl = by_name.get("rl")
+    beats = []
+    if rl is not None:
+        for name, row in by_name.items():
+            if name != "rl" and row["max_gain"] < rl["max_gain"]:
+                beats.append(f"{name}: max head-to-tail gain at vehicle {followers} "
+                             f"{row['max_gain']:.3f} < rl {rl['max_gain']:.3f}")
+    result = {
+        "title": TITLE,
+        "table": rows,
+        "table_columns": ["controller", "vehicle", "max_gain", "f_max_gain_hz", "max_link_gain",
+                          "f_max_link_hz", "platoon_string_stable"],
+        "figures": [f"sweep/{f}" for f in files if f.endswith(".png")],
+        "notes": notes,
+        "skipped": dict(harness.skipped),
+        "classical_beats_rl": beats,
+        "comparisons": [],
+        "quick": quick,
+        "wall_s": round(time.perf_counter() - t0, 2),
+    }
+    return common.write_outputs(out, "string_stability", result, table)
