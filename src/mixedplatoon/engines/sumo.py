@@ -52,7 +52,12 @@ from mixedplatoon.physics.hdv.registry import make_stepper
 from mixedplatoon.physics.idm import IDMParams, idm_params_by_vehicle
 from mixedplatoon.physics.kinematics import bounded_ballistic_step
 from mixedplatoon.physics.observe import ObservationBuffers, observe_platoon
-from mixedplatoon.physics.rollout import finish_rollout, initial_positions, mark_collisions
+from mixedplatoon.physics.rollout import (
+    check_commands,
+    finish_rollout,
+    initial_positions,
+    mark_collisions,
+)
 from mixedplatoon.physics.rollout_types import (
     Controller,
     LeaderProfiles,
@@ -431,6 +436,9 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
             break
         if cav_cols.size:
             cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
+            cav_only = np.zeros_like(cav_cmd)  # only the CAV columns are commands
+            cav_only[:, cav_cols] = cav_cmd[:, cav_cols]
+            check_commands(cav_only[:, 1:], cav_controller, t)
             # the one bounded ballistic step; SUMO's own ballistic update then gives x'
             _, v_next, _ = bounded_ballistic_step(position[:, cav_cols], speed[:, cav_cols],
                                                   cav_cmd[:, cav_cols], opts.bounds())
