@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mixedplatoon.progress import progress as progress_bar
+
 CSV_FIELDS = ("episode", "timesteps", "env", "reward", "length", "collision", "wall_s")
 
 
@@ -18,14 +20,12 @@ class TrainingInterrupted(RuntimeError):
 
 
 class EpisodeLog:
-    """episodes.csv (truncated to the checkpoint's rows on resume) + a tqdm progress bar with
-    the mean episode reward. ``wall_s`` counts from the run's first start (``wall_offset_s``
-    is the time spent before this process)."""
+    """episodes.csv (truncated to the checkpoint's rows on resume) + a progress bar (or log
+    lines) with the mean episode reward. ``wall_s`` counts from the run's first start
+    (``wall_offset_s`` is the time spent before this process)."""
 
     def __init__(self, out_dir: Path, budget: int, start_steps: int, csv_rows: int,
                  progress: bool, wall_offset_s: float = 0.0):
-        from tqdm.auto import tqdm
-
         self.path = Path(out_dir) / "episodes.csv"
         rows = []
         if csv_rows and self.path.exists():
@@ -39,8 +39,9 @@ class EpisodeLog:
         self.writer = csv.DictWriter(self.fh, fieldnames=CSV_FIELDS)
         self.episodes = len(rows)
         self.recent = [float(r["reward"]) for r in rows[-100:]]
-        self.bar = tqdm(total=budget, initial=start_steps, disable=not progress, unit="step",
-                        dynamic_ncols=True, desc="train")
+        self.bar = progress_bar(total=budget, desc="train", unit="step",
+                                quiet=None if progress else True)
+        self.bar.skip(start_steps, "done before the resume")
         self.t0 = time.perf_counter() - wall_offset_s
 
     def wall_s(self) -> float:
@@ -94,9 +95,8 @@ def make_callback(run: dict):
             log.bar.update(self.training_env.num_envs)
             if run["max_episodes"] is not None and log.episodes >= run["max_episodes"]:
                 return False  # the preset counts episodes (paper: 400 for M_1, 230 others)
-            if log.recent and log.bar.n % (self.training_env.num_envs * 16) == 0:
-                log.bar.set_postfix(ep_rew=f"{np.mean(log.recent):.2f}", eps=log.episodes,
-                                    refresh=False)
+            if log.recent and log.bar.done % (self.training_env.num_envs * 16) == 0:
+                log.bar.set_postfix(f"ep_rew={np.mean(log.recent):.2f}, eps={log.episodes}")
             return True
 
     return Callback()
