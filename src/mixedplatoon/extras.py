@@ -18,12 +18,14 @@ EXTRA_OF_MODULE: dict[str, str] = {
     "ray": "ray",
     "onnx": "onnx",
     "onnxruntime": "onnx",
+    "numba": "numba",
 }
 EXTRA_PACKAGES = {
     "rl": "torch, stable-baselines3",
     "sumo": "eclipse-sumo, libsumo",
     "ray": "ray",
     "onnx": "onnx, onnxruntime",
+    "numba": "numba",
 }
 
 
