@@ -305,3 +305,42 @@ def test_no_machine_paths_in_the_repository():
              and (root / f).is_file()
              for m in machine if m in (root / f).read_text(encoding="utf-8", errors="ignore")]
     assert found == []
+
+
+def test_one_vocabulary_in_the_help():
+    names = ["simulate", "evaluate", "train", "reproduce", "experiment penetration",
+             "experiment orders", "experiment robustness", "experiment string-stability",
+             "experiment two-vehicle", "robustness", "string-stability"]
+    helps = {}
+    for name in names:
+        res = invoke([*name.split(), "--help"])
+        assert res.exit_code == 0, res.output
+        helps[name] = " ".join(res.output.split())
+    for name, text in helps.items():
+        if name != "train":  # controllers are chosen one way wherever they are chosen
+            assert "--controllers" in text, name
+        assert "--with-safety" not in text and "--baseline " not in text and "safe-" not in text
+    assert "--cav-controller" in helps["simulate"]  # kept as an alias
+    assert "--train-seed" in helps["train"] and "--train-seeds" in helps["train"]
+    assert "--noise-seed" in helps["simulate"] and "--noise-seed" in helps["robustness"]
+    assert "--topology-seed" in helps["experiment penetration"]
+    assert "--topology-seeds" in helps["experiment orders"]
+    assert "--delay FLOAT RANGE CAV V2X/observation delay (s)" in helps["simulate"]
+    assert "--safety" in helps["string-stability"] and "--safety" in helps["robustness"]
+    assert helps["robustness"] == helps["experiment robustness"].replace(
+        "experiment robustness", "robustness")
+    assert "data formats" not in helps["evaluate"] and "data check" in helps["evaluate"]
+    top = " ".join(invoke(["--help"]).output.split())
+    assert "summary, list, export, check" in top
+
+
+def test_seed_aliases_give_the_same_run(tmp_path):
+    base = ["simulate", "--topology", "0", "--leader", "synthetic:brake", "--duration", "10",
+            "--noise", "0.3", "--no-figures"]
+    a = invoke([*base, "--noise-seed", "3", "--out", tmp_path / "a"])
+    b = invoke([*base, "--seed", "3", "--out", tmp_path / "b"])
+    c = invoke([*base, "--noise-seed", "4", "--out", tmp_path / "c"])
+    assert a.exit_code == b.exit_code == c.exit_code == 0, a.output
+    ra, rb, rc = (json.loads((tmp_path / x / "metrics.json").read_text())["platoon"]
+                  for x in "abc")
+    assert ra == rb and ra != rc
