@@ -344,3 +344,20 @@ def test_seed_aliases_give_the_same_run(tmp_path):
     ra, rb, rc = (json.loads((tmp_path / x / "metrics.json").read_text())["platoon"]
                   for x in "abc")
     assert ra == rb and ra != rc
+
+
+def test_safety_suffix_is_one_vocabulary(tmp_path):
+    from mixedplatoon.controllers.registry import make_controller
+    from mixedplatoon.controllers.safety import SafetyFilter
+
+    c = make_controller("ctg+safety")
+    assert isinstance(c, SafetyFilter) and c.name == "ctg+safety"
+    res = invoke(["simulate", "--topology", "00", "--leader", "synthetic:brake", "--duration",
+                  "10", "--controllers", "ctg+safety", "--out", tmp_path / "s", "--no-figures"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "s" / "metrics.json").read_text())["controller"] == "ctg+safety"
+    res = invoke(["experiment", "two-vehicle", "--controllers", "ctg,ctg+safety",
+                  "--max-leaders", "1", "--out", tmp_path / "t"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads((tmp_path / "t" / "metrics.json").read_text())["table"]
+    assert {"ctg", "ctg+safety"} <= {r.get("controller") for r in rows}

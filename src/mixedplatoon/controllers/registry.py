@@ -50,6 +50,7 @@ CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
 # Controllers that act on whole subsystems and so take a `strategy` (cooperative,
 # non-cooperative, 2-2-1, ...). The others act per vehicle: a strategy changes nothing for them.
 SUBSYSTEM_CONTROLLERS = {"mpc", "rl", "rl0"}
+SAFETY_SUFFIX = "+safety"  # '<name>+safety': the controller behind the safety filter
 
 
 def _rl_module(**options) -> Controller:
@@ -90,12 +91,19 @@ def make_controller(name: str, **options) -> Controller:
     """A fresh controller instance for ``name`` (case-insensitive).
 
     A ``strategy`` option goes to subsystem controllers (rl, rl0, mpc) and is dropped for
-    per-vehicle ones, whose behaviour does not depend on how CAVs are grouped.
+    per-vehicle ones, whose behaviour does not depend on how CAVs are grouped. ``'<name>+safety'``
+    is ``<name>`` wrapped in the safety filter (controllers.safety.SafetyFilter).
     """
     key = name.strip().lower()
+    if key.endswith(SAFETY_SUFFIX) and key.removesuffix(SAFETY_SUFFIX) in CONTROLLERS:
+        from mixedplatoon.controllers.safety import SafetyFilter
+
+        return SafetyFilter(make_controller(key.removesuffix(SAFETY_SUFFIX), **options),
+                            name=key)
     if key not in CONTROLLERS:
         raise UnknownControllerError(
-            f"unknown CAV controller {name!r}; available: {', '.join(controller_names())}"
+            f"unknown CAV controller {name!r}; available: {', '.join(controller_names())} "
+            f"(each also as '<name>{SAFETY_SUFFIX}')"
         )
     if key not in SUBSYSTEM_CONTROLLERS:
         options.pop("strategy", None)

@@ -20,6 +20,7 @@ import pandas as pd
 
 from mixedplatoon.controllers.registry import (
     CONTROLLERS,
+    SAFETY_SUFFIX,
     UnknownControllerError,
     controller_names,
     make_controller,
@@ -79,7 +80,8 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
         key = n.strip().lower()
         if key in (HDV, FIELD):
             continue  # always part of the comparison
-        if key not in CONTROLLERS and key not in OPTIONAL_CONTROLLERS:
+        base = key.removesuffix(SAFETY_SUFFIX)  # '<name>+safety': behind the safety filter
+        if base not in CONTROLLERS and key not in OPTIONAL_CONTROLLERS:
             pending = sorted(set(OPTIONAL_CONTROLLERS) - set(CONTROLLERS))
             raise UnknownControllerError(
                 f"unknown CAV controller {n!r}; available: {', '.join(controller_names())}"
@@ -104,7 +106,7 @@ def make_harness(controllers=None, engine: str = "internal", hdv=None,
     h = Harness(names, engine=engine, hdv=params)
     avail = []
     for n in names:
-        if n not in CONTROLLERS:
+        if n.removesuffix(SAFETY_SUFFIX) not in CONTROLLERS:
             h.skipped[n] = (f"{n}: not registered in controllers.registry yet "
                             f"({OPTIONAL_CONTROLLERS[n]})")
             h.note(f"skipped {h.skipped[n]}")
