@@ -58,7 +58,10 @@ def test_objective_constraints_and_grid():
 def test_tune_uses_training_split_only_and_improves_or_keeps_default():
     lp = training_profiles(max_leaders=4)
     assert all(split_of(i) == "train" for i in lp.ids)
-    res = tune(("ctg",), lp, grids={"ctg": [(0.4, 1.0, 0.0), (0.05, 0.2, 0.0)]},
+    # (0.06, 0.6) is feasible on these four (end-effect-trimmed) training leaders: measured
+    # robust DR5 0.887 <= 1 with no collision; (0.4, 1.0) and the default (0.2, 0.6) are not
+    # (robust DR5 1.32 and 1.31)
+    res = tune(("ctg",), lp, grids={"ctg": [(0.4, 1.0, 0.0), (0.06, 0.6, 0.0)]},
                heldout_check=False)
     assert all("robust" in r for r in res["baselines"]["ctg"]["grid"])
     e = res["baselines"]["ctg"]

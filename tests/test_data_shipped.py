@@ -10,6 +10,7 @@ import pytest
 from click.testing import CliRunner
 
 from mixedplatoon.data import shipped as S
+from mixedplatoon.data import slice_io
 from mixedplatoon.data.extract import chain_counts, find_chains
 from mixedplatoon.data.model import DataError, leader_profiles
 from mixedplatoon.data.records import integrated_gap_m
@@ -18,11 +19,16 @@ SHARED = Path("/work/shared/data/ngsim")
 
 
 def test_slice_counts_and_sources():
+    raw = slice_io.raw_shipped_records()
+    assert sum(r.source == "A" for r in raw) == 133 and sum(r.source == "B" for r in raw) == 44
     a, b = S.shipped_records("all", "A"), S.shipped_records("all", "B")
-    assert len(a) == 133 and len(b) == 44
+    # the end-effect trim (4 s + 4 s on set A) leaves the 15.6 s piece A:398-390:1 below the
+    # 10 s minimum piece length: it is the one record dropped
+    assert len(a) == 132 and len(b) == 44
+    assert {r.id for r in raw} - {r.id for r in a + b} == {"A:398-390:1"}
     assert {r.lane for r in a} == {1, 2, 3}
     assert all(r.has_follower and r.duration_s >= 10 for r in a + b)
-    assert len(S.shipped_records("train")) + len(S.shipped_records("heldout")) == 177
+    assert len(S.shipped_records("train")) + len(S.shipped_records("heldout")) == 176
 
 
 def test_leader_replay_reproduces_tracks():
@@ -55,9 +61,10 @@ def test_split_has_no_leak_and_is_reproducible():
     vh = {v for r in S.shipped_records("heldout") for v in (r.leader_id, r.follower_id)}
     assert not vt & vh
     assert 0.25 <= len(held) / (len(train) + len(held)) < 0.35
-    again = S.make_split(list(S.shipped_records()))
+    raw = list(slice_io.raw_shipped_records())  # the split is made on the records as built
+    again = S.make_split(raw)
     assert again["train"] == info["train"] and again["heldout"] == info["heldout"]
-    assert S.make_split(list(S.shipped_records()), seed=7)["heldout"] != info["heldout"]
+    assert S.make_split(raw, seed=7)["heldout"] != info["heldout"]
     up = info["set_b_upstream_split"]
     assert sum(v == "test" for v in up.values()) == 6 and len(up) == 44
 
@@ -139,8 +146,8 @@ def test_cli_summary_json_and_list():
     assert r.exit_code == 0, r.output
     data = json.loads(r.output)
     rows = {(x["source"], x["split"]): x for x in data["rows"]}
-    assert rows[("A", "all")]["pairs"] == 133
-    assert rows[("A", "train")]["pairs"] + rows[("A", "heldout")]["pairs"] == 133
+    assert rows[("A", "all")]["pairs"] == 132  # 133 built, one below 10 s after the trim
+    assert rows[("A", "train")]["pairs"] + rows[("A", "heldout")]["pairs"] == 132
     assert rows[("A", "all")]["chains_ge_30s"]["6"] == 1
     assert data["paper"]["leaders_ge_30s"] == 333
     r = CliRunner().invoke(command, ["summary"])
@@ -170,8 +177,8 @@ def test_shared_files_rebuild_the_shipped_slice(tmp_path):
 
     out = build(SHARED, tmp_path)
     assert out["n_A"] == 133 and out["n_B"] == 44
-    rebuilt = S.read_slice(tmp_path / S.SLICE_NAME)
-    shipped = S.shipped_records()
+    rebuilt = slice_io.read_slice(tmp_path / slice_io.SLICE_NAME)
+    shipped = slice_io.raw_shipped_records()  # as recorded, before the end-effect trim
     assert [r.id for r in rebuilt] == [r.id for r in shipped]
     assert all(np.array_equal(a.follower_speed_mps, b.follower_speed_mps)
                and np.array_equal(a.leader_position_m, b.leader_position_m)
@@ -205,6 +212,10 @@ def test_load_any_reads_a_slice_file():
 
     from mixedplatoon.data.loaders import load_any
 
-    with resources.as_file(resources.files("mixedplatoon.resources").joinpath(S.SLICE_NAME)) as p:
+    with resources.as_file(resources.files("mixedplatoon.resources").joinpath(
+            slice_io.SLICE_NAME)) as p:
         ps = load_any(p)
-    assert len(ps) == 177 and ps[0].id == S.shipped_records()[0].id
+    assert len(slice_io.raw_shipped_records()) == 177
+    # trimmed at load like the shipped data: the same records, the same samples
+    assert [p.id for p in ps] == [r.id for r in S.shipped_records()]
+    assert all(p.n_samples == r.n_samples for p, r in zip(ps, S.shipped_records(), strict=True))

@@ -17,8 +17,6 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 PENDING = {
     "upward import: controllers.rl (layer 7 'controllers') -> env.action (layer 8 'env')",
     "upward import: controllers.rl (layer 7 'controllers') -> env.observation (layer 8 'env')",
-    "upward import: data.loaders (layer 3 'data') -> data.shipped (layer 4 'data.shipped')",
-    "import cycle: data.loaders <-> data.shipped",
 }
 
 

@@ -133,7 +133,9 @@ def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
                 "running_cost": float(p["running_cost"].to_numpy(float)[ok].mean()),
                 "fuel_ml_per_s": float(p["fuel_ml_per_s"].to_numpy(float)[ok].mean()),
                 "dr_last": float(p["last_dampening_ratio"].to_numpy(float)[ok].mean()),
-                "min_time_gap_s": float(p["min_time_gap_s"].to_numpy(float)[ok].min()),
+                # every leader collided: no minimum (the row's J is inf anyway)
+                "min_time_gap_s": float(p["min_time_gap_s"].to_numpy(float)[ok].min())
+                if ok.any() else float("nan"),
                 "share_below_0_6": pooled,
             })
     return out

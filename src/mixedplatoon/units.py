@@ -44,6 +44,18 @@ def ft_to_m(x):
     return np.asarray(x, dtype=float) * FT_M
 
 
+LENGTH_UNITS = ("m", "ft")  # units a plain pair CSV may be written in (``--units``)
+
+
+def to_metres(x, unit: str):
+    """Values in ``unit`` ('m' or 'ft'; also per s and per s^2) to metres (m/s, m/s^2)."""
+    if unit == "m":
+        return np.asarray(x, dtype=float)
+    if unit == "ft":
+        return ft_to_m(x)
+    raise ValueError(f"unknown length unit {unit!r}: use one of {', '.join(LENGTH_UNITS)}")
+
+
 def mps_to_kmh(v):
     """m/s to km/h (also m/s^2 to km/h/s)."""
     return np.asarray(v, dtype=float) * KMH_PER_MPS

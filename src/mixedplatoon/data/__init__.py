@@ -10,9 +10,9 @@ import importlib
 from mixedplatoon.data.model import DataError, FieldPlatoon, VehicleTrack, leader_profiles
 
 _LAZY = {
-    "load_any": "loaders", "load_set_a": "loaders", "load_set_b": "loaders",
-    "load_raw_ngsim": "loaders", "load_plain": "loaders", "write_plain": "loaders",
-    "detect_format": "loaders",
+    "load_any": "detect", "load_set_a": "set_a", "load_set_b": "set_b",
+    "load_raw_ngsim": "raw_ngsim", "load_plain": "plain", "write_plain": "plain",
+    "detect_format": "detect",
     "shipped_platoons": "shipped", "training_leaders": "shipped", "heldout_leaders": "shipped",
     "chains": "shipped", "resolve_leaders": "shipped", "split_info": "shipped",
     "split_of": "shipped", "shipped_records": "shipped", "shipped_chains": "shipped",

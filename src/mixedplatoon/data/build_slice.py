@@ -12,8 +12,11 @@ import argparse
 import json
 from pathlib import Path
 
-from mixedplatoon.data.loaders import DEFAULT_MIN_SEGMENT_S, set_a_records, set_b_records
-from mixedplatoon.data.shipped import SLICE_NAME, SPLIT_NAME, make_split, write_slice
+from mixedplatoon.data.set_a import set_a_records
+from mixedplatoon.data.set_b import set_b_records
+from mixedplatoon.data.shipped import SPLIT_NAME, make_split
+from mixedplatoon.data.slice_io import SLICE_NAME, write_slice
+from mixedplatoon.data.tables import DEFAULT_MIN_SEGMENT_S
 
 SET_A_FILE = "i80_0400_0415_emd_cf_pairs_lanes123_metric.parquet"
 SET_B_DIR = "zhang_reconstructed_cf_pairs_ft"

@@ -7,9 +7,12 @@ per source and role (leader, follower); the RMS in each 1 s window counted from 
 head and from its tail (windows 0..9), against the mid-record RMS (samples >= 10 s from either
 end, records longer than 25 s).
 
-Rule (``choose_trim``, docs/data.md "End effects"): at each end, trim the whole seconds up to
-and including the last window, among the first ten, where any role's RMS exceeds
-``EXCESS_RATIO`` (1.5) times its mid-record RMS. The lengths are chosen from the shipped data
+Rule (``choose_trim``, docs/data.md "End effects"): at each end and for each role, the end
+effect lasts until the first window k such that windows k and k + 1 both have an RMS within
+``EXCESS_RATIO`` (1.5) times the role's mid-record RMS (two calm seconds in a row: one calm
+window amid oscillating traffic is not the end of the effect, one lively window later on is
+traffic, not smoothing); the trim at that end is the largest such k over the roles, in whole
+seconds (at most 8 s). The lengths are chosen from the shipped data
 each time they are needed (cheap), so they cannot go stale; they apply to every record of
 that source (shipped or loaded from a file); raw NGSIM and plain files are not trimmed.
 """
@@ -72,11 +75,13 @@ def choose_trim(measured: dict) -> dict[str, float]:
     """{"head_s", "tail_s"}: the rule of the module docstring applied to ``measure``'s output."""
     trim = {}
     for end in ("head", "tail"):
-        worst = -1
+        k_end = 0
         for stats in measured.values():
-            over = [k for k, x in enumerate(stats[end]) if x > EXCESS_RATIO * stats["mid"]]
-            worst = max([worst, *over])
-        trim[f"{end}_s"] = (worst + 1) * WINDOW_S
+            calm = [x <= EXCESS_RATIO * stats["mid"] for x in stats[end]]
+            k = next((k for k in range(N_WINDOWS - 1) if calm[k] and calm[k + 1]),
+                     N_WINDOWS - 2)
+            k_end = max(k_end, k)
+        trim[f"{end}_s"] = k_end * WINDOW_S
     return trim
 
 

@@ -13,8 +13,6 @@ from collections import defaultdict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 from mixedplatoon.data.model import FieldPlatoon
 from mixedplatoon.data.records import PairRecord, consistent_track
 
@@ -135,8 +133,3 @@ def _id_key(x: str):
 
 def min_duration(platoons: Sequence[FieldPlatoon], min_duration_s: float) -> list[FieldPlatoon]:
     return [p for p in platoons if p.duration_s >= min_duration_s - 1e-9]
-
-
-def duration_counts(records: Sequence[PairRecord], thresholds=(30.0, 50.0)) -> dict[str, int]:
-    d = np.array([r.duration_s for r in records])
-    return {f">={t:g}s": int(np.sum(d >= t - 1e-9)) for t in thresholds}

@@ -1,10 +1,10 @@
 """The data shipped inside the package, its fixed train/held-out split, and the public API.
 
-resources/ngsim_slice.npz holds the validated records of set A (lanes 1-3, cars only) and set B
-(all 44 pairs) in SI, as recorded (positions and speeds; tracks are derived by the consistency
-rule of records.py when platoons are built). resources/split.json holds the split. Both are
-rebuilt from the shared data by ``python -m mixedplatoon.data.build_slice SHARED_DIR``.
-Nothing here reads /work/shared.
+resources/ngsim_slice.npz (slice_io.py) holds the validated records of set A (lanes 1-3, cars
+only) and set B (all 44 pairs) in SI, as recorded; every record is trimmed of the smoothing's
+end effects at load (end_effects.py), so everything downstream sees the same clean records.
+resources/split.json holds the split. Both are rebuilt from the shared data by
+``python -m mixedplatoon.data.build_slice SHARED_DIR``. Nothing here reads /work/shared.
 """
 
 from __future__ import annotations
@@ -12,16 +12,17 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from functools import lru_cache
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
 
+from mixedplatoon.data.end_effects import trim_ends
 from mixedplatoon.data.extract import Chain, find_chains, vehicle_groups
 from mixedplatoon.data.model import DataError, FieldPlatoon
 from mixedplatoon.data.records import PairRecord, record_to_platoon
+from mixedplatoon.data.slice_io import raw_shipped_records, resource
+from mixedplatoon.data.tables import DEFAULT_MIN_SEGMENT_S, min_samples
 
-SLICE_NAME = "ngsim_slice.npz"
 SPLIT_NAME = "split.json"
 SPLITS = ("train", "heldout", "all")
 SOURCES = ("A", "B", "all")
@@ -35,59 +36,6 @@ SPLIT_RULE = (
     "that order into 'heldout' until it holds >= heldout_fraction of all pairs; the rest is "
     "'train'. A chain lies inside one group, so no vehicle, pair or chain is in both splits."
 )
-
-
-# ----------------------------------------------------------------------------- slice file I/O
-def write_slice(records: Sequence[PairRecord], path, meta: dict | None = None) -> Path:
-    path = Path(path)
-    n = np.array([r.n_samples for r in records], dtype=np.int64)
-    nan = [np.full(r.n_samples, np.nan) for r in records]
-    info = [dict(id=r.id, source=r.source, lane=r.lane, start_frame=r.start_frame,
-                 leader_id=r.leader_id, leader_length_m=r.leader_length_m,
-                 follower_id=r.follower_id, follower_length_m=r.follower_length_m,
-                 upstream_split=r.upstream_split, dt_s=r.dt_s) for r in records]
-    np.savez_compressed(
-        path,
-        n_samples=n,
-        leader_position_m=np.concatenate([r.leader_position_m for r in records]),
-        leader_speed_mps=np.concatenate([r.leader_speed_mps for r in records]),
-        follower_position_m=np.concatenate(
-            [r.follower_position_m if r.has_follower else e for r, e in zip(records, nan,
-                                                                            strict=True)]),
-        follower_speed_mps=np.concatenate(
-            [r.follower_speed_mps if r.has_follower else e for r, e in zip(records, nan,
-                                                                           strict=True)]),
-        records=np.array(json.dumps(info)),
-        meta=np.array(json.dumps(meta or {})),
-    )
-    return path
-
-
-def read_slice(path) -> list[PairRecord]:
-    try:
-        z = np.load(path, allow_pickle=False)
-        info = json.loads(str(z["records"]))
-        n = z["n_samples"]
-        arrays = {k: np.split(z[k], np.cumsum(n)[:-1]) for k in (
-            "leader_position_m", "leader_speed_mps", "follower_position_m", "follower_speed_mps")}
-    except (OSError, KeyError, ValueError) as exc:
-        raise DataError(f"{path}: not a mixedplatoon data slice: {exc}") from exc
-    out = []
-    for i, d in enumerate(info):
-        has_f = d["follower_id"] is not None
-        out.append(PairRecord(
-            d["id"], d["source"], d["lane"], int(d["start_frame"]), d["leader_id"],
-            arrays["leader_position_m"][i], arrays["leader_speed_mps"][i],
-            float(d["leader_length_m"]),
-            d["follower_id"], arrays["follower_position_m"][i] if has_f else None,
-            arrays["follower_speed_mps"][i] if has_f else None,
-            d["follower_length_m"], d["upstream_split"], float(d["dt_s"]),
-        ))
-    return out
-
-
-def slice_meta(path) -> dict:
-    return json.loads(str(np.load(path, allow_pickle=False)["meta"]))
 
 
 def make_split(records: Sequence[PairRecord], seed: int = SPLIT_SEED,
@@ -127,24 +75,16 @@ def make_split(records: Sequence[PairRecord], seed: int = SPLIT_SEED,
 
 
 # ---------------------------------------------------------------------------- shipped access
-def _resource(name: str):
-    return resources.files("mixedplatoon.resources").joinpath(name)
-
-
 @lru_cache(maxsize=1)
 def _shipped_records() -> tuple[PairRecord, ...]:
-    res = _resource(SLICE_NAME)
-    if not res.is_file():
-        raise FileNotFoundError(
-            f"the shipped data slice resources/{SLICE_NAME} is missing: rebuild it with "
-            "`python -m mixedplatoon.data.build_slice /path/to/shared`")
-    with resources.as_file(res) as p:
-        return tuple(read_slice(p))
+    """The shipped records with the end effects trimmed (end_effects.py): what every user of
+    the shipped data sees (simulations, metrics, the field baseline, chains)."""
+    return tuple(trim_ends(raw_shipped_records(), min_samples=min_samples(DEFAULT_MIN_SEGMENT_S)))
 
 
 @lru_cache(maxsize=1)
 def split_info() -> dict:
-    return json.loads(_resource(SPLIT_NAME).read_text())
+    return json.loads(resource(SPLIT_NAME).read_text())
 
 
 def _check(split: str, source: str) -> None:
@@ -204,24 +144,43 @@ def chains(split: str = "all", source: str = "all", min_vehicles: int = 3,
                                                    max_vehicles)]
 
 
-def resolve_leaders(spec: str, min_duration_s: float | None = None) -> list[FieldPlatoon]:
+def _canonical(spec: str) -> str:
+    """Shipped ids are case-insensitive: 'heldout:a' -> 'heldout:A', 'a:1003-996' -> 'A:1003-996',
+    'a:CHAIN:...' -> 'A:chain:...' (a path that exists is kept as written)."""
+    if Path(spec).exists():
+        return spec
+    head, sep, tail = spec.partition(":")
+    if head.lower() in SPLITS:
+        return head.lower() + sep + tail.upper()
+    if head.upper() in ("A", "B") and sep:
+        rest_head, sep2, rest = tail.partition(":")
+        if rest_head.lower() == "chain" and sep2:
+            return f"{head.upper()}:chain:{rest}"
+        return f"{head.upper()}:{tail}"
+    return spec
+
+
+def resolve_leaders(spec: str, min_duration_s: float | None = None,
+                    units: str = "m") -> list[FieldPlatoon]:
     """Leaders from a spec:
     - 'synthetic:<name>' -> mixedplatoon.data.synthetic.synthetic_leader(spec);
     - 'train' / 'heldout' / 'all', optionally ':A' / ':B' (e.g. 'heldout:A') -> shipped pairs;
-    - a shipped pair id ('A:1003-996') or chain id ('A:chain:...@frame');
-    - a path to a file or directory in any supported format (loaders.load_any);
+    - a shipped pair id ('A:1003-996') or chain id ('A:chain:...@frame'), any case;
+    - a path to a file or directory in any supported format (detect.load_any; ``units``
+      'm' or 'ft' for plain pair CSVs);
     - several specs joined by ',' (concatenated).
     min_duration_s filters the result (None: no filter)."""
     spec = spec.strip()
     if "," in spec:
         return [p for part in spec.split(",") if part.strip()
-                for p in resolve_leaders(part, min_duration_s)]
-    if spec.startswith("synthetic:"):
+                for p in resolve_leaders(part, min_duration_s, units)]
+    if spec.lower().startswith("synthetic:"):
         from mixedplatoon.data.synthetic import synthetic_leader
 
         got = synthetic_leader(spec)
         out = [got] if isinstance(got, FieldPlatoon) else list(got)
     else:
+        spec = _canonical(spec)
         head, _, tail = spec.partition(":")
         if head in SPLITS and tail in ("", *SOURCES):
             out = shipped_platoons(head, tail or "all")
@@ -237,9 +196,9 @@ def resolve_leaders(spec: str, min_duration_s: float | None = None) -> list[Fiel
                 raise DataError(f"no shipped pair {spec!r} (see `mixedplatoon data list`)")
             out = [record_to_platoon(found[0])]
         else:
-            from mixedplatoon.data.loaders import load_any
+            from mixedplatoon.data.detect import load_any
 
-            out = load_any(spec)
+            out = load_any(spec, units=units)
     if min_duration_s is not None:
         out = [p for p in out if p.duration_s >= min_duration_s - 1e-9]
     if not out:

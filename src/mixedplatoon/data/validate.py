@@ -11,6 +11,7 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 
 from mixedplatoon.data.model import DataError
+from mixedplatoon.units import to_metres
 
 # Plausibility limits that betray wrong units (e.g. ft/s read as m/s): no car in NGSIM I-80
 # congestion (or on any freeway) exceeds 45 m/s (162 km/h, 148 ft/s); no car or truck in the data
@@ -20,6 +21,15 @@ MAX_PLAUSIBLE_SPEED_MPS = 45.0
 MAX_PLAUSIBLE_LENGTH_M = 25.0
 MIN_PLAUSIBLE_LENGTH_M = 1.5
 MAX_PLAUSIBLE_ACCEL_MPS2 = 15.0
+# Accelerations derived from speed, diff(v) / dt, of a plain pair file (docs/data.md "Units"):
+# no car brakes harder than 1 g; none spends 1 % of its time beyond 5 m/s^2 (the shipped
+# records: p99 3.0 m/s^2, max 5.7); a vehicle longer than any car (12.5 m: a truck or bus)
+# does not reach 5 m/s^2. The same file read as feet gives 3.28 times the accelerations.
+MAX_PLAUSIBLE_DERIVED_ACCEL_MPS2 = 9.81
+P99_PLAUSIBLE_DERIVED_ACCEL_MPS2 = 5.0
+HEAVY_VEHICLE_LENGTH_M = 12.5
+MAX_HEAVY_VEHICLE_ACCEL_MPS2 = 5.0
+FEET_HINT = "values look like feet: pass --units ft"
 # median(|dx/dt|) / median(v) outside this band means position and speed are in different units
 # (a feet/metre mix gives 3.28 or 0.305).
 POSITION_SPEED_RATIO_BAND = (0.6, 1.6)
@@ -187,3 +197,53 @@ def contiguous_segments(frames: np.ndarray, min_samples: int) -> list[slice]:
     bounds = np.concatenate([[0], cuts, [frames.size]])
     return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)
             if b - a >= min_samples]
+
+
+def motion_problem(vehicles: Sequence[tuple[str, np.ndarray, str, float]],
+                   dt_s: float) -> str | None:
+    """The first implausible value of a file's vehicles, as "column 'c', row r: ...", or None.
+
+    vehicles: (speed column, speeds in m/s, length column, length in m). Checks speed range,
+    length range, and the accelerations derived from speed (module constants)."""
+    for speed_col, v, length_col, length in vehicles:
+        bad = np.flatnonzero((v < 0) | (v > MAX_PLAUSIBLE_SPEED_MPS))
+        if bad.size:
+            return (f"column {speed_col!r}, row {int(bad[0])}: speed {_fmt(v[bad[0]])} m/s is "
+                    f"outside [0, {MAX_PLAUSIBLE_SPEED_MPS:g}] m/s")
+        if not MIN_PLAUSIBLE_LENGTH_M <= length <= MAX_PLAUSIBLE_LENGTH_M:
+            return (f"column {length_col!r}: length {_fmt(length)} m is outside "
+                    f"[{MIN_PLAUSIBLE_LENGTH_M:g}, {MAX_PLAUSIBLE_LENGTH_M:g}] m")
+        if len(v) < 2:
+            continue
+        a = np.abs(np.diff(v)) / dt_s
+        i = int(np.argmax(a))
+        where = f"column {speed_col!r}, row {i + 1}: acceleration derived from speed"
+        if a[i] > MAX_PLAUSIBLE_DERIVED_ACCEL_MPS2:
+            return (f"{where} {_fmt(a[i])} m/s^2 exceeds 1 g "
+                    f"({MAX_PLAUSIBLE_DERIVED_ACCEL_MPS2} m/s^2)")
+        p99 = float(np.percentile(a, 99))
+        if p99 > P99_PLAUSIBLE_DERIVED_ACCEL_MPS2:
+            return (f"column {speed_col!r}: the 99th percentile of |acceleration| derived from "
+                    f"speed is {_fmt(p99)} m/s^2 > {P99_PLAUSIBLE_DERIVED_ACCEL_MPS2:g} m/s^2")
+        if length > HEAVY_VEHICLE_LENGTH_M and a[i] > MAX_HEAVY_VEHICLE_ACCEL_MPS2:
+            return (f"{where} {_fmt(a[i])} m/s^2 for a {_fmt(length)} m vehicle ({length_col}; "
+                    f"longer than {HEAVY_VEHICLE_LENGTH_M:g} m: a truck or bus does not exceed "
+                    f"{MAX_HEAVY_VEHICLE_ACCEL_MPS2:g} m/s^2)")
+    return None
+
+
+def check_motion(vehicles: Sequence[tuple[str, np.ndarray, str, float]], dt_s: float,
+                 path: str, units: str, feet_only: bool = False) -> None:
+    """Raise on motion_problem. When the file is read in metres and the same values in feet
+    (units.to_metres(x, 'ft')) are plausible, the message names feet as the likely cause;
+    ``feet_only``: raise only in that case (the caller's own checks come next)."""
+    problem = motion_problem(vehicles, dt_s)
+    if problem is None:
+        return
+    if units == "m":
+        as_ft = [(sc, to_metres(v, "ft"), lc, float(to_metres(length, "ft")))
+                 for sc, v, lc, length in vehicles]
+        if motion_problem(as_ft, dt_s) is None:
+            raise DataError(f"{path}: {problem}; {FEET_HINT}")
+    if not feet_only:
+        raise DataError(f"{path}: {problem} (wrong units?)")

@@ -1,0 +1,118 @@
+"""What every file format shares: the load result, the gap / overlap policy, table reading.
+
+Policies (the same for every format, docs/data.md):
+- frame gaps: a pair is SPLIT at every missing frame; pieces shorter than ``min_segment_s``
+  (default 10 s) are dropped; a split pair's pieces get ids '<id>:0', '<id>:1', ...;
+- overlap: a piece whose RECORDED bumper gap is <= 0 at any sample is dropped (an artefact: two
+  vehicles cannot overlap);
+- a file with a header and no data row is an error naming the file;
+- a UTF-8 byte-order mark before the header is accepted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from mixedplatoon.data import validate as V
+from mixedplatoon.data.model import DataError
+from mixedplatoon.data.records import PairRecord
+from mixedplatoon.units import DT_S
+
+DEFAULT_MIN_SEGMENT_S = 10.0
+CAR_CLASS = 2
+CSV_ENCODING = "utf-8-sig"  # plain UTF-8, with or without a byte-order mark
+
+
+@dataclass
+class LoadResult:
+    records: list[PairRecord] = field(default_factory=list)
+    dropped: list[tuple[str, str]] = field(default_factory=list)  # (id, reason)
+
+    def extend(self, other: LoadResult) -> None:
+        self.records.extend(other.records)
+        self.dropped.extend(other.dropped)
+
+
+def min_samples(min_segment_s: float, dt_s: float = DT_S) -> int:
+    return max(2, int(round(min_segment_s / dt_s)) + 1)
+
+
+def make_records(result: LoadResult, base_id: str, source: str, lane, frames: np.ndarray,
+                 leader: tuple, follower: tuple | None, min_n: int,
+                 upstream_split: str | None = None) -> None:
+    """Split one pair at frame gaps, apply the overlap policy, append records to ``result``.
+
+    leader / follower: (vehicle_id, position array, speed array, length)."""
+    segments = V.contiguous_segments(frames, min_n)
+    n_runs = 1 + int(np.count_nonzero(np.diff(frames) != 1)) if frames.size else 0
+    if n_runs > len(segments):
+        result.dropped.append((base_id, f"{n_runs - len(segments)} piece(s) shorter than "
+                                        f"{min_n} samples after splitting at frame gaps"))
+    multi = n_runs > 1
+    for k, sl in enumerate(segments):
+        rid = f"{base_id}:{k}" if multi else base_id
+        lid, lx, lv, ll = leader
+        kw = {}
+        if follower is not None:
+            fid, fx, fv, fl = follower
+            kw = dict(follower_id=str(fid), follower_position_m=np.asarray(fx[sl], float),
+                      follower_speed_mps=np.asarray(fv[sl], float), follower_length_m=float(fl))
+        rec = PairRecord(rid, source, None if lane is None else int(lane), int(frames[sl][0]),
+                         str(lid), np.asarray(lx[sl], float), np.asarray(lv[sl], float),
+                         float(ll), upstream_split=upstream_split, **kw)
+        if rec.has_follower:
+            gap = rec.recorded_gap_m()
+            if np.any(gap <= 0):
+                i = int(np.argmin(gap))
+                result.dropped.append((rid, f"recorded bumper gap <= 0 (min {gap[i]:.2f} m at "
+                                            f"frame {rec.start_frame + i})"))
+                continue
+        result.records.append(rec)
+
+
+def _unreadable(path: Path, exc: Exception) -> DataError:
+    return DataError(f"{path}: cannot be read as a table: {exc}")
+
+
+def read_table(path: Path, columns=None) -> pd.DataFrame:
+    """A parquet or CSV(.gz) table (optionally only ``columns``); DataError if unreadable or if
+    it has no data row."""
+    name = path.name.lower()
+    try:
+        if name.endswith(".parquet"):
+            df = pd.read_parquet(path, columns=list(columns) if columns else None)
+        else:
+            df = pd.read_csv(path, usecols=(lambda c: c in columns) if columns else None,
+                             encoding=CSV_ENCODING)
+    except DataError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - turn any parser failure into a DataError
+        raise _unreadable(path, exc) from exc
+    if len(df) == 0:
+        raise DataError(f"{path}: no data rows (only a header with columns "
+                        f"{', '.join(map(str, df.columns))})")
+    return df
+
+
+def columns_of(path: Path) -> list[str]:
+    try:
+        if path.name.lower().endswith(".parquet"):
+            import pyarrow.parquet as pq
+
+            return list(pq.read_schema(path).names)
+        return list(pd.read_csv(path, nrows=0, encoding=CSV_ENCODING).columns)
+    except Exception as exc:  # noqa: BLE001
+        raise _unreadable(path, exc) from exc
+
+
+def column(df: pd.DataFrame, name: str, path, rows) -> np.ndarray:
+    """A numeric, finite column as float; DataError naming file, column, row and value."""
+    s = df[name]
+    values = np.asarray(s.astype(object) if isinstance(s.dtype, pd.CategoricalDtype) else s)
+    out = V.to_float(values, str(path), name, rows)
+    V.check_finite(out, str(path), name, rows)
+    return out
