@@ -97,8 +97,11 @@ def test_v3_reward_by_hand():
 
 
 def test_residual_action_env_applies_ctgff_prior():
-    env = ModuleEnv(k=2, leaders=constant_leader(15.0), episode_steps=50, obs_variant="v2",
-                    reward_variant="v3", action_variant="residual-ctgff")
+    from mixedplatoon.module.spec import ActionSpec, ModuleSpec, ObservationLayout
+
+    law = ActionSpec("residual-ctgff", 0.2, 0.6, 0.4, residual_bound=2.0)
+    env = ModuleEnv(k=2, leaders=constant_leader(15.0), episode_steps=50, reward_variant="v3",
+                    spec=ModuleSpec(2, ObservationLayout("v2"), law))
     assert env.action_space.low.tolist() == [-2.0, -2.0]
     env.reset(seed=0)
     core = env.core
@@ -214,14 +217,14 @@ def test_check_env_passes(k):
 
 
 def test_module_observation_layout_and_platoon_adapter():
-    from mixedplatoon.physics.rollout import _observe
+    from mixedplatoon.physics.observe import observe_platoon
     from mixedplatoon.topology import Subsystem
 
     pos = np.array([[100.0, 80.0, 55.0, 30.0]])
     spd = np.array([[10.0, 11.0, 9.0, 8.0]])
     acc = np.array([[0.5, 0.1, -0.2, 0.3]])
     lengths = np.array([[np.nan, 4.0, 4.572, 4.572]])
-    po = _observe(pos, spd, acc, lengths)
+    po = observe_platoon(pos, spd, acc, lengths)
     sub = Subsystem(leader=1, cavs=(2, 3))
     got = observation_from_platoon(po, sub, "v2")
     gap2 = 80.0 - 55.0 - 4.572

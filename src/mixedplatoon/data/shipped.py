@@ -4,7 +4,7 @@ resources/ngsim_slice.npz (slice_io.py) holds the validated records of set A (la
 only) and set B (all 44 pairs) in SI, as recorded; every record is trimmed of the smoothing's
 end effects at load (end_effects.py), so everything downstream sees the same clean records.
 resources/split.json holds the split. Both are rebuilt from the shared data by
-``python -m mixedplatoon.data.build_slice SHARED_DIR``. Nothing here reads /work/shared.
+``mixedplatoon data build-slice SHARED_DIR``. Nothing here reads /work/shared.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 resources/ngsim_slice.npz holds the validated records of set A (lanes 1-3, cars only) and set B
 (all 44 pairs) in SI, as recorded, untrimmed (shipped.py trims the end effects at load,
-end_effects.py). Rebuilt from the shared data by data.build_slice.
+end_effects.py). Rebuilt from the shared data by `mixedplatoon data build-slice`.
 """
 
 from __future__ import annotations
@@ -78,6 +78,6 @@ def raw_shipped_records() -> tuple[PairRecord, ...]:
     if not res.is_file():
         raise FileNotFoundError(
             f"the shipped data slice resources/{SLICE_NAME} is missing: rebuild it with "
-            "`python -m mixedplatoon.data.build_slice /path/to/shared`")
+            "`mixedplatoon data build-slice SHARED_DIR`")
     with resources.as_file(res) as p:
         return tuple(read_slice(p))

@@ -18,10 +18,15 @@ Mapping (docs/spec.md §4, §11):
   (one IDM sub-step), sigma 0, speedFactor 1, speedDev 0, emergencyDecel = max(-a_min, b)
   (SUMO's clamp of the braking = the internal engine's a_min clip whenever b <= -a_min);
 - leader and CAVs: speedMode 0 and setSpeed(v') every step, v' = the leader's next speed, or
-  max(0, v + a dt) with the CAV's bounded command a (kinematics.bound_acceleration), so SUMO's
+  max(0, v + a dt) from the CAV's command by kinematics.bounded_ballistic_step, so SUMO's
   ballistic update x' = x + (v + v') dt / 2 equals the internal one. A leader that ends a step
   off its profile's position (rounding drift, or positions that are not the ballistic integral
   of the speeds) is put back by moveTo.
+- HDVs of the other models of physics.hdv (Gipps, HDM, FVD): SUMO's models are not the same
+  equations (Krauss is Gipps-like but not Gipps 1981 with its delay line), so these HDVs are
+  moved like the CAVs: speedMode 0 and setSpeed(v') every step, with the command of the
+  project's batched stepper on the platoon state SUMO reports (``car_follow_model`` is then
+  "project" in ``rollout.extras``).
 """
 
 from __future__ import annotations
@@ -41,20 +46,18 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from mixedplatoon.physics.equilibrium import predecessor_lengths_m
-from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.rollout import (
-    CavChannel,
+from mixedplatoon.physics.channel import CavChannel
+from mixedplatoon.physics.equilibrium import initial_spacings, predecessor_lengths_m
+from mixedplatoon.physics.hdv.registry import make_stepper
+from mixedplatoon.physics.idm import IDMParams, idm_params_by_vehicle
+from mixedplatoon.physics.kinematics import bounded_ballistic_step
+from mixedplatoon.physics.observe import ObservationBuffers, observe_platoon
+from mixedplatoon.physics.rollout import finish_rollout, initial_positions, mark_collisions
+from mixedplatoon.physics.rollout_types import (
     Controller,
     LeaderProfiles,
     Rollout,
     SimulationOptions,
-    _observe,
-    _params_for,
-    _Workspace,
-    finish_rollout,
-    initial_spacings,
-    mark_collisions,
 )
 from mixedplatoon.units import VEHICLE_LENGTH_M
 
@@ -90,9 +93,16 @@ def sumo_available() -> bool:
     try:
         _import_libsumo()
         _binary("netconvert")
-    except (ImportError, FileNotFoundError):
+    except ImportError:
         return False
     return True
+
+
+def require_sumo() -> None:
+    """Raise SumoNotAvailableError (one line, naming the extra) unless libsumo imports and
+    netconvert is found: called before any work is done or any folder is made."""
+    _import_libsumo()
+    _binary("netconvert")
 
 
 def _binary(name: str) -> str:
@@ -114,7 +124,7 @@ def _binary(name: str) -> str:
     found = shutil.which(name)
     if found:
         return found
-    raise FileNotFoundError(
+    raise SumoNotAvailableError(
         f"SUMO binary {name!r} not found (looked in {', '.join(map(str, candidates))} and PATH): "
         "pip install 'mixedplatoon[sumo]' or set SUMO_HOME"
     )
@@ -248,6 +258,9 @@ def simulate_sumo(
         )
     libsumo = _import_libsumo()
     opts = options or SimulationOptions()
+    project_hdv = not isinstance(hdv_params, IDMParams)  # moved by physics.hdv via libsumo
+    if project_hdv:
+        car_follow_model = "project"
     topo = parse_topology(topology)
     n_f = len(topo)
     b, horizon = leaders.speed_mps.shape
@@ -262,22 +275,24 @@ def simulate_sumo(
     if not (dt > 0 and abs(dt * 1000.0 - round(dt * 1000.0)) < 1e-9):
         raise ValueError(f"SUMO needs a step length in whole milliseconds, got dt = {dt} s")
     lengths = predecessor_lengths_m(leaders.length_m, n_f)  # lengths[:, i + 1]: vehicle i's
-    _check_bounds(hdv_params, car_follow_model, opts)
+    if not project_hdv:
+        _check_bounds(hdv_params, car_follow_model, opts)
 
     # Initial equilibrium, exactly as the internal engine.
     v0 = leaders.speed_mps[:, 0]
     notes: list[str] = []
     spacing0 = initial_spacings(v0, topo, hdv_params, leaders.length_m, cav_controller, notes)
     position0 = np.empty((b, v_count))
-    position0[:, 0] = leaders.position_m[:, 0]
-    position0[:, 1:] = position0[:, :1] - np.cumsum(spacing0, axis=1)
+    initial_positions(leaders, spacing0, position0)
 
     # SUMO lane coordinate = x - offset (per platoon); the road covers every trajectory.
     offset = position0[:, -1] - REAR_MARGIN_M
     road_length = float(np.max(leaders.position_m.max(axis=1) - offset)) + ROAD_MARGIN_M
 
-    full = _params_for(hdv_params, b, v_count, slice(None))
-    per_vehicle = any(np.ndim(getattr(full, f.name)) for f in fields(IDMParams))
+    full = None if project_hdv else idm_params_by_vehicle(hdv_params, b, v_count, slice(None))
+    per_vehicle = not project_hdv and any(np.ndim(getattr(full, f.name))
+                                          for f in fields(IDMParams))
+    hdv_step = make_stepper(hdv_params, b, n_f, dt, (opts.seed, 0x48)) if project_hdv else None
 
     def hdv_values(pb: int, i: int) -> dict:
         return {
@@ -292,6 +307,8 @@ def simulate_sumo(
     leader_ids = [row[0] for row in ids]
     cav_ids = [row[i] for row in ids for i in np.flatnonzero(is_cav)]
     cav_cols = np.flatnonzero(is_cav)
+    hdv_cols = np.flatnonzero(is_hdv) if project_hdv else np.zeros(0, dtype=np.int64)
+    hdv_ids = [row[i] for row in ids for i in hdv_cols]
 
     with tempfile.TemporaryDirectory(prefix="mixedplatoon-sumo-") as tmp:
         directory = Path(tmp)
@@ -306,15 +323,15 @@ def simulate_sumo(
                                     {"length": float(leaders.length_m[pb]), **common}))
             lines.append(f'  <route id="r{pb}" edges="e{pb}"/>')
         lines.append(_vtype_xml("cav", "Krauss", {"length": VEHICLE_LENGTH_M, **common}))
-        if not per_vehicle and is_hdv.any():
+        if not per_vehicle and is_hdv.any() and not project_hdv:
             lines.append(_vtype_xml("hdv", car_follow_model,
                                     _hdv_attrs(hdv_values(0, 1), car_follow_model, opts)))
         for pb in range(b):
             for i in range(v_count):
                 if i == 0:
                     vtype = f"lead{pb}"
-                elif is_cav[i]:
-                    vtype = "cav"
+                elif is_cav[i] or project_hdv:
+                    vtype = "cav"  # moved by setSpeed every step
                 elif per_vehicle:
                     vtype = f"hdv{pb}_{i}"
                     lines.append(_vtype_xml(vtype, car_follow_model,
@@ -352,25 +369,17 @@ def simulate_sumo(
         try:
             rollout = _run(libsumo, leaders, topo, cav_controller, opts, record, lengths,
                            offset, flat_ids, leader_ids, cav_ids, cav_cols, b,
-                           v_count, horizon, car_follow_model)
+                           v_count, horizon, car_follow_model, (hdv_step, hdv_ids, hdv_cols))
         finally:
             libsumo.close()
     rollout.extras["notes"] = notes
     return rollout
 
 
-def _bounded_next_speed(speed, cmd, opts: SimulationOptions):
-    """v' = max(0, v + a dt) with a the command bounded as in docs/spec.md §4 (kinematics.
-    bound_acceleration), in the internal engine's order of floating-point operations."""
-    dt = opts.dt_s
-    a = np.clip(cmd, opts.a_min_mps2, opts.a_max_mps2)
-    a = np.maximum(a, speed * (-1.0 / dt))
-    a = np.minimum(a, (opts.max_speed_mps - speed) * (1.0 / dt))
-    return np.maximum(a * dt + speed, 0.0)
-
-
 def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
-         flat_ids, leader_ids, cav_ids, cav_cols, b, v_count, horizon, model) -> Rollout:
+         flat_ids, leader_ids, cav_ids, cav_cols, b, v_count, horizon, model,
+         project_hdvs=(None, (), ())) -> Rollout:
+    hdv_step, hdv_ids, hdv_cols = project_hdvs
     veh = libsumo.vehicle
     dt = opts.dt_s
     n = len(flat_ids)
@@ -379,7 +388,7 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
     missing = [vid for vid in flat_ids if vid not in present]
     if missing:
         raise RuntimeError(f"SUMO did not insert vehicles {missing[:5]} at their initial state")
-    for vid in leader_ids + cav_ids:
+    for vid in leader_ids + cav_ids + list(hdv_ids):
         veh.setSpeedMode(vid, 0)
         veh.setLaneChangeMode(vid, 0)
     get_pos, get_speed, set_speed = veh.getLanePosition, veh.getSpeed, veh.setSpeed
@@ -398,7 +407,7 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
         cav_controller.reset(b, topo)
     # the internal engine's observation buffers and CAV channel (noise, delay, loss, lag):
     # controllers see exactly what they see internally
-    ws = _Workspace(b, v_count, lengths)
+    ws = ObservationBuffers(b, v_count, lengths)
     channel = CavChannel(opts, b, v_count, lengths)
 
     shape = (b, horizon, v_count) if record else (b, 1, v_count)
@@ -422,8 +431,16 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
             break
         if cav_cols.size:
             cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
-            v_next = _bounded_next_speed(speed[:, cav_cols], cav_cmd[:, cav_cols], opts)
+            # the one bounded ballistic step; SUMO's own ballistic update then gives x'
+            _, v_next, _ = bounded_ballistic_step(position[:, cav_cols], speed[:, cav_cols],
+                                                  cav_cmd[:, cav_cols], opts.bounds())
             for vid, vn in zip(cav_ids, v_next.ravel().tolist(), strict=True):
+                set_speed(vid, vn)
+        if hdv_step is not None and len(hdv_ids):
+            hdv_cmd = hdv_step(speed, gap_now, obs.dv, accel, t)[:, hdv_cols - 1]
+            _, v_next, _ = bounded_ballistic_step(position[:, hdv_cols], speed[:, hdv_cols],
+                                                  hdv_cmd, opts.bounds())
+            for vid, vn in zip(hdv_ids, v_next.ravel().tolist(), strict=True):
                 set_speed(vid, vn)
         for vid, vn in zip(leader_ids, leader_next[t], strict=True):
             set_speed(vid, vn)
@@ -444,7 +461,7 @@ def _run(libsumo, leaders, topo, cav_controller, opts, record, lengths, offset,
         accel[:] = new_accel
         accel[:, 0] = leaders.accel_mps2[:, t + 1]
 
-    final_gap = None if record else _observe(position, speed, accel, lengths).gap
+    final_gap = None if record else observe_platoon(position, speed, accel, lengths).gap
     return finish_rollout((rec_x, rec_v, rec_a, rec_g), (position, speed, accel, final_gap),
                           leaders, collision, topo, record, dt,
                           {"engine": "sumo", "car_follow_model": model, "leader_moves": moves})

@@ -20,6 +20,7 @@ from mixedplatoon.data import heldout_leaders
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments import sweep as S
 from mixedplatoon.experiments.penetration import N_FOLLOWERS
+from mixedplatoon.physics.hdv.registry import hdv_spec
 from mixedplatoon.topology import ORDERS, TopologyError, make_topology
 
 NAME = "orders"
@@ -32,15 +33,16 @@ PAPER = {"cav_first_vs_hdv_first_travel_pct_at_47": 2.74,
 def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
         controllers=None, max_leaders: int | None = None, rates=RATES, orders=ORDERS,
         seeds=None, workers: int = 1, ray_address: str | None = None,
-        leaders_per_cell: int = 16, hdv: str = "calibrated", figures: bool = True,
-        **_ignored) -> dict:
+        leaders_per_cell: int = 16, hdv: str | None = None, figures: bool = True,
+        skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
     orders = tuple(o.strip().lower() for o in orders)
     bad = [o for o in orders if o not in ORDERS]
     if bad:
         raise TopologyError(f"unknown order(s) {bad}: use {', '.join(ORDERS)}")
-    h = C.make_harness(controllers, engine, hdv)
+    hdv = hdv_spec(hdv)  # canonical 'model:preset', part of every cell key
+    h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
     rates = tuple(float(r) for r in rates)
     seeds = tuple(seeds) if seeds is not None else (
         tuple(range(seed, seed + 2)) if quick else tuple(range(seed, seed + 5)))
