@@ -143,3 +143,21 @@ def test_the_issues_feet_file_15_m_16_mps_6_6_mps2(tmp_path):
     p = load_any(f, units="ft")[0]
     assert p.leader.length_m == pytest.approx(15 * FT)
     assert p.leader.speed_mps[0] == pytest.approx(16 * FT)
+
+
+def test_data_check_units_option(tmp_path):
+    from click.testing import CliRunner
+
+    from mixedplatoon.cli import main
+
+    t, x, v = _trajectory()
+    f = _write(tmp_path / "feet.csv", t, x / FT, v / FT, 15.0)
+    r = CliRunner().invoke(main, ["data", "check", str(f)])
+    assert r.exit_code == 2 and "values look like feet: pass --units ft" in r.output
+    assert "Traceback" not in r.output
+    r = CliRunner().invoke(main, ["data", "check", "--units", "ft", str(f)])
+    assert r.exit_code == 0 and "format plain; 1 piece(s)" in r.output
+    e = tmp_path / "empty.csv"
+    e.write_text("time_s,leader_position_m,leader_speed_mps\n")
+    r = CliRunner().invoke(main, ["data", "check", str(e)])
+    assert r.exit_code == 2 and "empty.csv: no data rows" in r.output

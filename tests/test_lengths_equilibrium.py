@@ -215,3 +215,40 @@ def test_gipps_above_its_desired_speed_starts_at_its_equilibrium_at_v():
     # s0 + 1.5 V tau + V^2 (1/b - 1/b_hat) / 2 at V = 20 m/s
     assert r.gap[0, 0, 1] == pytest.approx(2.0 + 30.0 + 200.0 * (1 / 3.0 - 1 / 3.5))
     assert r.collision_step[0] == -1
+
+
+# ----------------------------------------------------------------- the issue's two commands
+def test_simulate_all_cav_behind_a_20_mps_synthetic_leader(tmp_path):
+    from click.testing import CliRunner
+
+    from mixedplatoon.cli import main
+
+    r = CliRunner().invoke(main, ["simulate", "--topology", "00", "--leader",
+                                  "synthetic:brake?speed=20", "--out", str(tmp_path / "s"),
+                                  "--no-figures"])
+    assert r.exit_code == 0, r.output
+    assert "no collision" in r.output
+
+
+def test_evaluate_module_1_behind_a_20_mps_synthetic_leader(tmp_path):
+    from click.testing import CliRunner
+
+    from mixedplatoon.cli import main
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", InitialStateNote)  # HDV baselines start above v0
+        r = CliRunner().invoke(main, ["evaluate", "--module", "1", "--leaders",
+                                      "synthetic:brake?speed=20", "--out", str(tmp_path / "e")])
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "e" / "metrics.json").is_file()
+
+
+def test_mpc_holds_the_policy_gap_behind_a_truck():
+    """The MPC's cost measures dd against the length-aware policy too: behind a 23 m leader at
+    constant speed it stays at the equilibrium it starts in."""
+    from mixedplatoon.controllers.mpc import MPCController
+
+    leaders = LeaderProfiles.from_speeds([np.full(60, 10.0)], lengths_m=[23.0])
+    r = simulate(leaders, "00", MPCController(), IDM)
+    assert r.collision_step[0] == -1
+    np.testing.assert_allclose(r.gap[0, :, 1:], 10.0 + STANDSTILL_GAP, atol=1e-3)

@@ -151,12 +151,14 @@ def build_slice(shared_dir, out_dir):
 
 @command.command("check")
 @click.argument("path", type=click.Path(exists=True))
-def check(path):
+@click.option("--units", type=click.Choice(["m", "ft"]), default="m", show_default=True,
+              help="Units of a plain pair CSV (ft: ft, ft/s, ft/s^2).")
+def check(path, units):
     """Load PATH in any supported format, validate it and report what it gives."""
     from mixedplatoon.data.loaders import detect_format, load_records
 
     kind = detect_format(path)
-    res = load_records(path)
+    res = load_records(path, units=units)
     d = [r.duration_s for r in res.records]
     with_f = sum(r.has_follower for r in res.records)
     click.echo(f"{path}: format {kind}; {len(res.records)} piece(s) ({with_f} with a recorded "

@@ -18,7 +18,7 @@ from mixedplatoon.physics.idm import IDM_PRESETS
 FALLBACK_IDM = "seta-lane2-quickfit"
 
 
-def _resolve(spec: str, duration_s: float | None, seed: int):
+def _resolve(spec: str, duration_s: float | None, seed: int, units: str = "m"):
     """Leader spec -> list of FieldPlatoon: synthetic specs here, data ids/paths via the data
     package's resolve_leaders (imported lazily)."""
     from mixedplatoon.data.model import DataError
@@ -37,7 +37,7 @@ def _resolve(spec: str, duration_s: float | None, seed: int):
             "available in this build; use a synthetic leader such as 'synthetic:brake'"
         ) from exc
     try:
-        platoons = list(resolve_leaders(spec))
+        platoons = list(resolve_leaders(spec, units=units))
     except (DataError, FileNotFoundError, KeyError, ValueError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         raise click.BadParameter(f"{spec!r}: {msg}", param_hint="--leader") from exc
@@ -175,9 +175,11 @@ def format_table(records: list[dict]) -> str:
               type=click.FloatRange(min=0.0),
               help="Std of Gaussian noise on observed positions (m).")
 @engine_option()
+@click.option("--units", type=click.Choice(["m", "ft"]), default="m", show_default=True,
+              help="Units of a plain pair CSV given as --leader (ft: ft, ft/s, ft/s^2).")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
 def command(topology, leader_spec, controller, idm_name, hdv_model, hdv_params, out_dir, seed,
-            duration_s, lag_s, delay_s, noise_mps, position_noise_m, engine, no_figures):
+            duration_s, lag_s, delay_s, noise_mps, position_noise_m, engine, units, no_figures):
     """Simulate a mixed platoon behind a leader and score it (docs/spec.md §8 indexes)."""
     from mixedplatoon.controllers.registry import UnknownControllerError, make_controller
     from mixedplatoon.data.model import leader_profiles
@@ -193,7 +195,7 @@ def command(topology, leader_spec, controller, idm_name, hdv_model, hdv_params, 
     except UnknownControllerError as exc:
         raise click.BadParameter(str(exc), param_hint="--controllers") from exc
 
-    platoons = _resolve(leader_spec, duration_s, seed)
+    platoons = _resolve(leader_spec, duration_s, seed, units)
     if len(platoons) != 1:
         ids = ", ".join(p.id for p in platoons[:5]) + (", ..." if len(platoons) > 5 else "")
         raise click.BadParameter(

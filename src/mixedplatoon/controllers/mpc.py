@@ -58,6 +58,7 @@ from mixedplatoon.units import (
     SAFE_TIME_GAP_S,
     STANDSTILL_SPACING_M,
     TIME_GAP_S,
+    VEHICLE_LENGTH_M,
 )
 
 LEADER_PREDICTIONS = ("constant-speed", "constant-accel")
@@ -368,6 +369,11 @@ class MPCController:
         r0 = np.broadcast_to(qp.r0_const, (b, qp.r0_const.size)).copy()
         r0[:, qp.r0_dd_lead] += xl[:, 1:]
         r0[:, qp.r0_dv_lead] = vl[:, 1:]
+        pred_len = obs.spacing[:, cavs] - obs.gap[:, cavs]  # (B, k) predecessor lengths
+        excess = pred_len - VEHICLE_LENGTH_M  # the length-aware policy (physics.equilibrium)
+        if np.any(excess != 0.0):
+            k, h = len(cavs), self.horizon
+            r0[:, :k * h] -= np.repeat(excess, h, axis=1)  # dd rows are CAV-major
         q = np.ascontiguousarray((qp.M @ r0.T).T) + qp.q_const  # OSQP needs contiguous rows
         lo = np.broadcast_to(qp.l_const, (b, qp.m)).copy()
         up = np.broadcast_to(qp.u_const, (b, qp.m)).copy()
@@ -375,7 +381,6 @@ class MPCController:
         v0 = np.clip(obs.speed[:, cavs], 0.0, self.v_max_mps)
         lo[:, qp.init_x] = up[:, qp.init_x] = x0
         lo[:, qp.init_v] = up[:, qp.init_v] = v0
-        pred_len = obs.spacing[:, cavs] - obs.gap[:, cavs]  # (B, k) predecessor lengths
         g_lo = (pred_len + self.min_gap_margin_m)[:, :, None] + np.zeros((1, 1, self.horizon))
         g_lo[:, 0, :] -= xl[:, 1:]
         lo[:, qp.rows_g.ravel()] = g_lo.reshape(b, -1)
