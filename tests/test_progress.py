@@ -113,3 +113,41 @@ def test_cli_quiet_switch_sets_the_process_wide_flag(monkeypatch):
         cli.main.commands.pop("probe-quiet", None)
         prog.set_quiet(False)
     assert isinstance(cli.main, click.Group)
+
+
+def test_reproduce_and_evaluate_show_progress_lines_unless_quiet(tmp_path):
+    from mixedplatoon.cli import main
+
+    latency = tmp_path / "latency.json"
+    latency.write_text("[]")
+    argv = ["reproduce", "--only", "training-curves", "--latency-json", str(latency)]
+    try:
+        r = CliRunner().invoke(main, [*argv, "--out", str(tmp_path / "a")])
+        assert r.exit_code == 0, r.output
+        assert "reproduce: running training_curves ..." in r.output
+        assert "reproduce: done 1/1 experiment in " in r.output
+        assert "\r" not in r.output  # not a terminal: lines, no redraws
+        r = CliRunner().invoke(main, ["--quiet", *argv, "--out", str(tmp_path / "b")])
+        assert r.exit_code == 0, r.output
+        assert "reproduce:" not in r.output and "report:" in r.output
+    finally:
+        prog.set_quiet(False)
+    r = CliRunner().invoke(main, ["evaluate", "--module", "1", "--controllers", "idm",
+                                  "--out", str(tmp_path / "e")])
+    assert r.exit_code == 0, r.output
+    # module, idm, ctg (always) and the recorded followers (M_1's targets)
+    assert "evaluate (46 leaders): done 4/4 controllers in " in r.output
+
+
+def test_postfix_and_resumed_steps_in_log_lines():
+    out = io.StringIO()
+    bar = progress(total=10, desc="train", file=out, skipped=4,
+                   skipped_why="resumed from the checkpoint")
+    bar.set_postfix(ep_rew="1.50", eps=3, refresh=False)
+    bar.update(2)
+    assert bar.n == 6
+    bar.close()
+    lines = out.getvalue().splitlines()
+    assert lines[0] == "train: skipped 4 steps (resumed from the checkpoint)"
+    assert lines[1].startswith("train: 6/10 (60 %)") and lines[1].endswith("ep_rew=1.50, eps=3")
+    assert lines[-1].endswith("4 skipped, ep_rew=1.50, eps=3")

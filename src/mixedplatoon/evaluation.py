@@ -37,10 +37,10 @@ from mixedplatoon.data.model import DataError, FieldPlatoon, VehicleTrack, leade
 from mixedplatoon.metrics import EXTRA_VEHICLE_KEYS, VEHICLE_KEYS, RunMetrics, evaluate
 from mixedplatoon.metrics import reduction_pct as reduction
 from mixedplatoon.topology import TopologyError, strategy_partition, vehicle_roles
-from mixedplatoon.units import SAFE_TIME_GAP_S
+from mixedplatoon.units import MIN_LEADER_DURATION_S, SAFE_TIME_GAP_S
 
 BASELINES = ("field", "idm", "ctg", "ctg-ff")
-DEFAULT_MIN_DURATION_S = 30.0
+DEFAULT_MIN_DURATION_S = MIN_LEADER_DURATION_S
 
 # Targets of the held-out evaluation (paper Sec. 4.2; docs/spec.md §10).
 TARGET_DR_CAV5 = 0.32
@@ -220,7 +220,7 @@ def field_platoons(leaders: Sequence[FieldPlatoon], k: int) -> tuple[list, list[
     by_pair: dict[str, FieldPlatoon] = {}
     if need:
         ids = {p.id for p in need}
-        for c in shipped_chains("all", "all", 30.0, k + 1, k + 1):
+        for c in shipped_chains("all", "all", MIN_LEADER_DURATION_S, k + 1, k + 1):
             rid = c.records[0].id
             if rid in ids and (rid not in by_pair or c.n_samples > by_pair[rid].n_samples):
                 by_pair[rid] = c.to_platoon()
@@ -238,10 +238,14 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
                     baselines: Sequence[str] = (), energy_weight: float = 2.5,
                     preset: str = "default", module_file=None, modules_dir=None,
                     engine: str = "internal", min_duration_s: float | None =
-                    DEFAULT_MIN_DURATION_S, hdv=None) -> dict:
-    """The whole evaluation as a JSON-ready dict (see the module doc)."""
+                    DEFAULT_MIN_DURATION_S, hdv=None, progress: bool | None = None) -> dict:
+    """The whole evaluation as a JSON-ready dict (see the module doc).
+
+    ``progress``: a bar / lines over the controllers, each one batched rollout over all the
+    leaders (None: unless quiet)."""
     from mixedplatoon.controllers.registry import make_controller
     from mixedplatoon.physics.idm import idm_preset
+    from mixedplatoon.progress import progress as progress_bar
 
     k = parse_module_size(k)
     strategy = strategy.strip().lower()
@@ -271,7 +275,12 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
             c = make_controller(name)
         return evaluate(run_controller(plats, k, c, engine, hdv))
 
+    needed = list(dict.fromkeys([*baselines, "ctg"]))  # ctg always: it is a target
+    bar = progress_bar(total=1 + len(needed) + (k == 1 and "field" not in needed),
+                       desc=f"evaluate ({len(platoons)} leaders)", unit="controller",
+                       quiet=None if progress is None else not progress)
     module_metrics = evaluate(run_controller(platoons, k, ctrl, engine, hdv))
+    bar.update()
     result = {
         "module": {"k": k, "strategy": strategy, "sizes": list(sizes),
                    "energy_weight": float(energy_weight), "preset": preset,
@@ -287,19 +296,22 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
     }
     result.update(section("module", module_metrics, topo))
     result["baselines"] = {}
-    needed = list(dict.fromkeys([*baselines, "ctg"]))  # ctg always: it is a target
     for name in needed:
         if name == "field":
             result["baselines"]["field"] = _field_section(platoons, k, run, notes)
+            bar.update()
             continue
         m = run(name, platoons)
         sec = section(name, m, (1,) * k if name == "idm" else topo)
         sec["requested"] = name in baselines
         result["baselines"][name] = sec
+        bar.update()
     if k == 1 and "field" not in result["baselines"]:  # the M_1 targets compare with field
         sec = _field_section(platoons, k, run, notes)
         sec["requested"] = False
         result["baselines"]["field"] = sec
+        bar.update()
+    bar.close()
     result["targets"] = check_targets(result)
     result["notes"] = notes
     return result

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 from mixedplatoon.data.model import FieldPlatoon
 from mixedplatoon.data.records import PairRecord, consistent_track
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 
 @dataclass(frozen=True)
@@ -63,7 +64,7 @@ class Chain:
                             r0.dt_s)
 
 
-def find_chains(records: Sequence[PairRecord], min_common_s: float = 30.0,
+def find_chains(records: Sequence[PairRecord], min_common_s: float = MIN_LEADER_DURATION_S,
                 min_vehicles: int = 3, max_vehicles: int | None = None) -> list[Chain]:
     """All chains (sub-chains included) with >= min_common_s of common frames.
 

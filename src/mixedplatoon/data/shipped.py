@@ -4,7 +4,8 @@ resources/ngsim_slice.npz (slice_io.py) holds the validated records of set A (la
 only) and set B (all 44 pairs) in SI, as recorded; every record is trimmed of the smoothing's
 end effects at load (end_effects.py), so everything downstream sees the same clean records.
 resources/split.json holds the split. Both are rebuilt from the shared data by
-``mixedplatoon data build-slice SHARED_DIR``. Nothing here reads /work/shared.
+``mixedplatoon data build-slice SHARED_DIR``. Nothing here reads the shared
+NGSIM folder.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from mixedplatoon.data.model import DataError, FieldPlatoon
 from mixedplatoon.data.records import PairRecord, record_to_platoon
 from mixedplatoon.data.slice_io import raw_shipped_records, resource
 from mixedplatoon.data.tables import DEFAULT_MIN_SEGMENT_S, min_samples
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 SPLIT_NAME = "split.json"
 SPLITS = ("train", "heldout", "all")
@@ -117,18 +119,21 @@ def shipped_platoons(split: str = "all", source: str = "all",
             if r.duration_s >= min_duration_s - 1e-9]
 
 
-def training_leaders(min_duration_s: float = 30.0, source: str = "all") -> list[FieldPlatoon]:
+def training_leaders(min_duration_s: float = MIN_LEADER_DURATION_S,
+                     source: str = "all") -> list[FieldPlatoon]:
     """Training-split pairs of at least min_duration_s (use .leader; the follower is kept)."""
     return shipped_platoons("train", source, min_duration_s)
 
 
-def heldout_leaders(min_duration_s: float = 30.0, source: str = "all") -> list[FieldPlatoon]:
+def heldout_leaders(min_duration_s: float = MIN_LEADER_DURATION_S,
+                    source: str = "all") -> list[FieldPlatoon]:
     """Held-out pairs of at least min_duration_s: never for training or tuning."""
     return shipped_platoons("heldout", source, min_duration_s)
 
 
-def shipped_chains(split: str = "all", source: str = "all", min_common_s: float = 30.0,
-                   min_vehicles: int = 3, max_vehicles: int | None = None) -> list[Chain]:
+def shipped_chains(split: str = "all", source: str = "all",
+                   min_common_s: float = MIN_LEADER_DURATION_S, min_vehicles: int = 3,
+                   max_vehicles: int | None = None) -> list[Chain]:
     _check(split, source)
     out: list[Chain] = []
     for src in (("A", "B") if source == "all" else (source,)):
@@ -138,7 +143,8 @@ def shipped_chains(split: str = "all", source: str = "all", min_common_s: float 
 
 
 def chains(split: str = "all", source: str = "all", min_vehicles: int = 3,
-           max_vehicles: int | None = None, min_common_s: float = 30.0) -> list[FieldPlatoon]:
+           max_vehicles: int | None = None,
+           min_common_s: float = MIN_LEADER_DURATION_S) -> list[FieldPlatoon]:
     """Field platoons of chained pairs (leader + n recorded followers), sub-chains included."""
     return [c.to_platoon() for c in shipped_chains(split, source, min_common_s, min_vehicles,
                                                    max_vehicles)]
