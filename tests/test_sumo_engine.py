@@ -77,7 +77,7 @@ def simulate_sumo():
     from mixedplatoon.engines import sumo as sumo_engine
 
     try:
-        sumo_engine._import_libsumo()
+        sumo_engine.import_libsumo()
     except ImportError as exc:  # not installed, or installed but broken
         pytest.skip(f"libsumo unavailable: {exc}")
     return sumo_engine.simulate_sumo
