@@ -246,7 +246,7 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     """The ctg (/ ctg-ff) law as a module file M_k: one linear layer on the observation.
 
     feedforward_gain > 0 needs the predecessor's acceleration, so the card uses obs variant
-    'v2' (leader acceleration + each CAV's latest acceleration). ``hidden`` > 0 prepends a
+    'accels' (leader acceleration + each CAV's latest acceleration). ``hidden`` > 0 prepends a
     random tanh layer (weights ~ N(0, 0.3), seeded) for export tests; the law then no longer
     holds. Returns the base path (without suffix)."""
     import torch
@@ -258,7 +258,7 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     from mixedplatoon.units import ACCEL_MAX_MPS2
 
     k = check_module_size(k)
-    spec = ModuleSpec(k, ObservationLayout("v2" if feedforward_gain else "paper"))
+    spec = ModuleSpec(k, ObservationLayout("accels" if feedforward_gain else "paper"))
     lay, n = spec.observation, spec.obs_dim
     w = np.zeros((k, n), np.float32)
     for i in range(k):

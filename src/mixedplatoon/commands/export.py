@@ -8,7 +8,7 @@ MLP) wrapped with its observation normalisation ((obs - mean) / sqrt(var + eps),
 - output ``action`` float32 (B, k): the policy output, exactly ``NumpyPolicy.act`` /
   ``ExportedPolicy.act`` (deterministic mean).
 - For a card with ``action_variant: residual-ctgff`` the policy output is a residual u. When the
-  observation variant is 'v2' (it holds the module leader's and every CAV's latest
+  observation variant is 'accels' (it holds the module leader's and every CAV's latest
   acceleration), the prior a_prior = k_s dd + k_v dv + k_a a_pred is a fixed linear map of the
   observation, and a second output ``command`` = a_prior + u gives the accelerations that
   controllers.rl.ModuleController commands (before the vehicle's own bounds), including the

@@ -1,7 +1,7 @@
 """Gymnasium environment of control module M_k (docs/spec.md §6): a batch of one of ModuleCore.
 
 Observation: ``env.observation.module_observation`` (4k numbers for obs variant 'paper',
-4k + 1 + k for 'v2'), float32. Action: k accelerations in m/s^2, Box[a_min, a_max]
+4k + 1 + k for 'accels'), float32. Action: k accelerations in m/s^2, Box[a_min, a_max]
 (commands outside are clipped, and further bounded so speed stays >= 0). Reward: the sum over
 the k CAVs of ``env.reward.module_reward`` (variant 'paper' or 'v2'; F = energy_weight).
 """
@@ -82,7 +82,7 @@ class ModuleEnv(gym.Env):
     """Module M_k behind a recorded leader; registered as ``mixedplatoon/Module-v0``.
 
     kwargs: k (1..5), energy_weight (F: 2.5 for M_k, 0 for M_k^0), reward_variant ('paper',
-    'v2'), obs_variant ('paper', 'v2'), episode_steps (218; None = whole leader), leaders
+    'v2'), obs_variant ('paper', 'accels'), episode_steps (218; None = whole leader), leaders
     (LeaderProfiles / LeaderPool / FieldPlatoon list; None = the training split),
     stability_check ('window' | 'trailing'), guided_leaders + guided_episodes (guided start),
     action_variant ('direct' | 'residual-ctgff'), preset (a shipped module set: its M_k's

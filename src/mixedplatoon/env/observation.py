@@ -3,7 +3,7 @@
 The layout, its scales and the column map belong to the module contract
 (module.spec.ObservationLayout, docs/modules.md); this file adapts it to the env's and the
 rollout's state arrays. Variant 'paper': 4k numbers ``[v_i / 30, g_i / 30, dv_i / 5,
-dd_i / 10]`` per CAV (eq. 5); 'v2' appends the module leader's current acceleration and each
+dd_i / 10]`` per CAV (eq. 5); 'accels' appends the module leader's current acceleration and each
 CAV's previous (latest effective) acceleration, divided by a_max. Any running normalisation a
 trainer adds on top (VecNormalize) is exported with the policy (train.export).
 """
@@ -46,7 +46,7 @@ def module_observation(speed, gap, dv, dd, leader_accel=None, prev_action=None,
     """Policy input (B, obs_size) float32 from the k CAVs' state arrays (B, k), SI units.
 
     leader_accel: (B,) the module leader's current acceleration; prev_action: (B, k) each CAV's
-    previous (effective) acceleration. Both are required by variant 'v2' and ignored by 'paper'.
+    previous (effective) acceleration. Both are required by variant 'accels' and ignored by 'paper'.
     """
     layout = ObservationLayout(variant)
     k = np.shape(speed)[1] if np.ndim(speed) == 2 else 1

@@ -17,6 +17,7 @@ import numpy as np
 
 from mixedplatoon.module.errors import (
     ACTION_VARIANTS,
+    LEGACY_OBS_VARIANTS,
     MODULE_FORMAT,
     OBS_VARIANTS,
     ActionCardError,
@@ -41,7 +42,8 @@ CARD_SCHEMA: dict[str, tuple[str, str, str]] = {
     "module_k": (f"int:1..{MAX_MODULE_SIZE}", "optional", "k again; must equal action_dim"),
     "action_low": ("numbers[k]", "always", "lower bound of the policy output per CAV, m/s^2"),
     "action_high": ("numbers[k]", "always", "upper bound of the policy output per CAV, m/s^2"),
-    "obs_variant": ("enum:" + ",".join(OBS_VARIANTS), "always", "observation layout"),
+    "obs_variant": ("enum:" + ",".join((*OBS_VARIANTS, *LEGACY_OBS_VARIANTS)), "always",
+                    "observation layout"),
     "obs_scales": ("scales", "optional", "the layout's scales (default: the v1 scales)"),
     "obs_extra": ("names", "optional", "extra observation blocks (module.blocks)"),
     "obs_normalized": ("bool", "always", "running normalisation of the observation"),

@@ -3,7 +3,11 @@
 from __future__ import annotations
 
 MODULE_FORMAT = "mixedplatoon-module-v1"
-OBS_VARIANTS = ("paper", "v2")
+# Observation layouts. 'accels' was called 'v2' before; the old name is still read (cards
+# written before the rename) and means the same layout. Reward variants (env.reward) have their
+# own names: the reward 'v2' is not this layout.
+OBS_VARIANTS = ("paper", "accels")
+LEGACY_OBS_VARIANTS = {"v2": "accels"}
 ACTION_VARIANTS = ("direct", "residual-ctgff")
 
 

@@ -12,7 +12,7 @@ Observation layout (docs/modules.md), SI units divided by fixed scales, float32:
 
 - variant 'paper' (4k numbers, paper eq. 5): for each CAV i = 1..k, head first,
   ``[v_i / 30, g_i / 30, dv_i / 5, dd_i / 10]`` (m/s, m, m/s, m);
-- variant 'v2' (4k + 1 + k): 'paper', then the module leader's current acceleration, then
+- variant 'accels' (4k + 1 + k; read from older cards as 'v2'): 'paper', then the module leader's current acceleration, then
   each CAV's previous (latest effective) acceleration, both divided by a_max = 3.9624 m/s^2;
 - ``extra``: names of additional blocks appended after the variant's columns, in order
   (module.blocks: the extension point for e.g. a history of the leader's acceleration).
@@ -34,6 +34,7 @@ from mixedplatoon.module.cap import capped_command
 from mixedplatoon.module.card import check_action_fields, validate_card
 from mixedplatoon.module.errors import (
     ACTION_VARIANTS,
+    LEGACY_OBS_VARIANTS,
     MODULE_FORMAT,
     OBS_VARIANTS,
     ActionError,
@@ -68,6 +69,8 @@ class ObservationLayout:
     extra: tuple[str, ...] = ()
 
     def __post_init__(self):
+        if self.variant in LEGACY_OBS_VARIANTS:
+            object.__setattr__(self, "variant", LEGACY_OBS_VARIANTS[self.variant])
         if self.variant not in OBS_VARIANTS:
             raise ObservationError(f"unknown observation variant {self.variant!r}: use one of "
                                    f"{', '.join(OBS_VARIANTS)}")
@@ -83,7 +86,7 @@ class ObservationLayout:
     @property
     def has_accels(self) -> bool:
         """Whether the layout holds the leader's and the CAVs' latest accelerations."""
-        return self.variant == "v2"
+        return self.variant == "accels"
 
     @property
     def scales(self) -> dict[str, float]:
