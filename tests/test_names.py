@@ -1,4 +1,4 @@
-"""Names that cannot be confused: observation layouts vs reward variants, and the old layout name."""
+"""Names that cannot be confused: observation layouts vs reward variants; the old layout name."""
 
 from __future__ import annotations
 

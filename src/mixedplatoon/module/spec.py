@@ -12,8 +12,9 @@ Observation layout (docs/modules.md), SI units divided by fixed scales, float32:
 
 - variant 'paper' (4k numbers, paper eq. 5): for each CAV i = 1..k, head first,
   ``[v_i / 30, g_i / 30, dv_i / 5, dd_i / 10]`` (m/s, m, m/s, m);
-- variant 'accels' (4k + 1 + k; read from older cards as 'v2'): 'paper', then the module leader's current acceleration, then
-  each CAV's previous (latest effective) acceleration, both divided by a_max = 3.9624 m/s^2;
+- variant 'accels' (4k + 1 + k; older cards call it 'v2'): 'paper', then the module leader's
+  current acceleration, then each CAV's previous (latest effective) acceleration, both divided
+  by a_max = 3.9624 m/s^2;
 - ``extra``: names of additional blocks appended after the variant's columns, in order
   (module.blocks: the extension point for e.g. a history of the leader's acceleration).
 
