@@ -113,27 +113,6 @@ def test_usage_errors_are_one_line_without_the_banner(tmp_path):
 HEADER_ONLY = "time_s,leader_position_m,leader_speed_mps,leader_length_m\n"
 
 
-def _loaders_name_empty_files() -> bool:
-    import tempfile
-
-    from mixedplatoon.data.loaders import load_any
-    from mixedplatoon.data.model import DataError
-
-    with tempfile.TemporaryDirectory() as d:
-        f = os.path.join(d, "e.csv")
-        with open(f, "w") as fh:
-            fh.write(HEADER_ONLY)
-        try:
-            load_any(f)
-        except DataError:
-            return True
-        except Exception:  # noqa: BLE001 - the loader's own fix is pending
-            return False
-    return False
-
-
-@pytest.mark.xfail(not _loaders_name_empty_files(), strict=False,
-                   reason="the data loaders do not yet raise DataError on a header-only file")
 @pytest.mark.parametrize("cmd", ["simulate", "evaluate", "data check", "data export"])
 def test_header_only_csv(tmp_path, cmd):
     f = tmp_path / "empty.csv"
