@@ -188,13 +188,15 @@ def _latest_step(out: Path) -> int:
 
 
 def test_train_killed_five_times_resumes_to_the_uninterrupted_module(tmp_path):
+    from mixedplatoon.train.presets import get_preset
+
     ref, out = tmp_path / "ref", tmp_path / "run"
-    assert Run([*TRAIN, "--out", str(ref)], tmp_path / "ref.log").finish() == 0
-    steps = sorted(int(p.name.split("-")[1]) for p in (ref / "checkpoints").glob("step-*"))
-    every = steps[-1] - steps[-2]
+    reference = Run([*TRAIN, "--out", str(ref)], tmp_path / "ref.log")  # beside the chain
+    every = 2 * 4 * get_preset("default").n_steps  # --checkpoint-every 2 x --n-envs 4 x n_steps
+    budget = int(TRAIN[TRAIN.index("--timesteps") + 1])
     rng = random.Random(SEED)
     # checkpoints 1..6 of 8: at least 4 updates, the export and the plot remain after each
-    targets = sorted(rng.sample(range(every, steps[-1] - every, every), KILLS))
+    targets = sorted(rng.sample(range(every, budget - every, every), KILLS))
 
     def at(step, jitter):
         def trigger(run):
@@ -207,6 +209,8 @@ def test_train_killed_five_times_resumes_to_the_uninterrupted_module(tmp_path):
     counts = _chain([*TRAIN, "--out", str(out)], [*TRAIN, "--resume", "--out", str(out)],
                     triggers, tmp_path / "run.log")
     assert counts["killed"] == KILLS, counts
+    assert reference.finish() == 0
+    assert _latest_step(ref) == budget
     assert (out / "module.safetensors").read_bytes() == (ref / "module.safetensors").read_bytes()
     assert _episodes(out / "episodes.csv") == _episodes(ref / "episodes.csv")
     card, want = (json.loads((d / "module.json").read_text()) for d in (out, ref))

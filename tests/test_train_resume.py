@@ -181,3 +181,15 @@ def test_cli_resume_on_a_missing_folder_is_a_one_line_error(tmp_path):
                                   "--out", str(tmp_path / "z")])
     assert r.exit_code == 0, r.output
     assert "nan" not in r.output and "no finished episode" in r.output
+
+
+def test_resume_before_the_first_checkpoint_starts_over_with_a_note(tmp_path, reference):
+    out = tmp_path / "r"
+    _interrupted(out, updates=2)
+    shutil.rmtree(out / "checkpoints")  # as if killed before its first checkpoint
+    (out / "checkpoints").mkdir()
+    (out / "checkpoints" / "WALL").write_text("7.5\n")  # ... after 7.5 s of work
+    res = train_module(2, out, TINY, resume=True, **RUN)
+    assert any("before its first checkpoint" in n for n in res.notes), res.notes
+    assert res.wall_time_s > 7.5
+    _same(_weights(out), reference)

@@ -176,6 +176,7 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
             meta0 = restore_checkpoint(ckpt, model, venv)
         except CheckpointError as exc:
             raise ResumeError(f"--resume: {exc}") from exc
+    if resume:  # time spent after the last checkpoint (or before the first) counts too
         meta0["wall_s"] = max(float(meta0["wall_s"]), _read_wall(wall_file))
     fmt = ["csv"]
     try:
