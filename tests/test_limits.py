@@ -13,10 +13,11 @@ from mixedplatoon.controllers.preview import (
     solve_preview,
     solve_profiles,
 )
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.experiments import limits
 from mixedplatoon.metrics import evaluate
 from mixedplatoon.physics.idm import idm_preset
-from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles
 from mixedplatoon.units import FT_M, STANDSTILL_SPACING_M, TIME_GAP_S, VEHICLE_LENGTH_M
 
 DT = 0.1

@@ -13,6 +13,7 @@ import click
 
 from mixedplatoon.commands.errors import Command, InputError
 from mixedplatoon.commands.options import controllers_list, engine_option, out_option
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 
 @click.command("evaluate", cls=Command)
@@ -39,7 +40,7 @@ from mixedplatoon.commands.options import controllers_list, engine_option, out_o
               help="Comma list of baselines on the same leaders: field, idm, ctg, ctg-ff. "
                    "ctg always runs (a target).")
 @engine_option()
-@click.option("--min-duration", "min_duration_s", default=30.0, show_default=True,
+@click.option("--min-duration", "min_duration_s", default=MIN_LEADER_DURATION_S, show_default=True,
               type=click.FloatRange(min=0.0), help="Leaders shorter than this are left out (s).")
 @click.option("--limits/--no-limits", default=True, show_default=True,
               help="Also run the best linear law (gains chosen on the training split), the "

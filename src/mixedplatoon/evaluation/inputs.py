@@ -12,9 +12,10 @@ from mixedplatoon.controllers.rl import (
 )
 from mixedplatoon.data.model import DataError, FieldPlatoon
 from mixedplatoon.topology import TopologyError, strategy_partition
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 BASELINES = ("field", "idm", "ctg", "ctg-ff")
-DEFAULT_MIN_DURATION_S = 30.0
+DEFAULT_MIN_DURATION_S = MIN_LEADER_DURATION_S
 
 
 class EvaluationError(ValueError):

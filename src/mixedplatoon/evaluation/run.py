@@ -32,10 +32,15 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
                     baselines: Sequence[str] = (), energy_weight: float = 2.5,
                     preset: str = "default", module_file=None, modules_dir=None,
                     engine: str = "internal", min_duration_s: float | None =
-                    DEFAULT_MIN_DURATION_S, hdv=None, limits: bool = True) -> dict:
+                    DEFAULT_MIN_DURATION_S, hdv=None, limits: bool = True,
+                    progress: bool | None = None) -> dict:
     """The whole evaluation as a JSON-ready dict (see the package doc). With ``limits`` the
-    best linear law, the preview-QP limit and the fuel floor on the same leaders are added."""
+    best linear law, the preview-QP limit and the fuel floor on the same leaders are added.
+
+    ``progress``: a bar / lines over the controllers, each one batched rollout over all the
+    leaders (None: unless quiet)."""
     from mixedplatoon.data.model import leader_profiles
+    from mixedplatoon.progress import progress as progress_bar
 
     k = parse_module_size(k)
     strategy = strategy.strip().lower()
@@ -61,8 +66,13 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
             return evaluate(C.simulate(h, lp, topo, c))
         return evaluate(C.simulate(h, lp, topo, None if name == "idm" else name))
 
+    needed = list(dict.fromkeys([*baselines, "ctg"]))  # ctg always: it is a target
+    bar = progress_bar(total=1 + len(needed) + (k == 1 and "field" not in needed) + limits,
+                       desc=f"evaluate ({len(platoons)} leaders)", unit="controller",
+                       quiet=None if progress is None else not progress)
     lp = leader_profiles(platoons)
     module_metrics = evaluate(C.simulate(h, lp, topo, ctrl))
+    bar.update()
     result = {
         "module": {"k": k, "strategy": strategy, "sizes": list(sizes),
                    "energy_weight": float(energy_weight), "preset": preset,
@@ -78,17 +88,20 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
     }
     result.update(section("module", module_metrics, topo))
     result["baselines"] = {}
-    for name in dict.fromkeys([*baselines, "ctg"]):  # ctg always: it is a target
+    for name in needed:
         if name == "field":
             result["baselines"]["field"] = field_section(platoons, k, run, h.notes)
+            bar.update()
             continue
         sec = section(name, run(name, platoons), (1,) * k if name == "idm" else topo)
         sec["requested"] = name in baselines
         result["baselines"][name] = sec
+        bar.update()
     if k == 1 and "field" not in result["baselines"]:  # the M_1 targets compare with field
         sec = field_section(platoons, k, run, h.notes)
         sec["requested"] = False
         result["baselines"]["field"] = sec
+        bar.update()
     if limits:
         from mixedplatoon.evaluation.limits import limit_sections
 
@@ -96,6 +109,8 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
         for n in lim.pop("notes"):
             h.note(n)
         result["limits"] = lim
+        bar.update()
+    bar.close()
     result["targets"] = check_targets(result)
     result["notes"] = h.notes
     return result

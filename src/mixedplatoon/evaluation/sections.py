@@ -10,6 +10,7 @@ from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
 from mixedplatoon.experiments.common import pooled_share_below
 from mixedplatoon.metrics import EXTRA_VEHICLE_KEYS, VEHICLE_KEYS, RunMetrics, evaluate
 from mixedplatoon.topology import vehicle_roles
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 
 def _records(metrics: RunMetrics, topology) -> list[dict]:
@@ -74,7 +75,7 @@ def field_platoons(leaders: Sequence[FieldPlatoon], k: int) -> tuple[list, list[
     by_pair: dict[str, FieldPlatoon] = {}
     if need:
         ids = {p.id for p in need}
-        for c in shipped_chains("all", "all", 30.0, k + 1, k + 1):
+        for c in shipped_chains("all", "all", MIN_LEADER_DURATION_S, k + 1, k + 1):
             rid = c.records[0].id
             if rid in ids and (rid not in by_pair or c.n_samples > by_pair[rid].n_samples):
                 by_pair[rid] = c.to_platoon()

@@ -10,7 +10,6 @@ controller at all raises ``UnknownControllerError``.
 from __future__ import annotations
 
 import inspect
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -21,6 +20,7 @@ import pandas as pd
 
 from mixedplatoon.controllers.registry import (
     CONTROLLERS,
+    SAFETY_SUFFIX,
     UnknownControllerError,
     controller_names,
     make_controller,
@@ -32,6 +32,7 @@ from mixedplatoon.metrics import (
 )
 from mixedplatoon.physics.hdv.registry import resolve_hdv
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
+from mixedplatoon.units import MODULE_SIZES
 
 # Controllers every experiment tries, in table order ("idm": all followers HDV by IDM).
 DEFAULT_CONTROLLERS = ("rl", "rl0", "ctg", "ctg-ff", "acc", "cacc", "mpc")
@@ -79,7 +80,8 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
         key = n.strip().lower()
         if key in (HDV, FIELD):
             continue  # always part of the comparison
-        if key not in CONTROLLERS and key not in OPTIONAL_CONTROLLERS:
+        base = key.removesuffix(SAFETY_SUFFIX)  # '<name>+safety': behind the safety filter
+        if base not in CONTROLLERS and key not in OPTIONAL_CONTROLLERS:
             pending = sorted(set(OPTIONAL_CONTROLLERS) - set(CONTROLLERS))
             raise UnknownControllerError(
                 f"unknown CAV controller {n!r}; available: {', '.join(controller_names())}"
@@ -104,14 +106,14 @@ def make_harness(controllers=None, engine: str = "internal", hdv=None,
     h = Harness(names, engine=engine, hdv=params)
     avail = []
     for n in names:
-        if n not in CONTROLLERS:
+        if n.removesuffix(SAFETY_SUFFIX) not in CONTROLLERS:
             h.skipped[n] = (f"{n}: not registered in controllers.registry yet "
                             f"({OPTIONAL_CONTROLLERS[n]})")
             h.note(f"skipped {h.skipped[n]}")
             continue
         try:
             probe = make_controller(n)
-            for k in range(1, 6):  # loads every module size an experiment may need
+            for k in MODULE_SIZES:  # loads every module size an experiment may need
                 probe.reset(1, (0,) * k)
         except Exception as exc:  # noqa: BLE001 - an error, or recorded with skip_missing
             why = f"{n}: could not be built: {type(exc).__name__}: {exc}"
@@ -254,13 +256,6 @@ def write_outputs(out_dir, name: str, result: dict, vehicles: pd.DataFrame | Non
     return result
 
 
-def load_result(out_dir) -> dict:
-    from pathlib import Path
-
-    return json.loads((Path(out_dir) / "metrics.json").read_text())
-
-
-# ------------------------------------------------------------------------------ result parts
 def comparison(quantity: str, paper, project, unit: str = "%",
                higher_is_better: bool | None = True,
                note: str = "") -> dict:

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mixedplatoon.experiments import common as C
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 NAME = "limits"
 TITLE = "Control limits: full-preview QP, fuel floor, train-selected linear frontier"
@@ -224,7 +225,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", controllers=N
 
     hdv = hdv_spec(hdv)  # canonical 'model:preset', part of the controllers' cell keys
     h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)
-    leaders = C.limit(heldout_leaders(30.0), C.quick_sizes(
+    leaders = C.limit(heldout_leaders(MIN_LEADER_DURATION_S), C.quick_sizes(
         quick, max_leaders, max([QUICK_LEADERS_OTHER, *QUICK_LEADERS.values()])))
     all_ids = [p.id for p in leaders]
     ids_k = {k: all_ids[:QUICK_LEADERS.get(k, QUICK_LEADERS_OTHER)]
@@ -279,7 +280,8 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", controllers=N
              if 1 in sizes else None)
     floor_ids = ids_k[5] if 5 in sizes else all_ids  # the leaders of 'fuel leader -> CAV 5'
     floor = {"heldout": fuel_floor(leader_profiles([by_id[i] for i in floor_ids]))}
-    floor["train"] = fuel_floor(leader_profiles(C.limit(training_leaders(30.0), n_train)))
+    train = C.limit(training_leaders(MIN_LEADER_DURATION_S), n_train)
+    floor["train"] = fuel_floor(leader_profiles(train))
 
     per_k = {}
     for k in sizes:
