@@ -10,7 +10,11 @@ start works as in closed loop). Rounds interleave the controllers, so machine no
 alike; the table gives the median and p99 over all timed calls (the first 20 of each pass are
 warm-up and not timed), in microseconds, on one core.
 
-To add a controller (e.g. an RL module's policy), register a factory:
+The RL rows time the shipped modules' full decision (module.decision: observation, policy,
+residual prior, safety cap) on its default backend (scalar math) and, for k = 5, on the numba
+and numpy backends: the same commands bit for bit, side by side with the MPC in one run.
+
+To add a controller, register a factory:
 
     BENCHMARKS["m5"] = Bench(lambda: MyPolicyController(...), sizes=(5,))
 

@@ -131,7 +131,7 @@ class ExportedPolicy:
         if not self.card["obs_normalized"]:
             return obs
         clip = self.card["clip_obs"]
-        z = (obs - self.obs_mean) / np.sqrt(self.obs_var + self.card["obs_epsilon"])
+        z = (obs - self.obs_mean) / np.sqrt(self.obs_var + (self.card.get("obs_epsilon") or 0.0))
         return np.clip(z, -clip, clip)
 
     def act(self, obs_batch, deterministic: bool = True, rng=None) -> np.ndarray:
