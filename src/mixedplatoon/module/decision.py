@@ -80,6 +80,9 @@ class CompiledDecision:
 
     def observe(self, obs) -> np.ndarray:
         """The policy input (n_rows, obs_dim) float32 of this step (the shared buffer)."""
+        if obs.speed.shape[0] != self.n_rows:
+            raise ModuleError(f"controller {self.name}: observation of {obs.speed.shape[0]} "
+                              f"platoons, reset() was called for {self.n_rows}")
         cav = self.cav
         for field, scale, view in self.fills:
             np.divide(getattr(obs, field)[:, cav], scale, out=view)
