@@ -8,6 +8,7 @@ import click
 
 from mixedplatoon.commands.errors import Group
 from mixedplatoon.commands.options import OUT_DIR
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 PAPER_COUNTS = {
     "leaders_ge_30s": 333, "leaders_ge_50s": 180,
@@ -34,7 +35,7 @@ def summary_data() -> dict:
             counts = chain_counts(shipped_chains(split, source))
             rows.append({
                 "source": source, "split": split, "pairs": len(recs),
-                "leaders_ge_30s": sum(x >= 30 - 1e-9 for x in d),
+                "leaders_ge_30s": sum(x >= MIN_LEADER_DURATION_S - 1e-9 for x in d),
                 "leaders_ge_50s": sum(x >= 50 - 1e-9 for x in d),
                 "chains_ge_30s": {str(k): counts.get(k, 0) for k in range(3, 7)}
                 | {str(k): v for k, v in counts.items() if k > 6},
@@ -151,12 +152,14 @@ def build_slice(shared_dir, out_dir):
 
 @command.command("check")
 @click.argument("path", type=click.Path(exists=True))
-def check(path):
+@click.option("--units", type=click.Choice(["m", "ft"]), default="m", show_default=True,
+              help="Units of a plain pair CSV (ft: ft, ft/s, ft/s^2).")
+def check(path, units):
     """Load PATH in any supported format, validate it and report what it gives."""
     from mixedplatoon.data.loaders import detect_format, load_records
 
     kind = detect_format(path)
-    res = load_records(path)
+    res = load_records(path, units=units)
     d = [r.duration_s for r in res.records]
     with_f = sum(r.has_follower for r in res.records)
     click.echo(f"{path}: format {kind}; {len(res.records)} piece(s) ({with_f} with a recorded "
