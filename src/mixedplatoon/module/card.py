@@ -168,7 +168,7 @@ def check_action_fields(card: dict, where: str = "model card") -> tuple[str, dic
     if gains is None:
         _fail(where, "action_gains", "is missing (prior gains, residual bound, safety cap)")
     _check_field(where, "action_gains", "gains", gains, card)
-    return variant, dict(gains)
+    return str(variant), dict(gains)  # type: ignore[arg-type]  # checked: an object
 
 
 def check_tensors(tensors: Mapping[str, np.ndarray], card: dict, where: str

@@ -14,9 +14,12 @@ benchmarks/bench_controllers.py times them side by side.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from mixedplatoon.module.cap import backend
+from mixedplatoon.module.ops import ObservationBuilder
 from mixedplatoon.module.ops import command as vector_command
 from mixedplatoon.module.policy import NumpyPolicy
 from mixedplatoon.module.spec import ModuleError
@@ -59,20 +62,17 @@ class CompiledDecision:
         self.accels = lay.has_accels
         self.a_scale = lay.accel_scale_mps2
         base = lay.base_size(k)
+        self.extra: ObservationBuilder | None = None
         if lay.extra:
-            from mixedplatoon.module.ops import ObservationBuilder
-
             self.extra = ObservationBuilder(spec, self.n_rows)
             self.extra_cols = slice(base, spec.obs_dim)
-        else:
-            self.extra = None
         self.work = policy.buffers(self.n_rows)
         law = spec.action
         self.residual = law.residual
         self.backend = BACKEND
         if self.backend == "scalar" and self.n_rows * k > SCALAR_MAX_CAVS:
             self.backend = "numpy"
-        self.kernel = backend(self.backend).decide_rows if self.backend != "numpy" else None
+        self.kernel: Any = backend(self.backend).decide_rows if self.backend != "numpy" else None
         lo, hi = law.bounds()
         self.law_args = (leader + 1, k, law.spacing_gain, law.speed_gain, law.feedforward_gain,
                          float(lo), float(hi), law.guard_margin_m, law.capped, ACCEL_MIN_MPS2,

@@ -27,15 +27,21 @@ class NumpyPolicy:
     low: np.ndarray
     high: np.ndarray
     path: str = ""
-    spec: ModuleSpec | None = None
+    module_spec: ModuleSpec | None = None  # None: read from the card
     _relu: bool = field(init=False, default=False)
 
     def __post_init__(self):
         if self.activation not in ("tanh", "relu"):
             raise ModuleError(f"{self.path}: unknown activation {self.activation!r}")
         self._relu = self.activation == "relu"
-        if self.spec is None:
-            self.spec = ModuleSpec.from_card(self.card, self.path or "model card")
+        if self.module_spec is None:
+            self.module_spec = ModuleSpec.from_card(self.card, self.path or "model card")
+
+    @property
+    def spec(self) -> ModuleSpec:
+        """The module contract of this policy (module.spec.ModuleSpec)."""
+        assert self.module_spec is not None  # set in __post_init__
+        return self.module_spec
 
     @property
     def k(self) -> int:
@@ -105,4 +111,5 @@ def numpy_policy(files) -> NumpyPolicy:
         obs_mean=files.obs_mean.astype(np.float32),
         obs_std=std, clip_obs=float(card["clip_obs"]) if normalized else None,
         low=np.asarray(card["action_low"], np.float32),
-        high=np.asarray(card["action_high"], np.float32), path=str(files.base), spec=files.spec)
+        high=np.asarray(card["action_high"], np.float32), path=str(files.base),
+        module_spec=files.spec)
