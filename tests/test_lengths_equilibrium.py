@@ -252,3 +252,15 @@ def test_mpc_holds_the_policy_gap_behind_a_truck():
     r = simulate(leaders, "00", MPCController(), IDM)
     assert r.collision_step[0] == -1
     np.testing.assert_allclose(r.gap[0, :, 1:], 10.0 + STANDSTILL_GAP, atol=1e-3)
+
+
+def test_control_efficiency_cost_is_zero_at_equilibrium_behind_any_leader_length():
+    """Eq. 8's spacing term uses the same length-aware policy: a platoon holding equilibrium
+    behind a 2.5 m or a 23 m leader costs nothing, as behind a 4.572 m one."""
+    from mixedplatoon.metrics import evaluate
+
+    for length in (2.5, L_V, 23.0):
+        leaders = LeaderProfiles.from_speeds([np.full(100, SPEED)], lengths_m=[length])
+        m = evaluate(simulate(leaders, "00", ConstantTimeGap(), IDM))
+        cav = m.vehicles[m.vehicles["role"] == "cav"]
+        np.testing.assert_allclose(cav["control_efficiency_cost"], 0.0, atol=1e-12)

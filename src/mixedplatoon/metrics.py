@@ -23,6 +23,7 @@ import pandas as pd
 
 from mixedplatoon.fileio import json_safe
 from mixedplatoon.fuel import vt_micro
+from mixedplatoon.physics.equilibrium import predecessor_lengths_m, spacing_error_m
 from mixedplatoon.physics.rollout import Rollout
 from mixedplatoon.topology import decompose, vehicle_roles
 from mixedplatoon.units import (
@@ -30,7 +31,6 @@ from mixedplatoon.units import (
     Q_SPACING,
     Q_SPEED,
     SAFE_TIME_GAP_S,
-    equilibrium_spacing_m,
     m_to_ft,
 )
 
@@ -134,7 +134,11 @@ def vehicle_metrics_arrays(
     # Control efficiency (eq. 8-9) in ft units; the leader has no predecessor (NaN).
     spacing = np.full_like(x, np.nan)
     spacing[:, :, 1:] = x[:, :, :-1] - x[:, :, 1:]
-    dd_ft = m_to_ft(spacing - equilibrium_spacing_m(v))
+    # dd against the length-aware policy, as the CAVs see it (physics.equilibrium): the data
+    # leader's length behind it, l_v behind simulated vehicles (exactly eq. 3 for l_v)
+    pred_len = predecessor_lengths_m(np.asarray(rollout.leader_length_m, float),
+                                     n_vehicles - 1)[:, None, :]
+    dd_ft = m_to_ft(spacing_error_m(spacing, v, pred_len))
     dv_ft = np.full_like(v, np.nan)
     dv_ft[:, :, 1:] = m_to_ft(v[:, :, :-1] - v[:, :, 1:])
     control = _masked_mean(Q_SPACING * dd_ft**2 + Q_SPEED * dv_ft**2, mask, count)
