@@ -111,7 +111,7 @@ def main(argv=None):
         o = held[best]
         s = card["heldout_metrics"]["over_seeds"]
 
-        def ms(key, spec=".3f"):
+        def ms(key, spec=".3f", s=s):
             v = s.get(key, {})
             if "mean" not in v:
                 return "-"

@@ -41,6 +41,8 @@ def _commands_with_out(out):
         ("train", ["train", "--module", "1", "--out", out]),
         ("tune-baselines", ["tune-baselines", "--out", f"{out}/tune.json"]),
         ("calibrate-idm", ["calibrate-idm", "--out", f"{out}/idm.json"]),
+        ("calibrate fit", ["calibrate", "fit", "--out", out]),
+        ("calibrate validate", ["calibrate", "validate", "--out", out]),
         ("export", ["export", "--module", "1", "--out", f"{out}/m1.onnx"]),
         ("data export", ["data", "export", "heldout", out]),
         ("robustness", ["robustness", "--out", out]),
@@ -111,27 +113,6 @@ def test_usage_errors_are_one_line_without_the_banner(tmp_path):
 HEADER_ONLY = "time_s,leader_position_m,leader_speed_mps,leader_length_m\n"
 
 
-def _loaders_name_empty_files() -> bool:
-    import tempfile
-
-    from mixedplatoon.data.loaders import load_any
-    from mixedplatoon.data.model import DataError
-
-    with tempfile.TemporaryDirectory() as d:
-        f = os.path.join(d, "e.csv")
-        with open(f, "w") as fh:
-            fh.write(HEADER_ONLY)
-        try:
-            load_any(f)
-        except DataError:
-            return True
-        except Exception:  # noqa: BLE001 - the loader's own fix is pending
-            return False
-    return False
-
-
-@pytest.mark.xfail(not _loaders_name_empty_files(), strict=False,
-                   reason="the data loaders do not yet raise DataError on a header-only file")
 @pytest.mark.parametrize("cmd", ["simulate", "evaluate", "data check", "data export"])
 def test_header_only_csv(tmp_path, cmd):
     f = tmp_path / "empty.csv"
@@ -283,3 +264,79 @@ def test_no_argparse_entry_points_in_the_package():
                  or (p.name != "__main__.py" and 'if __name__ == "__main__"' in
                      p.read_text(encoding="utf-8") and p.parent.name not in ("devtools",))]
     assert offenders == [] or offenders == ["cli.py"], offenders
+
+
+def test_no_machine_paths_in_the_repository():
+    """Docs and docstrings show commands as a user types them, never one machine's paths."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        files = subprocess.run(["git", "ls-files"], cwd=root, capture_output=True, text=True,
+                               check=True).stdout.split()
+    except (OSError, subprocess.CalledProcessError):
+        pytest.skip("not a git checkout")
+    here = Path(__file__).name
+    machine = ("/work/", "/home/", "/tmp/", "/root/")
+    found = [f"{f}: {m}" for f in files if not f.endswith(here)
+             and (root / f).suffix in (".py", ".md", ".toml", ".txt", "")
+             and (root / f).is_file()
+             for m in machine if m in (root / f).read_text(encoding="utf-8", errors="ignore")]
+    assert found == []
+
+
+def test_one_vocabulary_in_the_help():
+    names = ["simulate", "evaluate", "train", "reproduce", "experiment penetration",
+             "experiment orders", "experiment robustness", "experiment string-stability",
+             "experiment two-vehicle", "robustness", "string-stability"]
+    helps = {}
+    for name in names:
+        res = invoke([*name.split(), "--help"])
+        assert res.exit_code == 0, res.output
+        helps[name] = " ".join(res.output.split())
+    for name, text in helps.items():
+        if name != "train":  # controllers are chosen one way wherever they are chosen
+            assert "--controllers" in text, name
+        assert "--with-safety" not in text and "--baseline " not in text and "safe-" not in text
+    assert "--cav-controller" in helps["simulate"]  # kept as an alias
+    assert "--train-seed" in helps["train"] and "--train-seeds" in helps["train"]
+    assert "--noise-seed" in helps["simulate"] and "--noise-seed" in helps["robustness"]
+    assert "--topology-seed" in helps["experiment penetration"]
+    assert "--topology-seeds" in helps["experiment orders"]
+    assert "--delay FLOAT RANGE CAV V2X/observation delay (s)" in helps["simulate"]
+    assert "--safety" in helps["string-stability"] and "--safety" in helps["robustness"]
+    assert helps["robustness"] == helps["experiment robustness"].replace(
+        "experiment robustness", "robustness")
+    assert "data formats" not in helps["evaluate"] and "data check" in helps["evaluate"]
+    top = " ".join(invoke(["--help"]).output.split())
+    assert "summary, list, export, check" in top
+
+
+def test_seed_aliases_give_the_same_run(tmp_path):
+    base = ["simulate", "--topology", "0", "--leader", "synthetic:brake", "--duration", "10",
+            "--noise", "0.3", "--no-figures"]
+    a = invoke([*base, "--noise-seed", "3", "--out", tmp_path / "a"])
+    b = invoke([*base, "--seed", "3", "--out", tmp_path / "b"])
+    c = invoke([*base, "--noise-seed", "4", "--out", tmp_path / "c"])
+    assert a.exit_code == b.exit_code == c.exit_code == 0, a.output
+    ra, rb, rc = (json.loads((tmp_path / x / "metrics.json").read_text())["platoon"]
+                  for x in "abc")
+    assert ra == rb and ra != rc
+
+
+def test_safety_suffix_is_one_vocabulary(tmp_path):
+    from mixedplatoon.controllers.registry import make_controller
+    from mixedplatoon.controllers.safety import SafetyFilter
+
+    c = make_controller("ctg+safety")
+    assert isinstance(c, SafetyFilter) and c.name == "ctg+safety"
+    res = invoke(["simulate", "--topology", "00", "--leader", "synthetic:brake", "--duration",
+                  "10", "--controllers", "ctg+safety", "--out", tmp_path / "s", "--no-figures"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((tmp_path / "s" / "metrics.json").read_text())["controller"] == "ctg+safety"
+    res = invoke(["experiment", "two-vehicle", "--controllers", "ctg,ctg+safety",
+                  "--max-leaders", "1", "--out", tmp_path / "t"])
+    assert res.exit_code == 0, res.output
+    rows = json.loads((tmp_path / "t" / "metrics.json").read_text())["table"]
+    assert {"ctg", "ctg+safety"} <= {r.get("controller") for r in rows}

@@ -180,7 +180,7 @@ DEFAULT = TrainPreset(
     name="default",
     reward_variant="v3",
     action_variant="residual-ctgff",
-    obs_variant="v2",
+    obs_variant="accels",
     n_envs=64,
     episode_steps=300,
     timesteps=400_000,
@@ -211,7 +211,8 @@ DEFAULT_DR = dataclasses.replace(
 
 # From-scratch modules (issue 11 item 3): the policy outputs the acceleration ('direct'), only
 # the braking-distance safety cap may clip it; no classical law at run time. PPO starts from a
-# behaviour-cloned copy of the registry's ctg-ff law (0.2, 0.6, 0.4; train.warmstart), the critic is trained first with the actor frozen, then PPO fine-tunes
+# behaviour-cloned copy of the registry's ctg-ff law (0.2, 0.6, 0.4; train.warmstart), the
+# critic is trained first with the actor frozen, then PPO fine-tunes
 # with the v3 reward at a small learning rate.
 SCRATCH = dataclasses.replace(
     DEFAULT,
