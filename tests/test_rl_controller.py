@@ -163,7 +163,7 @@ def test_missing_corrupt_and_wrong_k_files(tmp_path):
         load_numpy_policy(tmp_path / "M1")
 
 
-@pytest.mark.parametrize("preset", ["default", "paper"])
+@pytest.mark.parametrize("preset", ["default", "paper", "scratch"])
 def test_shipped_modules_load_and_match_their_cards(preset):
     for k in range(1, 6):
         for f in (2.5, 0.0):
@@ -173,6 +173,11 @@ def test_shipped_modules_load_and_match_their_cards(preset):
             pol = load_numpy_policy(path, expect_k=k)
             card = pol.card
             assert card["module_k"] == k and card["preset"] == preset
-            assert card["energy_weight"] == f and card["seed"] == 0
-            assert pol.action.variant == ("residual-ctgff" if preset == "default" else "direct")
+            # the seed shipped: 0, or the one chosen on the training split (ship_modules)
+            assert card["energy_weight"] == f
+            assert card["seed"] == card.get("seed_selection", {}).get("seed", 0)
+            want = {"default": "residual-ctgff", "scratch": "direct-capped"}.get(preset, "direct")
+            if preset == "paper" and f > 0 and k >= 2:  # safety cap from M_2 (train.presets)
+                want = "direct-capped"
+            assert pol.action.variant == want
             assert path.with_suffix(".episodes.csv").exists()
