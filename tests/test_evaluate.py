@@ -170,3 +170,32 @@ def test_strategy_must_sum_to_k_and_unknown_leaders(mods, tmp_path):
     assert r.exit_code == 2 and "heldout:Z" in r.output
     with pytest.raises(EvaluationError, match="unknown --baseline"):
         evaluate_module(1, "cooperative", LEADERS[:1], ["mpc"], modules_dir=mods)
+
+
+def test_limits_beside_the_module(mods, monkeypatch):
+    import mixedplatoon.evaluation.limits as L
+
+    law = {"k_s": 0.2, "k_v": 0.6, "k_a": 0.4, "source": "test"}  # the registry's ctg-ff
+    monkeypatch.setattr(L, "linear_law", lambda k: law)
+    res = evaluate_module(5, "cooperative", LEADERS[:2], ["ctg-ff"], modules_dir=mods)
+    lim = res["limits"]
+    lin, ff = lim["linear"], res["baselines"]["ctg-ff"]
+    assert lin["gains"] == [0.2, 0.6, 0.4]
+    np.testing.assert_allclose(_per_vehicle(lin, "running_cost"),
+                               _per_vehicle(ff, "running_cost"), rtol=1e-9)
+    # the preview limit: the sweep point with the lowest DR at no more running cost than M_5
+    budget = res["platoon"]["running_cost"]
+    ok = [r for r in lim["preview_sweep"] if r["running_cost"] <= budget]
+    if ok:
+        best = min(r["dr_last"] for r in ok)
+        got = lim["preview"]["vehicles"][-1]["dampening_ratio"]
+        assert got == pytest.approx(best, rel=1e-9)
+    assert lim["fuel_floor"]["floor_ml_per_s"] < lim["fuel_floor"]["leader_ml_per_s"]
+    text = format_comparison(res)
+    assert "best linear 0.2/0.6/0.4" in text and "preview QP limit" in text
+    monkeypatch.setattr(L, "linear_law", lambda k: None)
+    res = evaluate_module(1, "cooperative", LEADERS[:1], [], modules_dir=mods)
+    assert res["limits"]["linear"] is None
+    assert any("no train-selected linear law" in n for n in res["notes"])
+    assert "limits" not in evaluate_module(1, "cooperative", LEADERS[:1], [], modules_dir=mods,
+                                           limits=False)

@@ -28,9 +28,11 @@ def _replay(lp: LeaderProfiles, k: int, weight: float):
     return plans, evaluate(simulate(lp, "0" * k, PlanReplay(plans), idm_preset("calibrated")))
 
 
-@pytest.mark.parametrize("k", [1, 3])
-def test_constant_speed_leader_at_equilibrium_costs_nothing(k):
-    lp = LeaderProfiles.from_speeds([np.full(150, 15.0)])
+@pytest.mark.parametrize("k, leader_length_m", [(1, VEHICLE_LENGTH_M), (3, VEHICLE_LENGTH_M),
+                                                (2, 6.5)])
+def test_constant_speed_leader_at_equilibrium_costs_nothing(k, leader_length_m):
+    # a longer leader shifts the CAV policy's spacing by l_pred - l_v: still zero cost
+    lp = LeaderProfiles.from_speeds([np.full(150, 15.0)], lengths_m=[leader_length_m])
     plans, m = _replay(lp, k, 3.0)
     assert abs(plans[0].objective_ft) < 1e-8
     assert np.max(np.abs(plans[0].accel_mps2)) < 1e-6

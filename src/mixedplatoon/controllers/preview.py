@@ -9,7 +9,8 @@ it, one sparse QP (OSQP) chooses every CAV acceleration at once, with the simula
 imposes), a_t in [a_min, a_max], and the safe time gap g_t = 0.6 s as a hard linear constraint
 gap_j = x_p - x_j - L_p >= g_t v_j + margin for every CAV and sample t >= 1. The followers start
 in the simulator's initial equilibrium (physics.equilibrium.initial_spacings). The spacing error
-dd in the cost is the one the indexes score (metrics: d - (v tau* + l_i)). The cost is the
+dd in the cost is the one the indexes score (physics.equilibrium.spacing_error_m: the
+length-aware policy d* = v tau* + l_i + (l_pred - l_v)). The cost is the
 running cost of the indexes (paper eq. 8-10; metrics), summed over the CAVs and the valid steps
 t = 0..n-2, with the comfort weight replaced by an *acceleration weight* w_j per CAV:
 
@@ -47,7 +48,6 @@ from mixedplatoon.units import (
     Q_SPACING,
     Q_SPEED,
     SAFE_TIME_GAP_S,
-    STANDSTILL_SPACING_M,
     TIME_GAP_S,
     VEHICLE_LENGTH_M,
 )
@@ -166,7 +166,12 @@ def _solve(xl, vl, k, w, leader_length, dt, a_min, a_max, vmax, warm, soft, lead
     vv.append(np.ones(up.sum()))
     R_dd = sp.csc_matrix((np.concatenate(vv), (np.concatenate(rr), np.concatenate(cc))),
                          shape=(j.size, nz))
-    r_dd = -TIME_GAP_S * vl[t] - STANDSTILL_SPACING_M
+    # the constant part is the indexes' own spacing error at zero spacing (metrics: the
+    # length-aware policy, physics.equilibrium.spacing_error_m)
+    from mixedplatoon.physics.equilibrium import spacing_error_m
+
+    length_p = np.where(j == 0, leader_length, VEHICLE_LENGTH_M)
+    r_dd = spacing_error_m(np.zeros(j.size), vl[t], length_p)
     R_dv = sp.csc_matrix((np.concatenate([-np.ones(j.size), np.ones(up.sum())]),
                           (np.concatenate([row, row[up]]),
                            np.concatenate([U(j, t), U(j[up] - 1, t[up])]))), shape=(j.size, nz))
@@ -214,7 +219,6 @@ def _solve(xl, vl, k, w, leader_length, dt, a_min, a_max, vmax, warm, soft, lead
     t1 = t + 1
     add([(U(j, t1), 1.0)], -vl[t1], vmax - vl[t1])
     # time gap for t >= 1: p_{j-1} - p_j - L_p - g_t (u_j + vl) - margin (+ s) >= 0
-    length_p = np.where(j == 0, leader_length, VEHICLE_LENGTH_M)
     low_gap = length_p + SAFE_TIME_GAP_S * vl[t1] + TIME_GAP_MARGIN_M
     cols = [(P(j, t1), -1.0), (U(j, t1), -SAFE_TIME_GAP_S)]
     up_cols = (P(np.maximum(j - 1, 0), t1), up.astype(float))  # leader row: zero coefficient

@@ -36,7 +36,7 @@ from mixedplatoon.units import MIN_LEADER_DURATION_S
 NAME = "limits"
 TITLE = "Control limits: full-preview QP, fuel floor, train-selected linear frontier"
 CELL_VERSION = 2  # 2: the length-aware initial equilibrium of the simulator
-PREVIEW_CELL_VERSION = 3  # 2: weights x the comfort weight; 3: the simulator's initial state
+PREVIEW_CELL_VERSION = 4  # 2: weights x M; 3: the simulator's initial state; 4: length-aware dd
 SIZES = (1, 5)
 # acceleration weights as multiples of the comfort weight M = 0.5 (controllers.preview)
 WEIGHTS_FULL = (1.0, 2.0, 3.0, 5.0, 10.0, 25.0, 100.0)
