@@ -160,3 +160,15 @@ def test_pareto_and_budget_selection():
     grid[-1]["n_collided"] = 1  # infeasible: never selected
     sel = limits.select_linear(grid)
     assert sel["best"]["k_s"] == 2 and sel["n_feasible"] == 4
+
+
+def test_shipped_linear_laws_are_train_selected_and_feasible():
+    from mixedplatoon.evaluation.limits import linear_law
+
+    for k in range(1, 6):
+        law = linear_law(k)
+        assert law is not None, k
+        gains = np.array([law["k_s"], law["k_v"], law["k_a"]])
+        assert np.all(np.isfinite(gains)) and np.all(gains >= 0)
+        assert law["train"]["n_collided"] == 0 and law["train"]["share_below_0_6"] <= 0.01
+        assert "training leaders" in law["source"]
