@@ -48,12 +48,11 @@ def module_observation(speed, gap, dv, dd, leader_accel=None, prev_action=None,
     leader_accel: (B,) the module leader's current acceleration; prev_action: (B, k) each CAV's
     previous (effective) acceleration. Both are required by variant 'accels' and ignored by 'paper'.
     """
-    layout = ObservationLayout(variant)
-    k = np.shape(speed)[1] if np.ndim(speed) == 2 else 1
     if np.ndim(speed) != 2:
         raise ObservationError(f"state arrays must be (B, k), got speed of shape "
                                f"{np.shape(speed)}")
-    return observe_base(ModuleSpec(k, layout), speed, gap, dv, dd, leader_accel, prev_action)
+    spec = ModuleSpec(np.shape(speed)[1], ObservationLayout(variant))
+    return observe_base(spec, speed, gap, dv, dd, leader_accel, prev_action)
 
 
 def observation_from_platoon(obs, subsystem, variant: str = "paper", prev_action=None):
