@@ -135,8 +135,12 @@ def test_reproduce_and_evaluate_show_progress_lines_unless_quiet(tmp_path):
     r = CliRunner().invoke(main, ["evaluate", "--module", "1", "--controllers", "idm",
                                   "--out", str(tmp_path / "e")])
     assert r.exit_code == 0, r.output
-    # module, idm, ctg (always) and the recorded followers (M_1's targets)
-    assert "evaluate (46 leaders): done 4/4 controllers in " in r.output
+    # module, idm, ctg (always) and the recorded followers (M_1's targets), over the held-out
+    # leaders of >= 30 s (35 since the end-effect trim, docs/data.md)
+    from mixedplatoon.data import heldout_leaders
+
+    n = len(heldout_leaders())
+    assert f"evaluate ({n} leaders): done 4/4 controllers in " in r.output
 
 
 def test_postfix_and_resumed_steps_in_log_lines():
