@@ -18,9 +18,11 @@ Observation layout (docs/modules.md), SI units divided by fixed scales, float32:
 - ``extra``: names of additional blocks appended after the variant's columns, in order
   (module.blocks: the extension point for e.g. a history of the leader's acceleration).
 
-Action laws: ``direct`` (the policy output is the acceleration, Box[a_min, a_max]^k) and
-``residual-ctgff`` (a_i = k_s dd_i + k_v dv_i + k_a a_pred,i + clip(u_i, +-u_max), capped by
-the braking-distance bound of module.cap when ``safety_guard``).
+Action laws: ``direct`` (the policy output is the acceleration, Box[a_min, a_max]^k),
+``direct-capped`` (the same, then capped by the braking-distance bound of module.cap when
+``safety_guard``: no classical law inside) and ``residual-ctgff``
+(a_i = k_s dd_i + k_v dv_i + k_a a_pred,i + clip(u_i, +-u_max), capped by the
+braking-distance bound of module.cap when ``safety_guard``).
 """
 
 from __future__ import annotations
@@ -162,12 +164,18 @@ class ActionSpec:
 
     @property
     def residual(self) -> bool:
+        """A classical prior inside the action (the policy output is a residual on it)."""
+        return self.variant.startswith("residual")
+
+    @property
+    def uses_state(self) -> bool:
+        """The command depends on the subsystem state (prior and/or cap), not only on u."""
         return self.variant != "direct"
 
     @property
     def capped(self) -> bool:
         """Whether commands go through the braking-distance cap."""
-        return self.residual and bool(self.safety_guard)
+        return self.uses_state and bool(self.safety_guard)
 
     def bounds(self) -> tuple[float, float]:
         """Bounds of the policy output (the gymnasium action space), m/s^2."""
@@ -176,7 +184,7 @@ class ActionSpec:
         return ACCEL_MIN_MPS2, ACCEL_MAX_MPS2
 
     def to_card(self) -> dict:
-        if not self.residual:
+        if not self.uses_state:
             return {"action_variant": self.variant}
         return {"action_variant": self.variant, "action_gains": {
             "spacing_gain": self.spacing_gain, "speed_gain": self.speed_gain,
