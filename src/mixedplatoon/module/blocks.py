@@ -7,7 +7,8 @@ acceleration): ``start(n_rows, k)`` returns its state at reset, ``fill(state, ou
 writes its columns of one step into ``out`` (n_rows, size(k)), and ``reset_rows(state, mask)``
 clears the rows of episodes that restart. ``quantities`` is a dict of (B, k) float arrays
 'speed', 'gap', 'dv', 'dd', 'prev_accel' (each CAV's latest acceleration) and (B,)
-'leader_accel', SI units.
+'leader_accel', SI units, and 'step' (steps since the episode / run start: scalar, per row
+or None when unknown).
 """
 
 from __future__ import annotations
@@ -41,6 +42,10 @@ def register_block(block: ObservationBlock) -> ObservationBlock:
 
 
 def get_block(name: str) -> ObservationBlock:
+    if isinstance(name, str) and name not in BLOCKS and name.startswith("leader_history:"):
+        from mixedplatoon.module.history import HistorySpec  # parametrised: H and spacing
+
+        return register_block(ObservationBlock(**HistorySpec.from_block_name(name).block_parts()))
     try:
         return BLOCKS[name]
     except (KeyError, TypeError):
