@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from mixedplatoon.arraytypes import ArrayLike, FloatArray
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, FREE_FLOW_SPEED_MPS, mps_to_kmh
 
 # Row i = power of speed (km/h), column j = power of acceleration (km/h/s).
@@ -38,7 +39,7 @@ def _log_rate(k: np.ndarray, v_kmh: np.ndarray, a_kmhs: np.ndarray) -> np.ndarra
     return out
 
 
-def vt_micro(speed_mps, accel_mps2):
+def vt_micro(speed_mps: ArrayLike, accel_mps2: ArrayLike) -> FloatArray | float:
     """Fuel rate in ml/s for speed (m/s) and acceleration (m/s^2), element-wise.
 
     Speed is clipped to [0, v_f] and acceleration to [a_min, a_max] (docs/spec.md §7) before
@@ -56,6 +57,6 @@ def vt_micro(speed_mps, accel_mps2):
     return out if out.ndim else float(out)
 
 
-def excess_fuel(speed_mps, accel_mps2):
+def excess_fuel(speed_mps: ArrayLike, accel_mps2: ArrayLike) -> FloatArray | float:
     """Fuel above cruising at the same speed, e(v, a) - e(v, 0), in ml/s (reward variants)."""
     return vt_micro(speed_mps, accel_mps2) - vt_micro(speed_mps, 0.0)

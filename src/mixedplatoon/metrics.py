@@ -70,7 +70,8 @@ MEAN_COLUMNS = (
 MIN_COLUMNS = ("min_speed_mps", "min_gap_m", "min_time_gap_s")
 
 
-def reference_indices(topology: Sequence[int], reference: str | Sequence[int] = "platoon"):
+def reference_indices(topology: Sequence[int],
+                      reference: str | Sequence[int] = "platoon") -> np.ndarray:
     """Reference vehicle of each vehicle's dampening ratio, an int array (V,).
 
     'platoon': vehicle 0 (the platoon leader) for every vehicle (the paper's cumulative ratio
@@ -326,7 +327,7 @@ def improvement_ratios(run: RunMetrics, reference: RunMetrics) -> dict:
     }
 
 
-def reduction_pct(value, reference) -> float | None:
+def reduction_pct(value: float | None, reference: float | None) -> float | None:
     """100 (reference - value) / reference: % reduction of a cost against a reference (None
     where either is missing or not finite, or the reference is 0)."""
     if value is None or reference is None:

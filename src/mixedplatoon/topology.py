@@ -55,9 +55,10 @@ def parse_topology(topology: str | Sequence[int]) -> tuple[int, ...]:
             values = tuple(int(x) for x in topology)
         except (TypeError, ValueError) as exc:
             raise TopologyError(f"topology {topology!r} is not a sequence of 0/1") from exc
-        bad = sorted({x for x in values if x not in (0, 1)})
-        if bad:
-            raise TopologyError(f"topology {topology!r}: values {bad} are not 0 (CAV) or 1 (HDV)")
+        bad_values = sorted({x for x in values if x not in (0, 1)})
+        if bad_values:
+            raise TopologyError(
+                f"topology {topology!r}: values {bad_values} are not 0 (CAV) or 1 (HDV)")
     if not values:
         raise TopologyError("topology is empty: give at least one follower, e.g. '0' or '1010'")
     return values
@@ -78,7 +79,8 @@ def parse_partition(partition: str | Sequence[int]) -> tuple[int, ...]:
     return sizes
 
 
-def strategy_partition(strategy: str, n_cavs: int, max_module: int = MAX_MODULE_SIZE):
+def strategy_partition(strategy: str, n_cavs: int,
+                       max_module: int = MAX_MODULE_SIZE) -> tuple[int, ...]:
     """Module sizes for a run of ``n_cavs`` CAVs under a named strategy or a partition string.
 
     'cooperative' -> (n,), 'non-cooperative' -> (1,)*n, otherwise a partition such as '2-2-1'
@@ -205,7 +207,8 @@ def make_topology(
     return "".join(str(x) for x in values)
 
 
-def check_penetration(topology: str | Sequence[int], penetration: float, tol: float = 0.5):
+def check_penetration(topology: str | Sequence[int], penetration: float,
+                      tol: float = 0.5) -> None:
     """Raise if a topology's CAV count disagrees with a stated penetration rate."""
     values = parse_topology(topology)
     n_cavs = values.count(CAV)

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from mixedplatoon.arraytypes import ArrayLike, FloatArray
+
 FT_M = 0.3048  # 1 ft in metres, exact
 KMH_PER_MPS = 3.6
 
@@ -39,21 +41,22 @@ TIME_GAP_PENALTY_G = -0.05
 SPEED_PENALTY_D = -0.05
 
 
-def m_to_ft(x):
+def m_to_ft(x: ArrayLike) -> FloatArray:
     """Metres (or m/s, m/s^2) to feet (ft/s, ft/s^2)."""
     return np.asarray(x, dtype=float) / FT_M
 
 
-def ft_to_m(x):
+def ft_to_m(x: ArrayLike) -> FloatArray:
     """Feet (or ft/s, ft/s^2) to metres (m/s, m/s^2)."""
     return np.asarray(x, dtype=float) * FT_M
 
 
-def mps_to_kmh(v):
+def mps_to_kmh(v: ArrayLike) -> FloatArray:
     """m/s to km/h (also m/s^2 to km/h/s)."""
     return np.asarray(v, dtype=float) * KMH_PER_MPS
 
 
-def equilibrium_spacing_m(speed_mps, time_gap_s=TIME_GAP_S, standstill_m=STANDSTILL_SPACING_M):
+def equilibrium_spacing_m(speed_mps: ArrayLike, time_gap_s: float = TIME_GAP_S,
+                          standstill_m: float = STANDSTILL_SPACING_M) -> FloatArray:
     """Front-to-front equilibrium spacing d* = v tau* + l_i (eq. 2), in metres."""
     return np.asarray(speed_mps, dtype=float) * time_gap_s + standstill_m

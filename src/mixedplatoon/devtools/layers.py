@@ -47,6 +47,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
 # What each unit holds (README's layout section is printed from this and LAYERS).
 ROLES: dict[str, str] = {
     "units": "constants of the paper in SI, every unit conversion, shared thresholds",
+    "arraytypes": "array types of the annotations",
     "fileio": "atomic writes, the one JSON cleaner",
     "seeding": "counter-based random streams (SplitMix64)",
     "progress": "progress bars / log lines for long work",
@@ -129,7 +130,8 @@ def imports_of(name: str, path: Path, modules: dict[str, Path]) -> list[Arrow]:
         if dotted != PACKAGE and not dotted.startswith(PACKAGE + "."):
             return
         below = dotted[len(PACKAGE) + 1:]
-        for sub in names or [None]:
+        subs: list[str | None] = list(names) if names else [None]
+        for sub in subs:
             # `from pkg import submodule` loads the submodule; `from mod import name` the module
             hit = _resolve(f"{below}.{sub}" if below else sub, modules) if sub else None
             hit = hit or _resolve(below, modules)

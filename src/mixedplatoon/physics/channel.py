@@ -16,7 +16,7 @@ from mixedplatoon.physics.kinematics import lag_factor, lagged_command
 from mixedplatoon.physics.observe import ObservationBuffers
 from mixedplatoon.physics.rollout_types import Controller, Observation, SimulationOptions
 
-Triple = tuple[np.ndarray, np.ndarray, np.ndarray]
+Triple = tuple[np.ndarray, np.ndarray, np.ndarray]  # (x, v, a) buffers
 
 
 def receive(ring: Triple, held: Triple, rows: np.ndarray, t: np.ndarray | int,
@@ -62,8 +62,10 @@ class CavChannel:
         self.actual = np.zeros((b, v_count))  # lagged actuator state
         if not self.through:
             m = self.delay + 1
-            self.ring = tuple(np.zeros((b, m, v_count)) for _ in range(3))
-            self.held = tuple(np.zeros((b, v_count)) for _ in range(3))
+            self.ring: Triple = (np.zeros((b, m, v_count)), np.zeros((b, m, v_count)),
+                                 np.zeros((b, m, v_count)))
+            self.held: Triple = (np.zeros((b, v_count)), np.zeros((b, v_count)),
+                                 np.zeros((b, v_count)))
             self.rows = np.arange(b)
             self.everyone = np.ones(b, bool)
             self.buffers = ObservationBuffers(b, v_count, lengths)
@@ -84,7 +86,8 @@ class CavChannel:
         receive(self.ring, self.held, self.rows, t, position, speed, accel, noise_x, noise_v,
                 self.delay, arrived)
         step = t if self.lossy else max(t - self.delay, 0)
-        return self.buffers.observe(*self.held, step)
+        held_x, held_v, held_a = self.held
+        return self.buffers.observe(held_x, held_v, held_a, step)
 
     def command(self, controller: Controller, obs: Observation, position: np.ndarray,
                 speed: np.ndarray, accel: np.ndarray, t: int) -> np.ndarray:

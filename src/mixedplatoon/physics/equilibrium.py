@@ -23,9 +23,11 @@ and the HDV then slows towards its desired speed as it would at any gap.
 from __future__ import annotations
 
 import warnings
+from typing import Any
 
 import numpy as np
 
+from mixedplatoon.arraytypes import ArrayLike, FloatArray
 from mixedplatoon.physics.idm import IDMParams
 from mixedplatoon.units import STANDSTILL_SPACING_M, TIME_GAP_S, VEHICLE_LENGTH_M
 
@@ -46,19 +48,20 @@ def predecessor_lengths_m(leader_length_m: np.ndarray, n_followers: int,
     return out
 
 
-def policy_spacing_m(speed_mps, predecessor_length_m):
+def policy_spacing_m(speed_mps: ArrayLike, predecessor_length_m: ArrayLike) -> FloatArray:
     """Front-to-front spacing of the paper's policy behind a predecessor of that length:
     v tau* + l_i + (l_pred - l_v) (module docstring)."""
     return (np.multiply(speed_mps, TIME_GAP_S) + STANDSTILL_SPACING_M) \
         + (np.asarray(predecessor_length_m) - VEHICLE_LENGTH_M)
 
 
-def policy_gap_m(speed_mps):
+def policy_gap_m(speed_mps: ArrayLike) -> FloatArray:
     """Bumper gap of the paper's policy behind any predecessor: v tau* + (l_i - l_v)."""
     return np.multiply(speed_mps, TIME_GAP_S) + (STANDSTILL_SPACING_M - VEHICLE_LENGTH_M)
 
 
-def spacing_error_m(spacing_m, speed_mps, predecessor_length_m):
+def spacing_error_m(spacing_m: ArrayLike, speed_mps: ArrayLike,
+                    predecessor_length_m: ArrayLike) -> FloatArray:
     """dd = d - d*(v, l_pred) (eq. 3 with the length-aware policy), in the order of floating-point
     operations that leaves it bit-identical to d - (v tau* + l_i) for l_pred = l_v."""
     return (spacing_m - (np.multiply(speed_mps, TIME_GAP_S) + STANDSTILL_SPACING_M)) \
@@ -77,7 +80,7 @@ def idm_initial_gap_m(speed_mps: np.ndarray, params: IDMParams) -> tuple[np.ndar
     return gap, np.broadcast_to(none, gap.shape)
 
 
-def hdv_initial_gap_m(speed_mps: np.ndarray, params) -> tuple[np.ndarray, np.ndarray]:
+def hdv_initial_gap_m(speed_mps: np.ndarray, params: Any) -> tuple[np.ndarray, np.ndarray]:
     """(gap, fallback mask) (B, N) of HDVs at ``speed_mps`` (B, N) for any HDV parameter set,
     with the module docstring's fallbacks; a model with neither raises its own ValueError."""
     from mixedplatoon.physics.hdv.base import per_follower
@@ -96,7 +99,7 @@ def hdv_initial_gap_m(speed_mps: np.ndarray, params) -> tuple[np.ndarray, np.nda
 
 
 def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDMParams,
-                     leader_length_m: np.ndarray, cav_controller=None,
+                     leader_length_m: np.ndarray, cav_controller: object | None = None,
                      notes: list[str] | None = None) -> np.ndarray:
     """Front-to-front spacings (B, N) of the followers at the initial equilibrium (module
     docstring). ``hdv``: IDMParams or a physics.hdv parameter set (floats or per follower).

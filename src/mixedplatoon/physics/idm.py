@@ -10,8 +10,11 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, fields, replace
 from importlib import resources
+from typing import Any
 
 import numpy as np
+
+from mixedplatoon.arraytypes import ArrayLike, FloatArray
 
 MIN_GAP_EPS_M = 1e-3  # keeps (s*/s)^2 finite at contact; a gap this small is a collision anyway
 
@@ -36,7 +39,7 @@ class IDMParams:
     def to_dict(self) -> dict:
         return {k: (np.asarray(v).tolist()) for k, v in asdict(self).items()}
 
-    def index(self, idx) -> IDMParams:
+    def index(self, idx: Any) -> IDMParams:
         """Parameters of a subset of vehicles (for array-valued parameters)."""
         return IDMParams(
             **{
@@ -89,7 +92,8 @@ def idm_preset(name: str = "calibrated") -> IDMParams:
 IDM_PRESETS = ("calibrated", "treiber2000", "seta-lane2-quickfit")
 
 
-def idm_acceleration(speed_mps, gap_m, leader_speed_mps, params: IDMParams):
+def idm_acceleration(speed_mps: ArrayLike, gap_m: ArrayLike, leader_speed_mps: ArrayLike,
+                     params: IDMParams) -> FloatArray:
     """IDM acceleration (m/s^2) for arrays of follower speed, bumper gap and leader speed."""
     v0 = params.desired_speed_mps
     a = params.max_accel_mps2
@@ -103,7 +107,7 @@ def idm_acceleration(speed_mps, gap_m, leader_speed_mps, params: IDMParams):
     return a * (1.0 - (speed_mps / v0) ** params.delta - (s_star / gap) ** 2)
 
 
-def idm_equilibrium_gap(speed_mps, params: IDMParams):
+def idm_equilibrium_gap(speed_mps: ArrayLike, params: IDMParams) -> FloatArray:
     """Bumper gap s_e(v) = (s0 + v T) / sqrt(1 - (v/v0)^delta) at which IDM holds speed v."""
     v = np.asarray(speed_mps, dtype=float)
     ratio = 1.0 - (v / params.desired_speed_mps) ** params.delta
@@ -115,7 +119,8 @@ def idm_equilibrium_gap(speed_mps, params: IDMParams):
     return (params.min_gap_m + v * params.time_gap_s) / np.sqrt(ratio)
 
 
-def heterogeneous(params: IDMParams, shape, rel_std: float = 0.1, seed: int = 0) -> IDMParams:
+def heterogeneous(params: IDMParams, shape: int | tuple[int, ...], rel_std: float = 0.1,
+                  seed: int = 0) -> IDMParams:
     """Per-vehicle draws: each parameter times a lognormal factor (median 1, ~rel_std spread).
 
     delta is kept. The draw is seeded, so the same seed gives the same drivers.
@@ -132,13 +137,13 @@ def heterogeneous(params: IDMParams, shape, rel_std: float = 0.1, seed: int = 0)
     return replace(params, **values)
 
 
-def idm_params_by_vehicle(params: IDMParams, b: int, v: int, cols) -> IDMParams:
+def idm_params_by_vehicle(params: IDMParams, b: int, v: int, cols: slice) -> IDMParams:
     """Broadcast IDM parameters to (B, V) and take columns ``cols``.
 
     Array-valued parameters are per follower: shape (N,) or (B, N) with N = V - 1 followers
     (the leader column is filled with the first follower's value and never used).
     """
-    out = {}
+    out: dict[str, float | np.ndarray] = {}
     for name, value in params.__dict__.items():
         arr = np.asarray(value, dtype=float)
         if arr.ndim == 0:
@@ -154,7 +159,8 @@ def idm_params_by_vehicle(params: IDMParams, b: int, v: int, cols) -> IDMParams:
     return IDMParams(**out)
 
 
-def idm_acceleration_into(out, tmp, speed, gap, dv, p: IDMParams, scalar: bool):
+def idm_acceleration_into(out: np.ndarray, tmp: np.ndarray, speed: np.ndarray, gap: np.ndarray,
+                          dv: np.ndarray, p: IDMParams, scalar: bool) -> np.ndarray:
     """IDM acceleration for all followers into ``out`` (dv = v_pred - v), in place; ``tmp`` is
     scratch. ``scalar``: every parameter is a float (then no temporary array is made)."""
     if not scalar:

@@ -8,7 +8,9 @@ Supports IDM HDVs and a linear constant-time-gap CAV law (a = k_s dd + k_v dv + 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
+from mixedplatoon.physics.idm import IDMParams
 from mixedplatoon.units import (
     ACCEL_MAX_MPS2,
     ACCEL_MIN_MPS2,
@@ -20,17 +22,17 @@ from mixedplatoon.units import (
 
 
 def reference_rollout(
-    leader_speed,
-    leader_x0,
-    leader_length,
-    topology,
-    idm,
-    ctg_gains=(0.2, 0.6, 0.0),
-    dt=DT_S,
-    a_min=ACCEL_MIN_MPS2,
-    a_max=ACCEL_MAX_MPS2,
-    v_max=50.0,
-):
+    leader_speed: Sequence[float],
+    leader_x0: float,
+    leader_length: float,
+    topology: Sequence[int],
+    idm: IDMParams,
+    ctg_gains: tuple[float, float, float] = (0.2, 0.6, 0.0),
+    dt: float = DT_S,
+    a_min: float = ACCEL_MIN_MPS2,
+    a_max: float = ACCEL_MAX_MPS2,
+    v_max: float = 50.0,
+) -> tuple[list[list[float]], list[list[float]], list[list[float]]]:
     """One platoon: lists of per-step [x], [v], [a] (a of step t acts from t to t+1)."""
     v0, T, s0, am, b, delta = (
         float(idm.desired_speed_mps),

@@ -8,6 +8,8 @@ engines.internal.simulate.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from mixedplatoon.physics.rollout_types import (
@@ -45,7 +47,8 @@ def check_commands(cmd: np.ndarray, controller: object, t: int) -> None:
             f"{cols[0] + 1} (platoon {rows[0]}) at step {t}")
 
 
-def mark_collisions(collision: np.ndarray, gap: np.ndarray, t: int, last_valid) -> None:
+def mark_collisions(collision: np.ndarray, gap: np.ndarray, t: int,
+                    last_valid: np.ndarray) -> None:
     """Record sample t in ``collision`` (B,) for platoons whose first follower gap <= 0 is now,
     within their valid samples (shared by every engine)."""
     hit = np.min(gap[:, 1:], axis=1) <= 0.0
@@ -54,8 +57,10 @@ def mark_collisions(collision: np.ndarray, gap: np.ndarray, t: int, last_valid) 
         collision[hit] = t
 
 
-def finish_rollout(recorded, final_state, leaders: LeaderProfiles, collision, topo,
-                   record: bool, dt: float, extras: dict | None = None) -> Rollout:
+def finish_rollout(recorded: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+                   final_state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None],
+                   leaders: LeaderProfiles, collision: np.ndarray, topo: tuple[int, ...],
+                   record: bool, dt: float, extras: dict[str, Any] | None = None) -> Rollout:
     """The Rollout of an engine's loop: the recorded (x, v, a, gap) arrays, or with
     ``record=False`` only the final (x, v, a, gap) state in them (shared by every engine)."""
     rec_x, rec_v, rec_a, rec_g = recorded

@@ -18,6 +18,8 @@ import numpy as np  # noqa: E402
 from mixedplatoon.plotting.save import save_figure  # noqa: E402
 from mixedplatoon.units import m_to_ft  # noqa: E402
 
+PathLike = str | os.PathLike[str]
+
 METRIC_LABELS = {
     "dampening_ratio": "cumulative dampening ratio",
     "control_efficiency_cost": "control-efficiency cost (ft$^2$)",
@@ -50,7 +52,7 @@ def plot_kinematics(time_s: np.ndarray, series: Mapping[str, Mapping[str, np.nda
     return save_figure(fig, path, dpi)
 
 
-def plot_panels(time_s: np.ndarray, panels: Mapping[str, np.ndarray], path, ylabel: str,
+def plot_panels(time_s: np.ndarray, panels: Mapping[str, np.ndarray], path: PathLike, ylabel: str,
                 title: str = "", labels: Sequence[str] | None = None, dpi: int = 110) -> Path:
     """One panel per entry (e.g. controller), each a (V, T) array drawn as lines per vehicle."""
     n = max(len(panels), 1)
@@ -72,7 +74,7 @@ def plot_panels(time_s: np.ndarray, panels: Mapping[str, np.ndarray], path, ylab
 
 
 def plot_per_vehicle(rows: Mapping[str, Mapping[str, Sequence[float]]], keys: Sequence[str],
-                     path, title: str = "", dpi: int = 110) -> Path:
+                     path: PathLike, title: str = "", dpi: int = 110) -> Path:
     """Per-vehicle index curves (Fig. 13 / 15 / 17 / 21): rows label -> per_vehicle dict."""
     fig, axes = plt.subplots(1, len(keys), figsize=(3.6 * len(keys), 3.4), squeeze=False,
                              constrained_layout=True)
@@ -89,7 +91,7 @@ def plot_per_vehicle(rows: Mapping[str, Mapping[str, Sequence[float]]], keys: Se
     return save_figure(fig, path, dpi)
 
 
-def plot_grouped_bars(groups: Mapping[str, Mapping[str, float | None]], path, ylabel: str,
+def plot_grouped_bars(groups: Mapping[str, Mapping[str, float | None]], path: PathLike, ylabel: str,
                       title: str = "", paper: Mapping[str, float] | None = None,
                       dpi: int = 110) -> Path:
     """Grouped bars (Fig. 14 / 22): groups x-label -> {series label: value}; optional paper
@@ -109,7 +111,7 @@ def plot_grouped_bars(groups: Mapping[str, Mapping[str, float | None]], path, yl
         for i, x in enumerate(xs):
             if x in paper and paper[x] is not None:
                 ax.hlines(paper[x], i - 0.45, i + 0.45, colors="black", lw=2,
-                          label="paper" if i == 0 else None)
+                          label="paper" if i == 0 else "_nolegend_")
     ax.set_xticks(np.arange(len(xs)), xs, fontsize=8, rotation=15)
     ax.axhline(0, color="grey", lw=0.6)
     ax.set_ylabel(ylabel)
@@ -119,8 +121,8 @@ def plot_grouped_bars(groups: Mapping[str, Mapping[str, float | None]], path, yl
     return save_figure(fig, path, dpi)
 
 
-def plot_ci(x: Sequence[float], series: Mapping[str, Sequence[Mapping]], path, xlabel: str,
-            ylabel: str, title: str = "", paper: Mapping[float, float] | None = None,
+def plot_ci(x: Sequence[float], series: Mapping[str, Sequence[Mapping]], path: PathLike,
+            xlabel: str, ylabel: str, title: str = "", paper: Mapping[float, float] | None = None,
             dpi: int = 110) -> Path:
     """Means with 95 % confidence intervals over x (Fig. 20): series label -> list of
     {'mean', 'lo', 'hi'} aligned with x."""
@@ -143,7 +145,7 @@ def plot_ci(x: Sequence[float], series: Mapping[str, Sequence[Mapping]], path, x
     return save_figure(fig, path, dpi)
 
 
-def plot_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path, xlabel: str,
+def plot_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: PathLike, xlabel: str,
                 ylabel: str, title: str = "", raw: Mapping[str, np.ndarray] | None = None,
                 dpi: int = 110) -> Path:
     """Line curves label -> (x, y), optional faint raw series (training curves, Fig. 9)."""

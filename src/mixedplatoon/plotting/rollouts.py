@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -81,7 +82,7 @@ def plot_traces(rollout: Rollout, path: str | os.PathLike, platoon: int = 0,
     n_vehicles = len(role)
     fig, axes = plt.subplots(3, 1, figsize=(10, 8), sharex=True, constrained_layout=True)
     # Shade followers of each role from dark (head) to light (tail).
-    shades = {}
+    shades: dict[int, Any] = {}  # vehicle -> matplotlib colour
     for r, cmap in (("cav", plt.get_cmap("Blues")), ("hdv", plt.get_cmap("Oranges"))):
         idx = [i for i in range(n_vehicles) if role[i] == r]
         for k, i in enumerate(idx):
@@ -124,8 +125,8 @@ def _default_title(rollout: Rollout, platoon: int) -> str:
     return f"leader {leader}, topology {topo} (0 = CAV, 1 = HDV){note}"
 
 
-def plot_heatmaps_fast(rollout, path, platoon: int = 0, title: str = "", dpi: int = 100
-                       ) -> Path:
+def plot_heatmaps_fast(rollout: Rollout, path: str | os.PathLike[str], platoon: int = 0,
+                       title: str = "", dpi: int = 100) -> Path:
     """Speed and acceleration over vehicle x time (Figs. 16 / 18) drawn with imshow (much
     faster than plot_heatmaps' pcolormesh on long runs; same layout: vehicle 0
     = leader at the bottom, time on x)."""

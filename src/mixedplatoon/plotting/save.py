@@ -18,6 +18,9 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int, tight: bool
     """Write ``fig`` to ``path`` as PNG atomically and close it. ``tight=False`` skips
     bbox_inches='tight', whose text measuring dominates the time of small figures."""
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=dpi, **({"bbox_inches": "tight"} if tight else {}))
+        if tight:
+            fig.savefig(tmp, format="png", dpi=dpi, bbox_inches="tight")
+        else:
+            fig.savefig(tmp, format="png", dpi=dpi)
     plt.close(fig)
     return Path(path)
