@@ -39,6 +39,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -175,7 +176,8 @@ def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
     ``heldout_check`` also both gains' metrics on the held-out split (reported, never used to
     choose)."""
     lp = leaders if leaders is not None else training_profiles()
-    result = {"objective": "J = RC/RC_def + E/E_def + DR5/DR5_def; constraints: 0 collisions, "
+    result: dict[str, Any] = {
+              "objective": "J = RC/RC_def + E/E_def + DR5/DR5_def; constraints: 0 collisions, "
                            "time gap >= 0.6 s in >= 99 % of CAV steps"
                            + (f"; with lag {ROBUST_LAG_S} s + delay {ROBUST_DELAY_STEPS} steps: "
                               f"0 collisions, DR5 <= {MAX_ROBUST_DR:g}" if robust else ""),

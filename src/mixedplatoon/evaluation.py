@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -115,11 +116,13 @@ def module_controller(k: int, strategy: str = "cooperative", energy_weight: floa
     options = {"energy_weight": energy_weight, "strategy": strategy, "preset": preset,
                "modules_dir": modules_dir}
     if module_file is not None:
-        ctrl = FileModuleController(module_file, **options)
-        if ctrl.file_k not in sizes:
+        file_ctrl = FileModuleController(module_file, **options)
+        ctrl: ModuleController = file_ctrl
+        if file_ctrl.file_k not in sizes:
             need = ", ".join(f"M_{s}" for s in sorted(set(sizes)))
             raise ModuleError(
-                f"{module_file}: this module controls {ctrl.file_k} CAVs (M_{ctrl.file_k}), "
+                f"{module_file}: this module controls {file_ctrl.file_k} CAVs "
+                f"(M_{file_ctrl.file_k}), "
                 f"but --module {k} --strategy {strategy} needs {need}")
     else:
         ctrl = ModuleController(**options)
@@ -259,7 +262,7 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
         spec = leaders
         platoons = load_leaders(leaders, min_duration_s)
     else:
-        spec, platoons = "given", list(leaders)
+        spec, platoons = "given", list(cast(Sequence[FieldPlatoon], leaders))
     if not platoons:
         raise EvaluationError("no leaders to evaluate on")
     ctrl = module_controller(k, strategy, energy_weight, preset, module_file, modules_dir)

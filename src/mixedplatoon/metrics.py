@@ -141,7 +141,7 @@ def vehicle_metrics_arrays(
     control = _masked_mean(Q_SPACING * dd_ft**2 + Q_SPEED * dv_ft**2, mask, count)
     control[:, 0] = np.nan
     comfort = _masked_mean(COMFORT_WEIGHT * m_to_ft(a) ** 2, mask, count)
-    fuel = _masked_mean(vt_micro(v, a), mask, count)
+    fuel = _masked_mean(np.asarray(vt_micro(v, a)), mask, count)
 
     mean_speed = _masked_mean(v, mask, count)
     min_speed = _masked_min(v, mask)

@@ -26,7 +26,7 @@ import os
 import sys
 import time
 from collections.abc import Iterable, Iterator
-from typing import IO, Any, TypeVar
+from typing import IO, Any, TypeVar, cast
 
 T = TypeVar("T")
 
@@ -224,8 +224,8 @@ def progress(iterable: Iterable[T] | int | None = None, desc: str = "", *,
     """
     if isinstance(iterable, int) and not isinstance(iterable, bool):
         total, iterable = iterable, None
-    kwargs = dict(total=total, desc=desc, skipped=skipped, quiet=quiet, file=file, unit=unit,
-                  skipped_why=skipped_why)
+    kwargs: dict[str, Any] = dict(total=total, desc=desc, skipped=skipped, quiet=quiet,
+                                  file=file, unit=unit, skipped_why=skipped_why)
     if iterable is None:
         return Progress(**kwargs)
-    return _Iterating(iterable, **kwargs)
+    return _Iterating(cast(Iterable[T], iterable), **kwargs)

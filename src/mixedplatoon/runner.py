@@ -66,7 +66,7 @@ class CellStore:
             return f"not valid JSON ({exc})", None
         if not isinstance(cell, dict) or "result" not in cell:
             return "no result in it", None
-        if self.key_text(cell.get("key")) != self.key_text(key):
+        if self.key_text(cell.get("key") or {}) != self.key_text(key):
             return "it holds another cell's key", None
         why = self.validate(cell["result"]) if self.validate is not None else None
         return why, cell["result"]

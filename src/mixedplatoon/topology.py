@@ -208,8 +208,9 @@ def make_topology(
 
 
 def check_penetration(topology: str | Sequence[int], penetration: float,
-                      tol: float = 0.5) -> None:
-    """Raise if a topology's CAV count disagrees with a stated penetration rate."""
+                      tol: float = 0.5) -> tuple[int, ...]:
+    """The topology as 0/1 ints; raise if its CAV count disagrees with a stated penetration
+    rate."""
     values = parse_topology(topology)
     n_cavs = values.count(CAV)
     expected = penetration * len(values)

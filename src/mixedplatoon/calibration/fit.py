@@ -79,8 +79,8 @@ def simulate_followers(batch: PairBatch, rows: np.ndarray, params, seed: int = 0
     a = np.zeros(r)
     speed, gap, dv, acc = (np.full((r, 2), np.nan) for _ in range(4))
     out = np.empty((r, horizon))
-    out_v = np.empty((r, horizon)) if full else None
-    out_a = np.zeros((r, horizon)) if full else None
+    out_v = np.empty((r, horizon if full else 0))
+    out_a = np.zeros((r, horizon if full else 0))
     for t in range(horizon):
         g = lead_x[:, t] - x - lead_len
         out[:, t] = g

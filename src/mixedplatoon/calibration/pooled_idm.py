@@ -89,7 +89,8 @@ def _as_columns(params: IDMParams | np.ndarray) -> IDMParams:
         x = x[:, None] if x.ndim == 1 else x  # (5, S)
         vals = list(x)
         delta = np.full(x.shape[1], DELTA)
-    return IDMParams(*[v[:, None] for v in vals], delta=delta[:, None])
+    v0, t_gap, s0, a_max, b_comf = (v[:, None] for v in vals)
+    return IDMParams(v0, t_gap, s0, a_max, b_comf, delta=delta[:, None])
 
 
 def simulate_gaps(batch: PairBatch, params: IDMParams | np.ndarray) -> np.ndarray:
@@ -124,8 +125,9 @@ def gap_rmse(batch: PairBatch, params: IDMParams | np.ndarray, per_pair: bool = 
     return np.sqrt(sq.sum((-1, -2)) / batch.mask.sum())
 
 
-def params_from_vector(x) -> IDMParams:
-    return IDMParams(*[float(v) for v in x], delta=DELTA)
+def params_from_vector(x: Sequence[float] | np.ndarray) -> IDMParams:
+    v0, t_gap, s0, a_max, b_comf = (float(v) for v in x)
+    return IDMParams(v0, t_gap, s0, a_max, b_comf, delta=DELTA)
 
 
 @dataclass

@@ -17,6 +17,7 @@ chosen setting give the population.
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -92,7 +93,8 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
     """The JSON of resources/hdv/<model>.json: chosen global set, the rule's table, population."""
     m = get_model(model)
     fld = field_summary(train)
-    candidates, fits = [], {}
+    candidates: list[dict[str, Any]] = []
+    fits: dict[Any, Any] = {}  # fixed parameters -> global fit
     for setting in SETTINGS[m.name]:
         pair_key = tuple((k, setting[k]) for k in PAIR_KEYS if k in setting)
         if m.name == "idm":  # IDM's global set stays the historic pooled fit (idm_calibrated)
@@ -153,7 +155,7 @@ def _plain(params) -> dict:
 
 
 def _plain_dict(d: dict) -> dict:
-    out = {}
+    out: dict[str, Any] = {}
     for k, v in d.items():
         if isinstance(v, (bool, np.bool_)):
             out[k] = bool(v)

@@ -141,8 +141,9 @@ class SumoACC:
 
     def __post_init__(self):
         self.spacing = _check_spacing(self.spacing)
-        self._gap_mode: np.ndarray | None = None
-        self._cav: np.ndarray | None = None
+        # hysteresis state and CAV columns, sized by reset (empty until then)
+        self._gap_mode: np.ndarray = np.zeros((0, 0), dtype=bool)
+        self._cav: np.ndarray = np.zeros(0, dtype=bool)
 
     def reset(self, n_platoons: int, topology) -> None:
         topo = parse_topology(topology)
@@ -151,7 +152,7 @@ class SumoACC:
 
     def _ensure(self, obs: Observation) -> None:
         b, v = obs.speed.shape
-        if self._gap_mode is None or self._gap_mode.shape != (b, v - 1):
+        if self._gap_mode.shape != (b, v - 1):
             self.reset(b, (CAV,) * (v - 1))
 
     def spacing_error(self, obs: Observation) -> np.ndarray:
@@ -260,9 +261,10 @@ class SumoCACC:
             spacing=self.spacing,
             safe_speed_override=False,  # SUMO's CACC applies its own override to all modes
         )
-        self._gap_mode: np.ndarray | None = None
-        self._cav: np.ndarray | None = None
-        self._pred_cav: np.ndarray | None = None
+        # hysteresis state and CAV columns, sized by reset (empty until then)
+        self._gap_mode: np.ndarray = np.zeros((0, 0), dtype=bool)
+        self._cav: np.ndarray = np.zeros(0, dtype=bool)
+        self._pred_cav: np.ndarray = np.zeros(0, dtype=bool)
 
     def reset(self, n_platoons: int, topology) -> None:
         topo = parse_topology(topology)
@@ -282,7 +284,7 @@ class SumoCACC:
     def law(self, obs: Observation) -> np.ndarray:
         """(B, N) CACC accelerations of all followers; updates the hysteresis state."""
         b, nv = obs.speed.shape
-        if self._gap_mode is None or self._gap_mode.shape != (b, nv - 1):
+        if self._gap_mode.shape != (b, nv - 1):
             self.reset(b, (CAV,) * (nv - 1))
         v = obs.speed[:, 1:]
         dv = obs.dv[:, 1:]

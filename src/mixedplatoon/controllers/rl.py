@@ -29,7 +29,7 @@ from mixedplatoon.module.shipped import (
 )
 from mixedplatoon.module.spec import MODULE_FORMAT, ModuleError
 from mixedplatoon.physics.rollout import Observation
-from mixedplatoon.topology import decompose
+from mixedplatoon.topology import Subsystem, decompose
 
 __all__ = ["MODULE_FORMAT", "ModuleController", "ModuleError", "NonFiniteCommandError",
            "NumpyPolicy", "check_module_size", "load_module", "load_numpy_policy",
@@ -68,7 +68,7 @@ class ModuleController:
         self.preset = preset
         self.modules_dir = modules_dir
         self.name = "rl" if self.energy_weight > 0 else "rl0"
-        self.subsystems = []
+        self.subsystems: list[Subsystem] = []
         self.policies: list[NumpyPolicy] = []
         self.decisions: list[CompiledDecision] = []
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -85,7 +86,7 @@ def _make_records(result: LoadResult, base_id: str, source: str, lane, frames: n
     for k, sl in enumerate(segments):
         rid = f"{base_id}:{k}" if multi else base_id
         lid, lx, lv, ll = leader
-        kw = {}
+        kw: dict[str, Any] = {}
         if follower is not None:
             fid, fx, fv, fl = follower
             kw = dict(follower_id=str(fid), follower_position_m=np.asarray(fx[sl], float),

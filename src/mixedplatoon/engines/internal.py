@@ -7,7 +7,7 @@ numpy operations on preallocated buffers.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -58,6 +58,7 @@ def simulate(
     is_cav = np.array([False] + [t == 0 for t in topo])
     if is_cav.any() and cav_controller is None:
         raise ValueError(f"topology {''.join(map(str, topo))} has CAVs but no CAV controller")
+    cav_ctrl = cast(Controller, cav_controller)  # not None wherever a CAV is
     any_cav, all_cav = bool(is_cav.any()), bool(is_cav[1:].all())
     cav_f = is_cav[1:]  # over followers
     dt = opts.dt_s
@@ -111,7 +112,7 @@ def simulate(
             else:
                 cmd[:] = hdv_step(speed, gap_now, obs.dv, accel, t)
         if any_cav:
-            cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
+            cav_cmd = channel.command(cav_ctrl, obs, position, speed, accel, t)
             if all_cav:
                 cmd[:] = cav_cmd[:, 1:]
             else:

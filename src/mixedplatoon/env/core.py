@@ -247,6 +247,7 @@ class ModuleCore:
     # -- domain randomisation ---------------------------------------------------------------------
     def _draw_conditions(self, rows: np.ndarray, h: np.ndarray) -> None:
         """Draw each row's condition and its whole episode of noise / loss (CavChannel order)."""
+        assert self.randomization is not None  # called only with domain randomisation on
         d = self.randomization.draw(h)
         lag = d["lag_s"]
         self.dr_lag[rows] = lag

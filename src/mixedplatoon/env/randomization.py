@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -87,7 +88,8 @@ class DomainRandomization:
         bad = sorted(set(d) - names)
         if bad:
             raise RandomizationError(f"unknown domain-randomisation fields {bad}")
-        return cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+        values: dict[str, Any] = {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+        return cls(**values)
 
     def draw(self, h: np.ndarray) -> dict[str, np.ndarray]:
         """Conditions for episodes with hashes ``h`` (uint64, (n,)): arrays (n,) per family,
@@ -123,8 +125,9 @@ class DomainRandomization:
 
 # The robustness suite's ranges (experiments/robustness.py: lag 0.1-0.5 s, delay 0.1-0.5 s,
 # speed noise 0.1-0.3 m/s, position noise 0.5 m, loss 10-50 %), from 0.
-ROBUSTNESS_RANGES = dict(lag_s=(0.0, 0.5), delay_steps=(0, 5), speed_noise_std=(0.0, 0.3),
-                         position_noise_std=(0.0, 0.5), packet_loss=(0.0, 0.5))
+ROBUSTNESS_RANGES: dict[str, Any] = dict(
+    lag_s=(0.0, 0.5), delay_steps=(0, 5), speed_noise_std=(0.0, 0.3),
+    position_noise_std=(0.0, 0.5), packet_loss=(0.0, 0.5))
 NAMED = {
     # one family per episode at a uniform level, 20 % nominal episodes (the default-dr preset)
     "robustness": DomainRandomization(**ROBUSTNESS_RANGES, mode="one", nominal_prob=0.2),

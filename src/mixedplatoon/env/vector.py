@@ -11,6 +11,8 @@ after every episode (tests/test_env_vector.py).
 
 from __future__ import annotations
 
+from typing import Any
+
 import gymnasium as gym
 import numpy as np
 from gymnasium.vector import AutoresetMode, VectorEnv
@@ -79,6 +81,7 @@ class ModuleVectorEnv(VectorEnv):
         return obs, reward.astype(np.float64), term, trunc, infos
 
 
+_SB3VecEnv: Any
 try:  # the SB3 adapter is optional: the gymnasium side works without stable-baselines3
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv as _SB3VecEnv
 except ImportError:  # pragma: no cover

@@ -169,12 +169,12 @@ def simulate(h: Harness, leaders: LeaderProfiles, topology, name: str | None,
 
 def subset(leaders: LeaderProfiles, idx: Sequence[int]) -> LeaderProfiles:
     """The leaders ``idx`` of a LeaderProfiles, trimmed to their longest valid horizon."""
-    idx = np.asarray(list(idx), dtype=int)
-    horizon = int(leaders.n_samples[idx].max())
-    ids = tuple(leaders.ids[i] for i in idx) if leaders.ids else ()
+    rows = np.asarray(list(idx), dtype=int)
+    horizon = int(leaders.n_samples[rows].max())
+    ids = tuple(leaders.ids[i] for i in rows) if leaders.ids else ()
     return LeaderProfiles(
-        leaders.position_m[idx, :horizon], leaders.speed_mps[idx, :horizon],
-        leaders.accel_mps2[idx, :horizon], leaders.length_m[idx], leaders.n_samples[idx],
+        leaders.position_m[rows, :horizon], leaders.speed_mps[rows, :horizon],
+        leaders.accel_mps2[rows, :horizon], leaders.length_m[rows], leaders.n_samples[rows],
         ids, leaders.dt_s,
     )
 
@@ -324,7 +324,8 @@ def paper_lines(quantity: str, paper, values: dict, unit: str = "%",
     others = {k: v for k, v in values.items()
               if k not in (*RL_CONTROLLERS, HDV, FIELD) and v is not None}
     if others:
-        best = (max if higher_is_better else min)(others, key=others.get)
+        pick = max if higher_is_better else min
+        best = pick(others, key=lambda name: others[name])
         lines.append(comparison(f"{quantity} (best classical: {best})", paper, others[best],
                                 unit, higher_is_better))
     return lines

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -45,12 +46,14 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
     leaders = C.limit(heldout_leaders(MIN_LEADER_DURATION_S), C.quick_sizes(quick, max_leaders, 4))
     lp = leader_profiles(leaders)
     all_idx = list(range(len(leaders)))
-    rows, frames, per_k = [], [], {}
+    rows: list[dict[str, Any]] = []
+    frames: list[Any] = []
+    per_k: dict[int, dict[str, Any]] = {}
     have_module = module in h.available
     aware = have_module and C.accepts_option(module, "strategy")
     for k in sizes:
         topo = "0" * k
-        krows = {}
+        krows: dict[str, dict[str, Any]] = {}
 
         def add(label, m, _k=k, _krows=krows, **extra):
             row = C.summary_row(label, m, k=_k, **extra)
@@ -170,17 +173,17 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
         PAPER["min_control_reduction_vs_strategies_pct"], min(ce) if ce else None))
     beats = []
     for k in sizes:
-        krows = [r for r in rows if r["k"] == k]
-        main = next((r for r in krows if r["controller"] == per_k[k]["main"]), None)
-        if not main or not have_module:
+        k_rows = [r for r in rows if r["k"] == k]
+        main_row = next((r for r in k_rows if r["controller"] == per_k[k]["main"]), None)
+        if not main_row or not have_module:
             continue
-        for r in krows:
+        for r in k_rows:
             if r["controller"] in (C.HDV,) or r["controller"].startswith(f"{module}"):
                 continue
             for key in ("running_cost", "last_dampening_ratio", "fuel_ml_per_s"):
-                if r[key] is not None and main[key] is not None and r[key] < main[key]:
-                    beats.append(f"k = {k}: {r['controller']} beats {main['controller']} on "
-                                 f"{key}: {r[key]:.4g} vs {main[key]:.4g}.")
+                if r[key] is not None and main_row[key] is not None and r[key] < main_row[key]:
+                    beats.append(f"k = {k}: {r['controller']} beats {main_row['controller']} on "
+                                 f"{key}: {r[key]:.4g} vs {main_row[key]:.4g}.")
     result = {
         "title": TITLE, "paper": PAPER, "comparisons": comps, "table": rows,
         "per_k": {str(k): v for k, v in per_k.items()},

@@ -87,10 +87,11 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
 
     fig_dir = out / "figures"
     figs = []
-    for name in [n for n in h.available if C.accepts_option(n, "strategy")] or [None]:
+    sets: list[str | None] = [n for n in h.available if C.accepts_option(n, "strategy")]
+    for module_set in sets or [None]:
         sel = {r["controller"]: r["per_vehicle"] for r in rows
-               if r.get("module_set") in (name, None)}
-        tag = name or "classical"
+               if r.get("module_set") in (module_set, None)}
+        tag = module_set or "classical"
         figs.append(plot_per_vehicle(sel, KEYS, fig_dir / f"fig13_{tag}.png",
                                      title=f"Strategies, {C.PAPER_LABELS.get(tag, tag)} "
                                            f"({len(leaders)} held-out leaders)").name)
@@ -103,12 +104,12 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
     comps = []
     for name in modules:
         for s in strategies[1:]:
-            r = by.get(f"{name}:{s}")
-            if r:
+            found = by.get(f"{name}:{s}")
+            if found:
                 comps.append(C.comparison(
                     f"control-efficiency cost reduction, cooperative vs {s} "
                     f"({C.PAPER_LABELS.get(name, name)})", None,
-                    r.get("cooperative_reduction_control_efficiency_cost_pct"),
+                    found.get("cooperative_reduction_control_efficiency_cost_pct"),
                     note="paper Fig. 13: cooperative has the lowest control-efficiency cost"))
     beats = []
     for name in modules:

@@ -13,6 +13,7 @@ import json
 import time
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -102,7 +103,7 @@ def run(out_dir, *, quick: bool = False, modules_dir=None) -> dict:
                                         raw=raw).name)
     comps = [C.comparison("modules with a training log", None, len(rows), "",
                           note="the paper plots 5 modules M_1..M_5 (Fig. 9)")]
-    result = {"title": TITLE, "paper": {}, "comparisons": comps, "table": rows,
+    result: dict[str, Any] = {"title": TITLE, "paper": {}, "comparisons": comps, "table": rows,
               "figures": [f"figures/{f}" for f in figs], "notes": notes, "skipped": {},
               "classical_beats_rl": [], "modules_dir": str(root) if root else None,
               "quick": quick}

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -92,7 +93,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
     for k in KEYS:
         beats += C.classical_vs_rl(rows, f"reduction_vs_field_{k}_pct", lower_is_better=False,
                                    label=f"{k} reduction vs field")
-    result = {
+    result: dict[str, Any] = {
         "title": TITLE, "paper": PAPER, "comparisons": comps, "table": rows,
         "figures": [f"figures/{f}" for f in figs], "notes": h.notes + [
             f"{len(pairs)} held-out pairs of >= {min_duration_s:g} s; reductions from the means "

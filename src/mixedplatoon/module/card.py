@@ -167,6 +167,7 @@ def check_action_fields(card: dict, where: str = "model card") -> tuple[str, dic
     gains = card.get("action_gains")
     if gains is None:
         _fail(where, "action_gains", "is missing (prior gains, residual bound, safety cap)")
+    assert isinstance(variant, str) and gains is not None  # _fail raised otherwise
     _check_field(where, "action_gains", "gains", gains, card)
     return variant, dict(gains)
 

@@ -14,6 +14,8 @@ benchmarks/bench_controllers.py times them side by side.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from mixedplatoon.module.cap import backend
@@ -39,7 +41,7 @@ class CompiledDecision:
 
     def __init__(self, policy: NumpyPolicy, leader: int, cavs: tuple[int, ...], n_rows: int,
                  name: str = "module"):
-        spec = policy.spec
+        spec = policy.module_spec
         k = spec.k
         if len(cavs) != k or tuple(cavs) != tuple(range(leader + 1, leader + 1 + k)):
             raise ModuleError(f"M_{k} needs {k} consecutive CAVs behind vehicle {leader}, "
@@ -62,7 +64,7 @@ class CompiledDecision:
         if lay.extra:
             from mixedplatoon.module.ops import ObservationBuilder
 
-            self.extra = ObservationBuilder(spec, self.n_rows)
+            self.extra: ObservationBuilder | None = ObservationBuilder(spec, self.n_rows)
             self.extra_cols = slice(base, spec.obs_dim)
         else:
             self.extra = None
@@ -72,7 +74,7 @@ class CompiledDecision:
         self.backend = BACKEND
         if self.backend == "scalar" and self.n_rows * k > SCALAR_MAX_CAVS:
             self.backend = "numpy"
-        self.kernel = backend(self.backend).decide_rows if self.backend != "numpy" else None
+        self.kernel: Any = backend(self.backend).decide_rows if self.backend != "numpy" else None
         lo, hi = law.bounds()
         self.law_args = (leader + 1, k, law.spacing_gain, law.speed_gain, law.feedforward_gain,
                          float(lo), float(hi), law.guard_margin_m, law.capped, ACCEL_MIN_MPS2,

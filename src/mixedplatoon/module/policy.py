@@ -42,12 +42,19 @@ class NumpyPolicy:
         return int(self.card["action_dim"])
 
     @property
+    def module_spec(self) -> ModuleSpec:
+        """The spec (built from the card when not given)."""
+        if self.spec is None:
+            self.spec = ModuleSpec.from_card(self.card, self.path or "model card")
+        return self.spec
+
+    @property
     def obs_variant(self) -> str:
-        return self.spec.observation.variant
+        return self.module_spec.observation.variant
 
     @property
     def action(self) -> ActionSpec:
-        return self.spec.action
+        return self.module_spec.action
 
     @property
     def obs_dim(self) -> int:

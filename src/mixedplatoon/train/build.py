@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from mixedplatoon.train.presets import TrainPreset
 
 
@@ -26,7 +28,7 @@ def build_venv(k: int, energy_weight: float, preset: TrainPreset, leaders,
                      guided_leaders, guided_episodes_per_env,
                      exponent_scale=preset.reward_exponent_scale, action=preset.action_spec(k),
                      randomization=preset.randomization)
-    venv = ModuleVecEnv(core=core)
+    venv: Any = ModuleVecEnv(core=core)
     if preset.norm_obs or preset.norm_reward:
         venv = VecNormalize(venv, norm_obs=preset.norm_obs, norm_reward=preset.norm_reward,
                             gamma=preset.gamma)

@@ -24,6 +24,7 @@ import random
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -55,7 +56,8 @@ def _env_arrays(model, venv) -> dict[str, np.ndarray]:
     arrays["last_obs"] = np.asarray(model._last_obs)
     arrays["last_episode_starts"] = np.asarray(model._last_episode_starts)
     arrays["torch_rng"] = torch.get_rng_state().numpy()
-    arrays["np_rng_keys"] = np.random.get_state()[1]  # noqa: NPY002  (SB3 shuffles with it)
+    # SB3 shuffles with the legacy global generator: its state is part of the checkpoint
+    arrays["np_rng_keys"] = cast(tuple[Any, ...], np.random.get_state())[1]  # noqa: NPY002
     return {k: np.ascontiguousarray(v) for k, v in arrays.items()}
 
 
@@ -75,7 +77,7 @@ def save_checkpoint(out_dir: Path, model, venv, meta: dict, keep: int = 2) -> Pa
                 for pid, per in opt["state"].items() for name, t in per.items()},
                str(tmp / "optimizer.safetensors"))
     save_np(_env_arrays(model, venv), str(tmp / "state.safetensors"))
-    np_state = np.random.get_state()  # noqa: NPY002
+    np_state = cast(tuple[Any, ...], np.random.get_state())  # noqa: NPY002
     meta = dict(meta)
     meta.update({
         "format": CHECKPOINT_FORMAT, "num_timesteps": int(model.num_timesteps),

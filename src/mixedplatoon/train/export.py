@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -100,7 +101,7 @@ class ExportedPolicy:
     """A shipped module: ``act(obs (B, obs_dim)) -> (B, k)`` accelerations in m/s^2."""
 
     card: dict
-    net: object  # torch.nn.Sequential
+    net: Any  # torch.nn.Sequential (torch is imported lazily)
     obs_mean: np.ndarray
     obs_var: np.ndarray
     log_std: np.ndarray | None

@@ -28,6 +28,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from mixedplatoon.fileio import atomic_write_text
 from mixedplatoon.train.build import build_venv, core_of, make_model, torch_single_thread, vecnorm
@@ -188,8 +189,8 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
     model.set_logger(configure(str(out / "sb3"), fmt))
     rollout = p.n_steps * p.n_envs  # SB3 runs whole rollouts: the bar's true total
     log = EpisodeLog(out, -(-budget // rollout) * rollout, model.num_timesteps,
-                     meta0["csv_rows"], progress, wall_offset_s=meta0["wall_s"])
-    run = {"iteration": meta0["iteration"], "start_iteration": meta0["iteration"],
+                     int(meta0["csv_rows"]), progress, wall_offset_s=meta0["wall_s"])
+    run: dict[str, Any] = {"iteration": meta0["iteration"], "start_iteration": meta0["iteration"],
            "checkpoint_every": every, "stop_after": stop_after_updates, "log": log,
            "max_episodes": max_episodes, "warmup": int(p.policy_warmup_updates)}
 

@@ -6,7 +6,7 @@ import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -201,6 +201,7 @@ def _run(libsumo: Any, leaders: LeaderProfiles, platoons: SumoPlatoons,
     """Step the loaded SUMO simulation over the leaders' horizon: CAVs (and HDVs of a project
     model) commanded through the one bounded ballistic step, the leader replayed."""
     p = platoons
+    cav_ctrl = cast(Controller, cav_controller)  # not None wherever a CAV is
     topo, b, v_count, horizon = p.topology, p.n_platoons, p.n_vehicles, p.horizon
     lengths, offset, flat_ids, leader_ids = p.lengths, p.offset, p.flat_ids, p.leader_ids
     cav_ids, cav_cols, hdv_ids, hdv_cols = p.cav_ids, p.cav_cols, p.hdv_ids, p.hdv_cols
@@ -254,7 +255,7 @@ def _run(libsumo: Any, leaders: LeaderProfiles, platoons: SumoPlatoons,
                 rec_a[:, t] = accel
             break
         if cav_cols.size:
-            cav_cmd = channel.command(cav_controller, obs, position, speed, accel, t)
+            cav_cmd = channel.command(cav_ctrl, obs, position, speed, accel, t)
             cav_only = np.zeros_like(cav_cmd)  # only the CAV columns are commands
             cav_only[:, cav_cols] = cav_cmd[:, cav_cols]
             check_commands(cav_only[:, 1:], cav_controller, t)

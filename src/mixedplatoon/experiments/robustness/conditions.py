@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -108,14 +109,15 @@ class Condition:
             self.leaders == "heldout"
 
     def simulation_options(self, seed: int = 0) -> SimulationOptions:
-        opts = dict(self.options)
+        opts: dict[str, Any] = dict(self.options)
         if "v2x_delay_steps" in opts:
             opts["v2x_delay_steps"] = int(round(opts["v2x_delay_steps"]))
         return SimulationOptions(seed=int(seed), **opts)
 
     def hdv_params(self, base: IDMParams) -> IDMParams:
         """The HDV model under this condition: ``base`` with hdv_scale factors and hdv_set."""
-        values = {k: np.asarray(getattr(base, k), dtype=float) * f for k, f in self.hdv_scale}
+        values: dict[str, Any] = {k: np.asarray(getattr(base, k), dtype=float) * f
+                                  for k, f in self.hdv_scale}
         values.update({k: v for k, v in self.hdv_set})
         return replace(base, **values) if values else base
 
@@ -130,8 +132,9 @@ class Condition:
             return leader_profiles(platoons)
         from mixedplatoon.data.synthetic import synthetic_leader
 
+        params: dict[str, Any] = dict(self.leader_params)
         return leader_profiles(synthetic_leader(self.leaders, duration_s=self.duration_s,
-                                                **dict(self.leader_params)))
+                                                **params))
 
     def to_dict(self) -> dict:
         return {"name": self.name, "family": self.family, "level": self.level,

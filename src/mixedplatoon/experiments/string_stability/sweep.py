@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any, cast
 
 import numpy as np
 
@@ -202,9 +203,9 @@ def resolve_spec(spec: ControllerSpec, idm_fallback: bool = True
 
         return "cav", make_controller(key), notes
     if not isinstance(spec, type) and callable(getattr(spec, "reset", None)) and callable(spec):
-        return "cav", spec, notes
+        return "cav", cast(Controller, spec), notes
     if callable(spec):
-        made = spec()
+        made = cast(Callable[[], Any], spec)()
         if isinstance(made, IDMParams):
             return "hdv", made, notes
         if not (callable(made) and callable(getattr(made, "reset", None))):
@@ -225,7 +226,7 @@ def frequency_sweep(spec: ControllerSpec, config: SweepConfig | None = None,
     label = name or (spec if isinstance(spec, str) else getattr(ctrl, "name", kind))
     leaders = sinusoidal_leaders(cfg)
     n = cfg.n_followers
-    if kind == "hdv":
+    if isinstance(ctrl, IDMParams):
         hdv = ctrl
         topology, cav = "1" * n, None
     else:

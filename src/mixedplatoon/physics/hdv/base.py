@@ -11,7 +11,7 @@ The simulator bounds the command and integrates it (ballistic update), exactly a
 from __future__ import annotations
 
 from dataclasses import asdict, fields
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -58,7 +58,7 @@ def steps_of(duration_s, dt_s: float, what: str) -> np.ndarray:
 def per_follower(params, b: int, n: int, scalar_fields: tuple[str, ...] = ()) -> dict:
     """Each field as a float (scalar parameter) or a (B, N) array (per follower: shape (N,) or
     (B, N)). ``scalar_fields`` must be one value for the whole platoon."""
-    out = {}
+    out: dict[str, Any] = {}
     for f in fields(params):
         arr = np.asarray(getattr(params, f.name), dtype=float)
         if arr.ndim == 0:

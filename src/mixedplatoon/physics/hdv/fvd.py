@@ -70,7 +70,8 @@ def equilibrium_gap(speed_mps, p: FVDParams):
 class FVDStepper:
     """Batched FVD for B platoons x N followers."""
 
-    def __init__(self, p: FVDParams, b: int, n: int, dt_s: float, seed: int = 0):
+    def __init__(self, p: FVDParams, b: int, n: int, dt_s: float,
+                 seed: int | tuple[int, ...] = 0):
         self.c = per_follower(p, b, n)
 
     def __call__(self, speed, gap, dv, accel, step):

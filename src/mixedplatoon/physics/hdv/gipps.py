@@ -85,7 +85,8 @@ def equilibrium_gap(speed_mps, p: GippsParams):
 class GippsStepper:
     """Batched Gipps for B platoons x N followers (see the module doc)."""
 
-    def __init__(self, p: GippsParams, b: int, n: int, dt_s: float, seed: int = 0):
+    def __init__(self, p: GippsParams, b: int, n: int, dt_s: float,
+                 seed: int | tuple[int, ...] = 0):
         self.c = per_follower(p, b, n, scalar_fields=("reaction_time_s",))
         n_tau = int(steps_of(p.reaction_time_s, dt_s, "Gipps reaction_time_s"))
         if n_tau < 1:

@@ -107,7 +107,8 @@ def equilibrium_gap(speed_mps, p: HDMParams):
 class HDMStepper:
     """Batched HDM for B platoons x N followers (see the module doc)."""
 
-    def __init__(self, p: HDMParams, b: int, n: int, dt_s: float, seed: int = 0):
+    def __init__(self, p: HDMParams, b: int, n: int, dt_s: float,
+                 seed: int | tuple[int, ...] = 0):
         self.c = per_follower(p, b, n, scalar_fields=_SCALAR)
         self.tr = float(p.reaction_time_s)
         self.delay = DelayLine(int(steps_of(self.tr, dt_s, "HDM reaction_time_s")))

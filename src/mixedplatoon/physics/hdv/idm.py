@@ -17,7 +17,8 @@ def idm_acceleration_scalar(speed_mps: float, gap_m: float, leader_speed_mps: fl
 
 
 class IDMStepper:
-    def __init__(self, p: IDMParams, b: int, n: int, dt_s: float, seed: int = 0):
+    def __init__(self, p: IDMParams, b: int, n: int, dt_s: float,
+                 seed: int | tuple[int, ...] = 0):
         self.p = IDMParams(**per_follower(p, b, n))
 
     def __call__(self, speed, gap, dv, accel, step):

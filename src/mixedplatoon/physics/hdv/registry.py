@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 from functools import cache
 from importlib import resources
+from typing import Any
 
 import numpy as np
 
@@ -90,7 +91,7 @@ def params_from_dict(model: str, data, where: str = "parameter set"):
                             + (f"missing {', '.join(missing)}" if missing else "")
                             + ("; " if missing and unknown else "")
                             + (f"unknown {', '.join(unknown)}" if unknown else ""))
-    values = {}
+    values: dict[str, Any] = {}
     for n in names:
         v = data[n]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -189,7 +190,8 @@ def describe(params) -> str:
     return f"{m.name}({vals})"
 
 
-def make_stepper(params, b: int, n_followers: int, dt_s: float, seed: int = 0):
+def make_stepper(params: Any, b: int, n_followers: int, dt_s: float,
+                 seed: int | tuple[int, ...] = 0) -> Any:
     return model_of(params).stepper(params, b, n_followers, dt_s, seed)
 
 
