@@ -25,6 +25,7 @@ PACKAGE_DIR = Path(__file__).resolve().parent.parent
 
 # Bottom first. Units are dotted prefixes below the package ("" is the package's __init__).
 LAYERS: tuple[tuple[str, ...], ...] = (
+    ("arraytypes",),
     ("units", "fileio", "seeding", "progress", "extras", "devtools", "resources",
      "worker_lifetime"),
     ("runner", "fuel", "topology"),
@@ -67,14 +68,15 @@ ROLES: dict[str, str] = {
     "metrics": "evaluation indexes (docs/spec.md §8)",
     "calibration": "HDV model fits on the recorded followers, their field validation",
     "module": "the M_k contract: observation, action law, safety cap",
-    "controllers": "rl (shipped modules), ctg, ACC/CACC, MPC, safety filter, registry",
+    "controllers": "rl (shipped modules), ctg, ACC/CACC, MPC, preview-QP oracle, safety filter, "
+                   "registry",
     "engines": "internal (numpy) and SUMO simulators, one signature",
     "env": "gymnasium environment of M_k, batched core, reward",
     "train": "presets, PPO wiring, checkpoints, export",
     "baselines": "ctg gain tuning on the training split",
-    "experiments": "one module per paper experiment, string stability, robustness",
-    "evaluation": "the evaluate command's harness and targets",
-    "report": "the HTML page and reproduce",
+    "experiments": "one module per paper experiment, string stability, robustness, limits",
+    "evaluation": "evaluate on the experiments' harness: inputs, sections, limits, targets, text",
+    "report": "the HTML page (verdict table first) and reproduce",
     "commands": "click commands",
     "cli": "the click group (lazy: --help imports nothing heavy)",
     "__main__": "python -m mixedplatoon",

@@ -20,6 +20,7 @@ import pandas as pd
 
 from mixedplatoon.controllers.registry import (
     CONTROLLERS,
+    SAFETY_SUFFIX,
     UnknownControllerError,
     controller_names,
     make_controller,
@@ -79,7 +80,8 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
         key = n.strip().lower()
         if key in (HDV, FIELD):
             continue  # always part of the comparison
-        if key not in CONTROLLERS and key not in OPTIONAL_CONTROLLERS:
+        base = key.removesuffix(SAFETY_SUFFIX)  # '<name>+safety': behind the safety filter
+        if base not in CONTROLLERS and key not in OPTIONAL_CONTROLLERS:
             pending = sorted(set(OPTIONAL_CONTROLLERS) - set(CONTROLLERS))
             raise UnknownControllerError(
                 f"unknown CAV controller {n!r}; available: {', '.join(controller_names())}"
@@ -104,7 +106,7 @@ def make_harness(controllers=None, engine: str = "internal", hdv=None,
     h = Harness(names, engine=engine, hdv=params)
     avail = []
     for n in names:
-        if n not in CONTROLLERS:
+        if n.removesuffix(SAFETY_SUFFIX) not in CONTROLLERS:
             h.skipped[n] = (f"{n}: not registered in controllers.registry yet "
                             f"({OPTIONAL_CONTROLLERS[n]})")
             h.note(f"skipped {h.skipped[n]}")
@@ -155,16 +157,18 @@ def build(name: str, strategy: str | None = None):
     return make_controller(name)
 
 
-def simulate(h: Harness, leaders: LeaderProfiles, topology, name: str | None,
+def simulate(h: Harness, leaders: LeaderProfiles, topology, name,
              strategy: str | None = None) -> Rollout:
-    """One batched run on the harness's engine; ``name`` None or 'idm' -> all HDV."""
+    """One batched run on the harness's engine; ``name`` None or 'idm' -> all HDV; a registry
+    name, or a controller object (reset + __call__) that is used as given."""
     from mixedplatoon.engines import get_engine
 
     sim = get_engine(h.engine)
-    if name in (None, HDV):
+    if name is None or (isinstance(name, str) and name == HDV):
         n = len(topology) if not isinstance(topology, int) else topology
         return sim(leaders, "1" * n, None, h.hdv)
-    return sim(leaders, topology, build(name, strategy), h.hdv)
+    ctrl = build(name, strategy) if isinstance(name, str) else name
+    return sim(leaders, topology, ctrl, h.hdv)
 
 
 def subset(leaders: LeaderProfiles, idx: Sequence[int]) -> LeaderProfiles:
@@ -213,6 +217,20 @@ def summary_row(label: str, metrics: RunMetrics, **extra) -> dict:
     row["per_vehicle"] = s["per_vehicle"]
     row.update(extra)
     return row
+
+
+def pooled_share_below(metrics: RunMetrics, roles_kept=("cav", "hdv")) -> float | None:
+    """Share of all follower steps (non-collided leaders) with a time gap < g_t = 0.6 s:
+    per-vehicle shares weighted by their valid steps (steps below v = 0.1 m/s count as safe,
+    as in metrics)."""
+    veh = metrics.vehicles
+    keep = (~veh["collided"].to_numpy(bool)) & veh["role"].isin(roles_kept).to_numpy()
+    share = veh.loc[keep, "share_time_gap_below_0_6"].to_numpy(float)
+    steps = veh.loc[keep, "valid_steps"].to_numpy(float)
+    ok = np.isfinite(share)
+    if not ok.any() or steps[ok].sum() == 0:
+        return None
+    return float((share[ok] * steps[ok]).sum() / steps[ok].sum())
 
 
 def vehicles_frame(label: str, metrics: RunMetrics, **columns) -> pd.DataFrame:

@@ -167,9 +167,8 @@ def check_action_fields(card: dict, where: str = "model card") -> tuple[str, dic
     gains = card.get("action_gains")
     if gains is None:
         _fail(where, "action_gains", "is missing (prior gains, residual bound, safety cap)")
-    assert isinstance(variant, str) and gains is not None  # _fail raised otherwise
     _check_field(where, "action_gains", "gains", gains, card)
-    return variant, dict(gains)
+    return str(variant), dict(gains)  # type: ignore[arg-type]  # checked: an object
 
 
 def check_tensors(tensors: Mapping[str, np.ndarray], card: dict, where: str

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from mixedplatoon.module.cap import backend
+from mixedplatoon.module.ops import ObservationBuilder
 from mixedplatoon.module.ops import command as vector_command
 from mixedplatoon.module.policy import NumpyPolicy
 from mixedplatoon.module.spec import ModuleError
@@ -41,7 +42,7 @@ class CompiledDecision:
 
     def __init__(self, policy: NumpyPolicy, leader: int, cavs: tuple[int, ...], n_rows: int,
                  name: str = "module"):
-        spec = policy.module_spec
+        spec = policy.spec
         k = spec.k
         if len(cavs) != k or tuple(cavs) != tuple(range(leader + 1, leader + 1 + k)):
             raise ModuleError(f"M_{k} needs {k} consecutive CAVs behind vehicle {leader}, "
@@ -61,13 +62,10 @@ class CompiledDecision:
         self.accels = lay.has_accels
         self.a_scale = lay.accel_scale_mps2
         base = lay.base_size(k)
+        self.extra: ObservationBuilder | None = None
         if lay.extra:
-            from mixedplatoon.module.ops import ObservationBuilder
-
-            self.extra: ObservationBuilder | None = ObservationBuilder(spec, self.n_rows)
+            self.extra = ObservationBuilder(spec, self.n_rows)
             self.extra_cols = slice(base, spec.obs_dim)
-        else:
-            self.extra = None
         self.work = policy.buffers(self.n_rows)
         law = spec.action
         self.residual = law.residual
@@ -82,6 +80,9 @@ class CompiledDecision:
 
     def observe(self, obs) -> np.ndarray:
         """The policy input (n_rows, obs_dim) float32 of this step (the shared buffer)."""
+        if obs.speed.shape[0] != self.n_rows:
+            raise ModuleError(f"controller {self.name}: observation of {obs.speed.shape[0]} "
+                              f"platoons, reset() was called for {self.n_rows}")
         cav = self.cav
         for field, scale, view in self.fills:
             np.divide(getattr(obs, field)[:, cav], scale, out=view)

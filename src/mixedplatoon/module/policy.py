@@ -27,34 +27,33 @@ class NumpyPolicy:
     low: np.ndarray
     high: np.ndarray
     path: str = ""
-    spec: ModuleSpec | None = None
+    module_spec: ModuleSpec | None = None  # None: read from the card
     _relu: bool = field(init=False, default=False)
 
     def __post_init__(self):
         if self.activation not in ("tanh", "relu"):
             raise ModuleError(f"{self.path}: unknown activation {self.activation!r}")
         self._relu = self.activation == "relu"
-        if self.spec is None:
-            self.spec = ModuleSpec.from_card(self.card, self.path or "model card")
+        if self.module_spec is None:
+            self.module_spec = ModuleSpec.from_card(self.card, self.path or "model card")
+
+    @property
+    def spec(self) -> ModuleSpec:
+        """The module contract of this policy (module.spec.ModuleSpec)."""
+        assert self.module_spec is not None  # set in __post_init__
+        return self.module_spec
 
     @property
     def k(self) -> int:
         return int(self.card["action_dim"])
 
     @property
-    def module_spec(self) -> ModuleSpec:
-        """The spec (built from the card when not given)."""
-        if self.spec is None:
-            self.spec = ModuleSpec.from_card(self.card, self.path or "model card")
-        return self.spec
-
-    @property
     def obs_variant(self) -> str:
-        return self.module_spec.observation.variant
+        return self.spec.observation.variant
 
     @property
     def action(self) -> ActionSpec:
-        return self.module_spec.action
+        return self.spec.action
 
     @property
     def obs_dim(self) -> int:
@@ -112,4 +111,5 @@ def numpy_policy(files) -> NumpyPolicy:
         obs_mean=files.obs_mean.astype(np.float32),
         obs_std=std, clip_obs=float(card["clip_obs"]) if normalized else None,
         low=np.asarray(card["action_low"], np.float32),
-        high=np.asarray(card["action_high"], np.float32), path=str(files.base), spec=files.spec)
+        high=np.asarray(card["action_high"], np.float32), path=str(files.base),
+        module_spec=files.spec)

@@ -98,7 +98,7 @@ def hdv_initial_gap_m(speed_mps: np.ndarray, params: Any) -> tuple[np.ndarray, n
     return gap, capped < speed_mps
 
 
-def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: IDMParams,
+def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: Any,
                      leader_length_m: np.ndarray, cav_controller: object | None = None,
                      notes: list[str] | None = None) -> np.ndarray:
     """Front-to-front spacings (B, N) of the followers at the initial equilibrium (module
