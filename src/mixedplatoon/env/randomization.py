@@ -123,8 +123,8 @@ class DomainRandomization:
         return out
 
 
-# The robustness suite's ranges (experiments/robustness.py: lag 0.1-0.5 s, delay 0.1-0.5 s,
-# speed noise 0.1-0.3 m/s, position noise 0.5 m, loss 10-50 %), from 0.
+# The robustness suite's ranges (experiments/robustness/conditions.py: lag 0.1-0.5 s, delay
+# 0.1-0.5 s, speed noise 0.1-0.3 m/s, position noise 0.5 m, loss 10-50 %), from 0.
 ROBUSTNESS_RANGES: dict[str, Any] = dict(
     lag_s=(0.0, 0.5), delay_steps=(0, 5), speed_noise_std=(0.0, 0.3),
     position_noise_std=(0.0, 0.5), packet_loss=(0.0, 0.5))
