@@ -161,3 +161,19 @@ def test_data_check_units_option(tmp_path):
     e.write_text("time_s,leader_position_m,leader_speed_mps\n")
     r = CliRunner().invoke(main, ["data", "check", str(e)])
     assert r.exit_code == 2 and "empty.csv: no data rows" in r.output
+
+
+def test_evaluate_reads_a_feet_leader_with_units_ft(tmp_path):
+    from click.testing import CliRunner
+
+    from mixedplatoon.cli import main
+
+    t, x, v = _trajectory(n=400)
+    f = _write(tmp_path / "feet.csv", t, x / FT, v / FT, 15.0)
+    r = CliRunner().invoke(main, ["evaluate", "--module", "1", "--leaders", str(f),
+                                  "--no-limits", "--out", str(tmp_path / "e")])
+    assert r.exit_code == 2 and "values look like feet: pass --units ft" in r.output
+    r = CliRunner().invoke(main, ["evaluate", "--module", "1", "--leaders", str(f), "--units",
+                                  "ft", "--no-limits", "--out", str(tmp_path / "e")])
+    assert r.exit_code == 0, r.output
+    assert "1 leaders" in r.output

@@ -45,8 +45,10 @@ from mixedplatoon.units import MIN_LEADER_DURATION_S
 @click.option("--limits/--no-limits", default=True, show_default=True,
               help="Also run the best linear law (gains chosen on the training split), the "
                    "full-preview QP limit and the fuel floor on the same leaders.")
+@click.option("--units", type=click.Choice(["m", "ft"]), default="m", show_default=True,
+              help="Units of a plain pair CSV given as --leaders (ft: ft, ft/s, ft/s^2).")
 def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, module_file,
-            modules_dir, controllers, engine, min_duration_s, limits):
+            modules_dir, controllers, engine, min_duration_s, limits, units):
     """Evaluate M_k on a pure-CAV subsystem behind every leader of a set."""
     from mixedplatoon.controllers.rl import ModuleError
     from mixedplatoon.evaluation import (
@@ -71,7 +73,8 @@ def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, mo
     try:
         result = evaluate_module(
             k, strategy, leaders_spec, baselines, energy_weight, preset,
-            module_file, modules_dir, engine, min_duration_s or None, limits=limits)
+            module_file, modules_dir, engine, min_duration_s or None, limits=limits,
+            units=units)
     except ModuleError as exc:
         raise InputError(f"module: {exc}") from exc
     path = write_result(out_dir, result)

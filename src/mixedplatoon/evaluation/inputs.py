@@ -40,13 +40,14 @@ def strategy_sizes(strategy: str, k: int) -> tuple[int, ...]:
         raise EvaluationError(f"--strategy {strategy!r} for --module {k}: {exc}") from exc
 
 
-def load_leaders(spec: str, min_duration_s: float | None = DEFAULT_MIN_DURATION_S
-                 ) -> list[FieldPlatoon]:
-    """'heldout' (default), 'train', shipped ids, or a path in any supported format."""
+def load_leaders(spec: str, min_duration_s: float | None = DEFAULT_MIN_DURATION_S,
+                 units: str = "m") -> list[FieldPlatoon]:
+    """'heldout' (default), 'train', shipped ids, or a path in any supported format
+    (``units`` 'm' or 'ft' for a plain pair CSV)."""
     from mixedplatoon.data import resolve_leaders
 
     try:
-        platoons = list(resolve_leaders(spec, min_duration_s))
+        platoons = list(resolve_leaders(spec, min_duration_s, units))
     except FileNotFoundError as exc:
         raise EvaluationError(f"--leaders {spec!r}: {exc}") from exc
     except (DataError, KeyError, ValueError) as exc:

@@ -33,12 +33,12 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
                     preset: str = "default", module_file=None, modules_dir=None,
                     engine: str = "internal", min_duration_s: float | None =
                     DEFAULT_MIN_DURATION_S, hdv=None, limits: bool = True,
-                    progress: bool | None = None) -> dict:
+                    progress: bool | None = None, units: str = "m") -> dict:
     """The whole evaluation as a JSON-ready dict (see the package doc). With ``limits`` the
     best linear law, the preview-QP limit and the fuel floor on the same leaders are added.
 
     ``progress``: a bar / lines over the controllers, each one batched rollout over all the
-    leaders (None: unless quiet)."""
+    leaders (None: unless quiet). ``units``: of a plain pair CSV given as ``leaders``."""
     from mixedplatoon.data.model import leader_profiles
     from mixedplatoon.progress import progress as progress_bar
 
@@ -51,7 +51,7 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
     h = harness(engine, hdv)
     if isinstance(leaders, str):
         spec = leaders
-        platoons = load_leaders(leaders, min_duration_s)
+        platoons = load_leaders(leaders, min_duration_s, units)
     else:
         spec, platoons = "given", list(leaders)
     if not platoons:
