@@ -264,3 +264,22 @@ def test_control_efficiency_cost_is_zero_at_equilibrium_behind_any_leader_length
         m = evaluate(simulate(leaders, "00", ConstantTimeGap(), IDM))
         cav = m.vehicles[m.vehicles["role"] == "cav"]
         np.testing.assert_allclose(cav["control_efficiency_cost"], 0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("leader_length", [2.5, L_V, 23.0])
+def test_module_env_starts_at_the_policy_gap_behind_any_leader_length(leader_length):
+    """The training environment uses the same lengths: CAV 1 at v + 6 ft behind the leader's
+    rear bumper, dd = 0, and a zero action keeps it there without collision."""
+    from mixedplatoon.env.core import ModuleCore
+    from mixedplatoon.env.reward import RewardConfig
+
+    leaders = LeaderProfiles.from_speeds([np.full(400, 20.0)], lengths_m=[leader_length])
+    core = ModuleCore(3, leaders, reward=RewardConfig(energy_weight=0.0), episode_steps=50)
+    core.reset(seeds=[1])
+    gap, dv, dd = core.relative_state()
+    np.testing.assert_allclose(gap, 20.0 + STANDSTILL_GAP, atol=1e-9)
+    np.testing.assert_allclose(dd, 0.0, atol=1e-9)
+    for _ in range(20):
+        _, _, term, _, _ = core.step(np.zeros((1, 3)))
+        assert not term[0]
+    np.testing.assert_allclose(core.relative_state()[0], 20.0 + STANDSTILL_GAP, atol=1e-9)
