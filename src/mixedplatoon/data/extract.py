@@ -40,7 +40,7 @@ class Chain:
 
     @property
     def vehicle_ids(self) -> tuple[str, ...]:
-        return (self.records[0].leader_id,) + tuple(r.follower_id for r in self.records)
+        return (self.records[0].leader_id,) + tuple(r.follower()[0] for r in self.records)
 
     @property
     def id(self) -> str:
@@ -57,9 +57,8 @@ class Chain:
                                    r0.leader_speed_mps[lo:lo + n], r0.leader_length_m, r0.dt_s)]
         for r in self.records:
             lo = self.start_frame - r.start_frame
-            tracks.append(consistent_track(r.follower_id, r.follower_position_m[lo],
-                                           r.follower_speed_mps[lo:lo + n], r.follower_length_m,
-                                           r.dt_s))
+            fid, fx, fv, fl = r.follower()
+            tracks.append(consistent_track(fid, fx[lo], fv[lo:lo + n], fl, r.dt_s))
         return FieldPlatoon(self.id, r0.source, tuple(tracks), r0.lane, self.start_frame,
                             r0.dt_s)
 
@@ -119,7 +118,7 @@ def vehicle_groups(records: Sequence[PairRecord]) -> list[set[str]]:
     for r in records:
         a = find(r.leader_id)
         if r.has_follower:
-            b = find(r.follower_id)
+            b = find(r.follower()[0])
             if a != b:
                 parent[max(a, b)] = min(a, b)
     groups: dict[str, set[str]] = defaultdict(set)

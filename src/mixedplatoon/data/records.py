@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
-from mixedplatoon.units import DT_S
+from mixedplatoon.units import DT_S, VEHICLE_LENGTH_M
 
 
 @dataclass(frozen=True)
@@ -59,9 +59,17 @@ class PairRecord:
     def frames(self) -> np.ndarray:
         return self.start_frame + np.arange(self.n_samples)
 
+    def follower(self) -> tuple[str, np.ndarray, np.ndarray, float]:
+        """(id, positions, speeds, length) of the recorded follower; ValueError if none."""
+        fid, fx, fv = self.follower_id, self.follower_position_m, self.follower_speed_mps
+        if fid is None or fx is None or fv is None:
+            raise ValueError(f"record {self.id} has no recorded follower")
+        length = VEHICLE_LENGTH_M if self.follower_length_m is None else self.follower_length_m
+        return fid, fx, fv, float(length)
+
     def recorded_gap_m(self) -> np.ndarray:
         """Bumper gap from the recorded positions: x_leader - x_follower - leader length."""
-        return self.leader_position_m - self.follower_position_m - self.leader_length_m
+        return self.leader_position_m - self.follower()[1] - self.leader_length_m
 
 
 def integrate_positions(x0_m, speed_mps: np.ndarray, dt_s: float = DT_S) -> np.ndarray:
@@ -91,9 +99,8 @@ def record_to_platoon(rec: PairRecord, lo: int = 0, hi: int | None = None,
     vehicles = [consistent_track(rec.leader_id, rec.leader_position_m[lo],
                                  rec.leader_speed_mps[sl], rec.leader_length_m, rec.dt_s)]
     if with_follower and rec.has_follower:
-        vehicles.append(consistent_track(rec.follower_id, rec.follower_position_m[lo],
-                                         rec.follower_speed_mps[sl], rec.follower_length_m,
-                                         rec.dt_s))
+        fid, fx, fv, fl = rec.follower()
+        vehicles.append(consistent_track(fid, fx[lo], fv[sl], fl, rec.dt_s))
     rid = rec.id if (lo, hi) == (0, rec.n_samples) else f"{rec.id}@{rec.start_frame + lo}"
     return FieldPlatoon(rid, rec.source, tuple(vehicles), rec.lane, rec.start_frame + lo,
                         rec.dt_s)

@@ -62,7 +62,7 @@ def make_split(records: Sequence[PairRecord], seed: int = SPLIT_SEED,
             break
         held.add(int(gi))
         count += int(pairs_in[gi])
-    split = {"train": [], "heldout": []}
+    split: dict[str, list[str]] = {"train": [], "heldout": []}
     for r in records:
         split["heldout" if group_of[r.leader_id] in held else "train"].append(r.id)
     return {
@@ -184,18 +184,18 @@ def resolve_leaders(spec: str, min_duration_s: float | None = None,
         from mixedplatoon.data.synthetic import synthetic_leader
 
         got = synthetic_leader(spec)
-        out = [got] if isinstance(got, FieldPlatoon) else list(got)
+        out: list[FieldPlatoon] = [got] if isinstance(got, FieldPlatoon) else list(got)
     else:
         spec = _canonical(spec)
         head, _, tail = spec.partition(":")
         if head in SPLITS and tail in ("", *SOURCES):
             out = shipped_platoons(head, tail or "all")
         elif ":chain:" in spec:
-            found = [c for c in shipped_chains() if c.id == spec]
-            if not found:
+            chain = [c for c in shipped_chains() if c.id == spec]
+            if not chain:
                 raise DataError(f"no shipped chain {spec!r} (see `mixedplatoon data list "
                                 f"--chains`)")
-            out = [found[0].to_platoon()]
+            out = [chain[0].to_platoon()]
         elif head in ("A", "B") and tail and not Path(spec).exists():
             found = [r for r in _shipped_records() if r.id == spec]
             if not found:

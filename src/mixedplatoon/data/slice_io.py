@@ -30,15 +30,15 @@ def write_slice(records: Sequence[PairRecord], path, meta: dict | None = None) -
                  leader_id=r.leader_id, leader_length_m=r.leader_length_m,
                  follower_id=r.follower_id, follower_length_m=r.follower_length_m,
                  upstream_split=r.upstream_split, dt_s=r.dt_s) for r in records]
-    follower = {k: np.concatenate([getattr(r, k) if r.has_follower else e
-                                   for r, e in zip(records, nan, strict=True)])
-                for k in _ARRAYS[2:]}
+    follower = [r.follower() if r.has_follower else ("", e, e, 0.0)
+                for r, e in zip(records, nan, strict=True)]
     np.savez_compressed(
         path,
         n_samples=n,
         leader_position_m=np.concatenate([r.leader_position_m for r in records]),
         leader_speed_mps=np.concatenate([r.leader_speed_mps for r in records]),
-        **follower,
+        follower_position_m=np.concatenate([f[1] for f in follower]),
+        follower_speed_mps=np.concatenate([f[2] for f in follower]),
         records=np.array(json.dumps(info)),
         meta=np.array(json.dumps(meta or {})),
     )

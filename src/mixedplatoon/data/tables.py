@@ -11,7 +11,7 @@ Policies (the same for every format, docs/data.md):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -56,14 +56,14 @@ def make_records(result: LoadResult, base_id: str, source: str, lane, frames: np
     for k, sl in enumerate(segments):
         rid = f"{base_id}:{k}" if multi else base_id
         lid, lx, lv, ll = leader
-        kw = {}
-        if follower is not None:
-            fid, fx, fv, fl = follower
-            kw = dict(follower_id=str(fid), follower_position_m=np.asarray(fx[sl], float),
-                      follower_speed_mps=np.asarray(fv[sl], float), follower_length_m=float(fl))
         rec = PairRecord(rid, source, None if lane is None else int(lane), int(frames[sl][0]),
                          str(lid), np.asarray(lx[sl], float), np.asarray(lv[sl], float),
-                         float(ll), upstream_split=upstream_split, **kw)
+                         float(ll), upstream_split=upstream_split)
+        if follower is not None:
+            fid, fx, fv, fl = follower
+            rec = replace(rec, follower_id=str(fid), follower_position_m=np.asarray(fx[sl], float),
+                          follower_speed_mps=np.asarray(fv[sl], float),
+                          follower_length_m=float(fl))
         if rec.has_follower:
             gap = rec.recorded_gap_m()
             if np.any(gap <= 0):
