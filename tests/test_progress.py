@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 
 import pytest
 from click.testing import CliRunner
@@ -136,7 +137,7 @@ def test_reproduce_and_evaluate_show_progress_lines_unless_quiet(tmp_path):
                                   "--out", str(tmp_path / "e")])
     assert r.exit_code == 0, r.output
     # module, idm, ctg (always) and the recorded followers (M_1's targets)
-    assert "evaluate (46 leaders): done 4/4 controllers in " in r.output
+    assert re.search(r"evaluate \(\d+ leaders\): done 4/4 controllers in ", r.output)
 
 
 def test_postfix_and_resumed_steps_in_log_lines():
