@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import io
-import re
 
 import pytest
 from click.testing import CliRunner
@@ -136,8 +135,12 @@ def test_reproduce_and_evaluate_show_progress_lines_unless_quiet(tmp_path):
     r = CliRunner().invoke(main, ["evaluate", "--module", "1", "--controllers", "idm",
                                   "--out", str(tmp_path / "e")])
     assert r.exit_code == 0, r.output
-    # module, idm, ctg (always) and the recorded followers (M_1's targets)
-    assert re.search(r"evaluate \(\d+ leaders\): done 4/4 controllers in ", r.output)
+    # module, idm, ctg (always), the recorded followers (M_1's targets) and the limits
+    from mixedplatoon.data import heldout_leaders
+    from mixedplatoon.units import MIN_LEADER_DURATION_S
+
+    n = len(heldout_leaders(MIN_LEADER_DURATION_S))
+    assert f"evaluate ({n} leaders): done 5/5 controllers in " in r.output
 
 
 def test_postfix_and_resumed_steps_in_log_lines():

@@ -117,6 +117,9 @@ OPTIONS = {
     "safety": lambda n: click.option(
         "--safety", is_flag=True,
         help="Also run every CAV controller wrapped in the safety filter ('<name>+safety')."),
+    # limits
+    "sizes": lambda n: click.option("--sizes", type=INT_RANGE, default=None,
+                                    help="Module sizes k, e.g. '1,5' or '1-5' [default: 1,5]."),
     # string stability
     "followers": lambda n: click.option("--followers", type=click.IntRange(min=1), default=None,
                                         help="Followers of each pure platoon [default: 5]."),
