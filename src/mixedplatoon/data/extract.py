@@ -57,8 +57,8 @@ class Chain:
                                    r0.leader_speed_mps[lo:lo + n], r0.leader_length_m, r0.dt_s)]
         for r in self.records:
             lo = self.start_frame - r.start_frame
-            f_id, f_x, f_v, f_len = r.follower()
-            tracks.append(consistent_track(f_id, f_x[lo], f_v[lo:lo + n], f_len, r.dt_s))
+            fid, fx, fv, fl = r.follower()
+            tracks.append(consistent_track(fid, fx[lo], fv[lo:lo + n], fl, r.dt_s))
         return FieldPlatoon(self.id, r0.source, tuple(tracks), r0.lane, self.start_frame,
                             r0.dt_s)
 

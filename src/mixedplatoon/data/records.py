@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from mixedplatoon.data.model import DataError, FieldPlatoon, VehicleTrack
-from mixedplatoon.units import DT_S
+from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
+from mixedplatoon.units import DT_S, VEHICLE_LENGTH_M
 
 
 @dataclass(frozen=True)
@@ -60,13 +60,12 @@ class PairRecord:
         return self.start_frame + np.arange(self.n_samples)
 
     def follower(self) -> tuple[str, np.ndarray, np.ndarray, float]:
-        """(id, positions m, speeds m/s, length m) of the recorded follower; DataError naming
-        the pair if it has none."""
-        if (self.follower_id is None or self.follower_position_m is None
-                or self.follower_speed_mps is None or self.follower_length_m is None):
-            raise DataError(f"pair {self.id}: no recorded follower")
-        return (self.follower_id, self.follower_position_m, self.follower_speed_mps,
-                self.follower_length_m)
+        """(id, positions, speeds, length) of the recorded follower; ValueError if none."""
+        fid, fx, fv = self.follower_id, self.follower_position_m, self.follower_speed_mps
+        if fid is None or fx is None or fv is None:
+            raise ValueError(f"record {self.id} has no recorded follower")
+        length = VEHICLE_LENGTH_M if self.follower_length_m is None else self.follower_length_m
+        return fid, fx, fv, float(length)
 
     def recorded_gap_m(self) -> np.ndarray:
         """Bumper gap from the recorded positions: x_leader - x_follower - leader length."""
@@ -100,8 +99,8 @@ def record_to_platoon(rec: PairRecord, lo: int = 0, hi: int | None = None,
     vehicles = [consistent_track(rec.leader_id, rec.leader_position_m[lo],
                                  rec.leader_speed_mps[sl], rec.leader_length_m, rec.dt_s)]
     if with_follower and rec.has_follower:
-        f_id, f_x, f_v, f_len = rec.follower()
-        vehicles.append(consistent_track(f_id, f_x[lo], f_v[sl], f_len, rec.dt_s))
+        fid, fx, fv, fl = rec.follower()
+        vehicles.append(consistent_track(fid, fx[lo], fv[sl], fl, rec.dt_s))
     rid = rec.id if (lo, hi) == (0, rec.n_samples) else f"{rec.id}@{rec.start_frame + lo}"
     return FieldPlatoon(rid, rec.source, tuple(vehicles), rec.lane, rec.start_frame + lo,
                         rec.dt_s)

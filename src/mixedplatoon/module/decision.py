@@ -68,8 +68,8 @@ class CompiledDecision:
             self.extra_cols = slice(base, spec.obs_dim)
         self.work = policy.buffers(self.n_rows)
         law = spec.action
-        self.residual = law.residual
-        self.backend = BACKEND
+        self.residual = law.uses_state  # a prior and/or the cap: not the raw output
+        self.backend = BACKEND if law.residual else "numpy"  # kernels: the residual law
         if self.backend == "scalar" and self.n_rows * k > SCALAR_MAX_CAVS:
             self.backend = "numpy"
         self.kernel: Any = backend(self.backend).decide_rows if self.backend != "numpy" else None
@@ -94,7 +94,7 @@ class CompiledDecision:
             s, c = obs.speed[:, cav], obs.accel
             self.buf[:, self.extra_cols] = self.extra(
                 s, obs.gap[:, cav], obs.dv[:, cav], obs.dd[:, cav], c[:, self.leader],
-                c[:, cav])[:, self.extra_cols]
+                c[:, cav], step=obs.step)[:, self.extra_cols]
         return self.buf
 
     def __call__(self, obs, out: np.ndarray) -> None:

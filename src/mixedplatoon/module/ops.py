@@ -74,14 +74,16 @@ class ObservationBuilder:
         for blk, st in zip(self.blocks, self.states, strict=True):
             blk.reset_rows(st, mask)
 
-    def __call__(self, speed, gap, dv, dd, leader_accel=None, prev_action=None) -> np.ndarray:
+    def __call__(self, speed, gap, dv, dd, leader_accel=None, prev_action=None,
+                 step=None) -> np.ndarray:
         base = observe_base(self.spec, speed, gap, dv, dd, leader_accel, prev_action)
         if not self.blocks:
             return base
         q = {"speed": np.asarray(speed, float), "gap": np.asarray(gap, float),
              "dv": np.asarray(dv, float), "dd": np.asarray(dd, float),
              "leader_accel": None if leader_accel is None else np.asarray(leader_accel, float),
-             "prev_accel": None if prev_action is None else np.asarray(prev_action, float)}
+             "prev_accel": None if prev_action is None else np.asarray(prev_action, float),
+             "step": step}
         parts = [base]
         for blk, st in zip(self.blocks, self.states, strict=True):
             out = np.zeros((base.shape[0], blk.size(self.spec.k)), np.float32)
@@ -107,12 +109,15 @@ def command(law, output, dd, dv, pred_accel, gap=None, speed=None,
     ``guard_margin_m``); the total is capped there (never below a_min).
     """
     u = np.asarray(output, dtype=float)
-    if not law.residual:
+    if not law.uses_state:
         return u
     lo, hi = law.bounds()
-    cmd = residual_command(u, np.asarray(dd, dtype=float), np.asarray(dv, dtype=float),
-                           np.asarray(pred_accel, dtype=float), law.spacing_gain,
-                           law.speed_gain, law.feedforward_gain, lo, hi)
+    if law.residual:
+        cmd = residual_command(u, np.asarray(dd, dtype=float), np.asarray(dv, dtype=float),
+                               np.asarray(pred_accel, dtype=float), law.spacing_gain,
+                               law.speed_gain, law.feedforward_gain, lo, hi)
+    else:  # direct-capped: the policy's own acceleration, only capped below
+        cmd = np.clip(u, lo, hi)
     if law.safety_guard:
         if gap is None or speed is None or pred_speed is None:
             raise ActionError("the safety guard needs gap, speed and pred_speed")

@@ -172,6 +172,12 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
     every = checkpoint_every or max(1, 40_000 // (p.n_steps * p.n_envs))
     model = make_model(venv, p, seed)  # resumed: the preset's learner, then the saved tensors
     meta0 = {"iteration": 0, "csv_rows": 0, "wall_s": 0.0}
+    if ckpt is None and p.extra.get("bc"):  # behaviour-cloning warm start (train.warmstart)
+        from mixedplatoon.train.warmstart import warm_start
+
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "warm_start.json",
+                          json.dumps(warm_start(model, venv, k, p.extra["bc"], seed)))
     wall_file = out / "checkpoints" / "WALL"
     if ckpt is not None:
         try:
@@ -236,6 +242,10 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
                 "guided_start": guided is not None, "n_envs": p.n_envs,
                 "reward_config": dataclasses.asdict(core_of(venv).reward_cfg),
                 "training_leaders": int(pool.size), **core_of(venv).spec.to_card()}
+        if (out / "warm_start.json").exists():
+            card["warm_start"] = json.loads((out / "warm_start.json").read_text())
+        if p.extra.get("deviations"):
+            card["deviations_from_paper"] = p.extra["deviations"]
         module_path = save_module(model, out / "module", card, vecnorm(venv))[0]
     if plot and rewards:
         from mixedplatoon.train.plot import plot_training_curves
