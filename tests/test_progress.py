@@ -155,3 +155,14 @@ def test_postfix_and_resumed_steps_in_log_lines():
     assert lines[0] == "train: skipped 4 steps (resumed from the checkpoint)"
     assert lines[1].startswith("train: 6/10 (60 %)") and lines[1].endswith("ep_rew=1.50, eps=3")
     assert lines[-1].endswith("4 skipped, ep_rew=1.50, eps=3")
+
+
+def test_experiment_runs_are_counted(tmp_path):
+    from mixedplatoon.cli import main
+
+    r = CliRunner().invoke(main, ["experiment", "two-vehicle", "--controllers", "ctg,ctg-ff",
+                                  "--max-leaders", "1", "--out", str(tmp_path)])
+    assert r.exit_code == 0, r.output
+    # ctg and ctg-ff behind the pairs, plus the recorded-follower reference: batched runs
+    line = next(ln for ln in r.output.splitlines() if ln.startswith("two_vehicle runs: done"))
+    assert int(line.split()[3]) >= 2 and "last: " in line

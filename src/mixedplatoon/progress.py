@@ -13,7 +13,8 @@ quiet.
 
 - On a terminal (stderr is a tty) a tqdm bar is drawn on stderr.
 - Otherwise (CI logs, pipes, files) whole lines are printed, never a redraw: one per step for
-  short runs, else one at every 10 % and at most every 30 s, plus a closing line with the time.
+  short runs, else one at every 10 % and at most every 30 s (unknown length: the first step,
+  then at most one every 5 s), plus a closing line with the time.
 - ``skipped=N`` (or ``bar.skip(N)``) says that N steps were already done (a resumed run or cached
   cells); they count towards the total and are named in the lines.
 - ``quiet=True``, :func:`set_quiet` (the CLI's ``mixedplatoon --quiet``) or the environment
@@ -34,6 +35,7 @@ QUIET_ENV = "MIXEDPLATOON_QUIET"
 # Log mode: every step is a line up to this many steps; beyond it, a line per 10 % or 30 s.
 _EVERY_STEP_UP_TO = 20
 _LINE_EVERY_S = 30.0
+_UNKNOWN_LINE_EVERY_S = 5.0
 
 
 def set_quiet(quiet: bool = True) -> None:
@@ -166,7 +168,9 @@ class Progress:
         now = time.perf_counter()
         if self.total is not None and self.done >= self.total:
             return False  # the closing line reports the end
-        if self.total is not None and self.total <= _EVERY_STEP_UP_TO:
+        if self.total is None:  # unknown length: the first step, then at most every 5 s
+            return self.done == 1 or now - self._last_line_t >= _UNKNOWN_LINE_EVERY_S
+        if self.total <= _EVERY_STEP_UP_TO:
             return True
         decile = self._decile()
         if decile > self._last_decile:

@@ -68,10 +68,22 @@ def split_options(name: str, options: dict) -> tuple[dict, dict]:
 
 
 def run(name: str, out_dir, **options) -> dict:
-    """Run experiment ``name``; an option it does not take is an UnknownOptionError."""
+    """Run experiment ``name``; an option it does not take is an UnknownOptionError.
+
+    Progress: one line (or a bar on a terminal) per batched run of the harness, i.e. per
+    controller and leader set (experiments.common.simulate), unless quiet."""
+    from mixedplatoon.experiments.common import RUN_PROGRESS
+    from mixedplatoon.progress import progress
+
     _, unknown = split_options(name, options)
     if unknown:
         raise UnknownOptionError(
             f"experiment {name} does not take {', '.join(sorted(unknown))} (it takes: "
             f"{', '.join(options_of(name))})")
-    return get(name).run(out_dir, **options)
+    key = name.strip().lower().replace("-", "_")
+    with progress(desc=f"{key} runs", unit="run") as bar:
+        token = RUN_PROGRESS.set(bar)
+        try:
+            return get(name).run(out_dir, **options)
+        finally:
+            RUN_PROGRESS.reset(token)

@@ -9,6 +9,7 @@ controller at all raises ``UnknownControllerError``.
 
 from __future__ import annotations
 
+import contextvars
 import inspect
 import math
 from collections.abc import Sequence
@@ -157,6 +158,10 @@ def build(name: str, strategy: str | None = None):
     return make_controller(name)
 
 
+# The progress of the experiment being run (set by catalog.run): one step per batched run.
+RUN_PROGRESS: contextvars.ContextVar = contextvars.ContextVar("run_progress", default=None)
+
+
 def simulate(h: Harness, leaders: LeaderProfiles, topology, name,
              strategy: str | None = None) -> Rollout:
     """One batched run on the harness's engine; ``name`` None or 'idm' -> all HDV; a registry
@@ -166,9 +171,16 @@ def simulate(h: Harness, leaders: LeaderProfiles, topology, name,
     sim = get_engine(h.engine)
     if name is None or (isinstance(name, str) and name == HDV):
         n = len(topology) if not isinstance(topology, int) else topology
-        return sim(leaders, "1" * n, None, h.hdv)
-    ctrl = build(name, strategy) if isinstance(name, str) else name
-    return sim(leaders, topology, ctrl, h.hdv)
+        out = sim(leaders, "1" * n, None, h.hdv)
+    else:
+        ctrl = build(name, strategy) if isinstance(name, str) else name
+        out = sim(leaders, topology, ctrl, h.hdv)
+    bar = RUN_PROGRESS.get()
+    if bar is not None:
+        label = name if isinstance(name, str) else HDV if name is None else type(name).__name__
+        bar.set_postfix(f"last: {label}")
+        bar.update()
+    return out
 
 
 def subset(leaders: LeaderProfiles, idx: Sequence[int]) -> LeaderProfiles:
