@@ -84,14 +84,14 @@ class CellStore:
         path.unlink(missing_ok=True)
         return False
 
-    def get(self, key: dict):
+    def get(self, key: dict) -> Any:
         path = self.path(key)
         why, result = self._problem(key, path)
         if why is not None:
             raise ValueError(f"cell {path} is damaged: {why}")
         return result
 
-    def put(self, key: dict, result) -> None:
+    def put(self, key: dict, result: Any) -> None:
         atomic_write_json(self.path(key), {"key": key, "result": result})
 
     def all(self) -> list[dict]:

@@ -26,7 +26,7 @@ class HDVStepper(Protocol):
                  accel_mps2: np.ndarray, step: int) -> np.ndarray: ...
 
 
-def check_fields(params, model: str, allow_zero: tuple[str, ...] = (),
+def check_fields(params: Any, model: str, allow_zero: tuple[str, ...] = (),
                  integer: tuple[str, ...] = ()) -> None:
     """Every field finite and > 0 (>= 0 for ``allow_zero``; whole numbers for ``integer``)."""
     for f in fields(params):
@@ -41,11 +41,11 @@ def check_fields(params, model: str, allow_zero: tuple[str, ...] = (),
                 + (" and a whole number" if f.name in integer else "") + f", got {value}")
 
 
-def params_to_dict(params) -> dict:
+def params_to_dict(params: Any) -> dict:
     return {k: np.asarray(v).tolist() for k, v in asdict(params).items()}
 
 
-def steps_of(duration_s, dt_s: float, what: str) -> np.ndarray:
+def steps_of(duration_s: float | np.ndarray, dt_s: float, what: str) -> np.ndarray:
     """A duration as whole time steps; refuses one that is not a multiple of dt (the models'
     update is tied to the time step)."""
     d = np.asarray(duration_s, dtype=float)
@@ -55,7 +55,7 @@ def steps_of(duration_s, dt_s: float, what: str) -> np.ndarray:
     return n.astype(np.int64)
 
 
-def per_follower(params, b: int, n: int, scalar_fields: tuple[str, ...] = ()) -> dict:
+def per_follower(params: Any, b: int, n: int, scalar_fields: tuple[str, ...] = ()) -> dict:
     """Each field as a float (scalar parameter) or a (B, N) array (per follower: shape (N,) or
     (B, N)). ``scalar_fields`` must be one value for the whole platoon."""
     out: dict[str, Any] = {}

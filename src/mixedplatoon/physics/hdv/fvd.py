@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -39,7 +40,7 @@ class FVDParams:
 JIANG2001 = FVDParams()  # the paper's values (its Fig. 1-4 set)
 
 
-def optimal_speed(gap_m, p: FVDParams):
+def optimal_speed(gap_m: float | np.ndarray, p: FVDParams) -> Any:
     return p.speed_offset_mps + p.speed_amplitude_mps * np.tanh(
         p.gap_scale_per_m * gap_m - p.gap_offset)
 
@@ -58,7 +59,7 @@ def fvd_acceleration(speed_mps: float, gap_m: float, leader_speed_mps: float,
 MAX_EQUILIBRIUM_SHARE = 0.99
 
 
-def equilibrium_gap(speed_mps, p: FVDParams):
+def equilibrium_gap(speed_mps: float | np.ndarray, p: FVDParams) -> np.ndarray:
     """Gap with V(s) = v: s = (artanh((v - V1) / V2) + C2) / C1, floored at 0 (see
     MAX_EQUILIBRIUM_SHARE above V1 + V2)."""
     v = np.asarray(speed_mps, dtype=float)
@@ -74,7 +75,8 @@ class FVDStepper:
                  seed: int | tuple[int, ...] = 0):
         self.c = per_follower(p, b, n)
 
-    def __call__(self, speed, gap, dv, accel, step):
+    def __call__(self, speed: np.ndarray, gap: np.ndarray, dv: np.ndarray, accel: np.ndarray,
+                 step: int) -> np.ndarray:
         c = self.c
         v = speed[:, 1:]
         v_opt = c["speed_offset_mps"] + c["speed_amplitude_mps"] * np.tanh(

@@ -46,7 +46,8 @@ class GippsParams:
 GIPPS1981 = GippsParams(20.0, 1.7, 3.4, 3.2, 2.0, 0.7)
 
 
-def gipps_speed(speed_mps, gap_m, leader_speed_mps, p: GippsParams):
+def gipps_speed(speed_mps: float, gap_m: float, leader_speed_mps: float,
+                p: GippsParams) -> float:
     """Scalar reference: Gipps' speed tau after the given state (floats)."""
     v, tau = float(speed_mps), float(p.reaction_time_s)
     big_v, a, b = float(p.desired_speed_mps), float(p.max_accel_mps2), float(p.comfort_decel_mps2)
@@ -57,7 +58,8 @@ def gipps_speed(speed_mps, gap_m, leader_speed_mps, p: GippsParams):
     return max(0.0, min(v_acc, v_dec))
 
 
-def gipps_speed_batched(v, gap, v_lead, c: dict):
+def gipps_speed_batched(v: np.ndarray, gap: np.ndarray, v_lead: np.ndarray,
+                        c: dict) -> np.ndarray:
     """Gipps' speed tau ahead for arrays; ``c`` from per_follower (floats or (B, N) arrays)."""
     tau, big_v, a, b = (c["reaction_time_s"], c["desired_speed_mps"], c["max_accel_mps2"],
                         c["comfort_decel_mps2"])
@@ -69,7 +71,7 @@ def gipps_speed_batched(v, gap, v_lead, c: dict):
     return np.maximum(0.0, np.minimum(v_acc, v_dec))
 
 
-def equilibrium_gap(speed_mps, p: GippsParams):
+def equilibrium_gap(speed_mps: float | np.ndarray, p: GippsParams) -> np.ndarray:
     """Bumper gap at which Gipps holds speed v behind a leader at v:
     s_e = s0 + 1.5 v tau + v^2 (1/b - 1/b_hat) / 2 (v_dec = v). Above the desired speed V no
     gap holds v (v_acc < v); the same gap is then the start, and the driver slows towards V."""
@@ -94,7 +96,8 @@ class GippsStepper:
         self.delay = DelayLine(n_tau - 1)
         self.inv_dt = 1.0 / dt_s
 
-    def __call__(self, speed, gap, dv, accel, step):
+    def __call__(self, speed: np.ndarray, gap: np.ndarray, dv: np.ndarray, accel: np.ndarray,
+                 step: int) -> np.ndarray:
         v_now = speed[:, 1:]
         v, g, d = self.delay.push(step, v_now, gap[:, 1:], dv[:, 1:])
         target = gipps_speed_batched(v, g, v + d, self.c)

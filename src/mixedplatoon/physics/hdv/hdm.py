@@ -24,6 +24,7 @@ With n_a = 1, no anticipation and no errors this is "IDM with a reaction delay".
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,7 +75,8 @@ ILLUSTRATIVE = HDMParams(reaction_time_s=0.6, anticipated_vehicles=3, temporal_a
                          gap_error_rel=0.05, inverse_ttc_error_per_s=0.01)
 
 
-def hdm_acceleration(speed_mps: float, accel_mps2: float, gaps_ahead_m, speeds_ahead_mps,
+def hdm_acceleration(speed_mps: float, accel_mps2: float, gaps_ahead_m: Sequence[float],
+                     speeds_ahead_mps: Sequence[float],
                      p: HDMParams, w_gap: float = 0.0, w_rate: float = 0.0) -> float:
     """Scalar reference: HDM acceleration from the (already delayed) state of one driver.
 
@@ -99,7 +101,7 @@ def hdm_acceleration(speed_mps: float, accel_mps2: float, gaps_ahead_m, speeds_a
     return am * (1.0 - (v_est / v0) ** delta - total / norm)
 
 
-def equilibrium_gap(speed_mps, p: HDMParams):
+def equilibrium_gap(speed_mps: float | np.ndarray, p: HDMParams) -> np.ndarray:
     """IDM's equilibrium gap (the 1/C_m normalisation keeps it for every n_a)."""
     return idm_equilibrium_gap(speed_mps, p.idm())
 
@@ -123,7 +125,8 @@ class HDMStepper:
             decay = math.exp(-dt_s / float(p.error_correlation_time_s))
             self.decay, self.kick = decay, math.sqrt(1.0 - decay * decay)
 
-    def __call__(self, speed, gap, dv, accel, step):
+    def __call__(self, speed: np.ndarray, gap: np.ndarray, dv: np.ndarray, accel: np.ndarray,
+                 step: int) -> np.ndarray:
         c = self.c
         sp, g, acc = self.delay.push(step, speed, gap, accel)
         v = sp[:, 1:]

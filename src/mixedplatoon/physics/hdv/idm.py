@@ -21,6 +21,7 @@ class IDMStepper:
                  seed: int | tuple[int, ...] = 0):
         self.p = IDMParams(**per_follower(p, b, n))
 
-    def __call__(self, speed, gap, dv, accel, step):
+    def __call__(self, speed: np.ndarray, gap: np.ndarray, dv: np.ndarray, accel: np.ndarray,
+                 step: int) -> np.ndarray:
         v = speed[:, 1:]
         return np.asarray(idm_acceleration(v, gap[:, 1:], v + dv[:, 1:], self.p))

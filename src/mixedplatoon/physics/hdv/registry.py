@@ -64,7 +64,7 @@ def get_model(name: str) -> HDVModel:
     return MODELS[key]
 
 
-def model_of(params) -> HDVModel:
+def model_of(params: Any) -> HDVModel:
     for m in MODELS.values():
         if type(params) is m.params_type:
             return m
@@ -78,7 +78,7 @@ def preset_names(model: str) -> tuple[str, ...]:
     return ("calibrated", *m.literature)
 
 
-def params_from_dict(model: str, data, where: str = "parameter set"):
+def params_from_dict(model: str, data: Any, where: str = "parameter set") -> Any:
     """A model's parameter set from a JSON-like dict: exactly its fields, finite numbers."""
     m = get_model(model)
     if not isinstance(data, dict):
@@ -126,7 +126,7 @@ def calibrated_file(model: str) -> dict:
         raise HDVModelError(f"resources/hdv/{name}: not JSON ({exc})") from None
 
 
-def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET):
+def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET) -> Any:
     """A named parameter set of a model (HDVModelError if either is unknown or missing)."""
     m = get_model(model)
     key = str(preset).strip().lower().replace("_", "-")
@@ -146,7 +146,7 @@ def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET):
                         f"{', '.join(preset_names(m.name))}")
 
 
-def resolve_hdv(spec=None):
+def resolve_hdv(spec: Any = None) -> Any:
     """A parameter object from a parameter object, None (the default HDV), 'model',
     'model:preset' or an IDM preset name alone."""
     if spec is None:
@@ -182,7 +182,7 @@ def hdv_spec_from_options(model: str | None, preset: str | None) -> str | None:
     return hdv_spec(f"{model or DEFAULT_MODEL}:{preset or DEFAULT_PRESET}")
 
 
-def describe(params) -> str:
+def describe(params: Any) -> str:
     """'model' and the parameter values, one line."""
     m = model_of(params)
     vals = ", ".join(f"{f.name}={np.round(np.asarray(getattr(params, f.name), float), 4)}"
@@ -195,5 +195,5 @@ def make_stepper(params: Any, b: int, n_followers: int, dt_s: float,
     return model_of(params).stepper(params, b, n_followers, dt_s, seed)
 
 
-def equilibrium_gap(params, speed_mps):
+def equilibrium_gap(params: Any, speed_mps: float | np.ndarray) -> np.ndarray:
     return model_of(params).equilibrium_gap(speed_mps, params)
