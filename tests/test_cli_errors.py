@@ -340,3 +340,14 @@ def test_safety_suffix_is_one_vocabulary(tmp_path):
     assert res.exit_code == 0, res.output
     rows = json.loads((tmp_path / "t" / "metrics.json").read_text())["table"]
     assert {"ctg", "ctg+safety"} <= {r.get("controller") for r in rows}
+
+
+def test_tune_baselines_is_a_cli_command(tmp_path):
+    out = tmp_path / "tune.json"
+    res = invoke(["tune-baselines", "--controllers", "ctg", "--max-leaders", "1",
+                  "--no-robust", "--no-heldout-check", "--out", out])
+    assert res.exit_code == 0, res.output
+    assert "ctg: tuned k_s=" in res.output and "tune-baselines: done" in res.output
+    data = json.loads(out.read_text())
+    assert data["split"] == "train" and list(data["baselines"]) == ["ctg"]
+    assert_one_line_error(invoke(["tune-baselines", "--controllers", "mpc"]), "ctg and ctg-ff")

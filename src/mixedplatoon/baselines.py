@@ -101,8 +101,9 @@ def robust_options():
 
 
 def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
-                n_cavs: int = N_CAVS, hdv=None, options=None) -> list[dict]:
-    """Metrics of each gain triple over all leaders of ``lp`` (one batched run per chunk)."""
+                n_cavs: int = N_CAVS, hdv=None, options=None, bar=None) -> list[dict]:
+    """Metrics of each gain triple over all leaders of ``lp`` (one batched run per chunk);
+    ``bar`` (a mixedplatoon.progress.Progress) advances by the gain triples scored."""
     from mixedplatoon.engines.internal import simulate
     from mixedplatoon.metrics import evaluate
     from mixedplatoon.physics.idm import idm_preset
@@ -116,6 +117,8 @@ def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
         g = np.repeat(np.asarray(chunk, float), nb, axis=0)
         ctrl = GainGrid(g[:, 0], g[:, 1], g[:, 2])
         m = evaluate(simulate(tile_leaders(lp, len(chunk)), "0" * n_cavs, ctrl, hdv, options))
+        if bar is not None:
+            bar.update(len(chunk))
         plat, veh = m.platoons, m.vehicles
         for j, gain in enumerate(chunk):
             rows = slice(j * nb, (j + 1) * nb)
@@ -170,7 +173,8 @@ def training_profiles(max_leaders: int | None = None) -> LeaderProfiles:
 
 
 def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
-         grids: dict | None = None, heldout_check: bool = True, robust: bool = True) -> dict:
+         grids: dict | None = None, heldout_check: bool = True, robust: bool = True,
+         progress: bool | None = None) -> dict:
     """Grid-search each linear baseline's gains on ``leaders`` (default: the training split).
 
     Returns per name: the default's row, the best row (with J), and the whole grid; with
@@ -182,13 +186,21 @@ def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
                            + (f"; with lag {ROBUST_LAG_S} s + delay {ROBUST_DELAY_STEPS} steps: "
                               f"0 collisions, DR5 <= {MAX_ROBUST_DR:g}" if robust else ""),
               "n_cavs": N_CAVS, "n_leaders": lp.n_platoons, "split": "train", "baselines": {}}
+    from mixedplatoon.progress import progress as progress_bar
+
+    cands = {name: (grids or {}).get(name) or grid(name) for name in names}
+    bar = progress_bar(total=sum((1 + len(c)) * (1 + robust) + 2 * heldout_check
+                                 for c in cands.values()),
+                       desc="tune-baselines", unit="gain set",
+                       quiet=None if progress is None else not progress)
     for name in names:
         t0 = time.perf_counter()
         default = DEFAULT_GAINS[name]
-        cand = (grids or {}).get(name) or grid(name)
-        rows = score_gains(lp, [default, *cand])
+        cand = cands[name]
+        rows = score_gains(lp, [default, *cand], bar=bar)
         if robust:
-            for r, rr in zip(rows, score_gains(lp, [default, *cand], options=robust_options()),
+            for r, rr in zip(rows, score_gains(lp, [default, *cand], options=robust_options(),
+                                               bar=bar),
                              strict=True):
                 r["robust"] = {key: rr[key] for key in ("n_collided", "running_cost",
                                                         "fuel_ml_per_s", "dr_last",
@@ -205,10 +217,11 @@ def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
             from mixedplatoon.data import heldout_leaders, leader_profiles
 
             hp = leader_profiles(heldout_leaders(MIN_LEADER_DURATION_S))
-            d, b = score_gains(hp, [default, (best["k_s"], best["k_v"], best["k_a"])])
+            d, b = score_gains(hp, [default, (best["k_s"], best["k_v"], best["k_a"])], bar=bar)
             entry["heldout"] = {"default": d, "tuned": b,
                                 "note": "reported only; the gains were chosen on train"}
         result["baselines"][name] = entry
+    bar.close()
     return result
 
 
