@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import cast
 
+from mixedplatoon.data.model import FieldPlatoon
 from mixedplatoon.evaluation.inputs import (
     BASELINES,
     DEFAULT_MIN_DURATION_S,
@@ -53,7 +55,7 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
         spec = leaders
         platoons = load_leaders(leaders, min_duration_s, units)
     else:
-        spec, platoons = "given", list(leaders)
+        spec, platoons = "given", list(cast(Sequence[FieldPlatoon], leaders))
     if not platoons:
         raise EvaluationError("no leaders to evaluate on")
     ctrl = module_controller(k, strategy, energy_weight, preset, module_file, modules_dir)

@@ -13,6 +13,8 @@ bound when the action variant says so.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from mixedplatoon.module.ops import ctgff_prior
@@ -94,7 +96,7 @@ def warm_start(model, venv, k: int, settings: dict, seed: int) -> dict:
 
     g = settings["gains"]
     gains = tuple(g[int(k)] if isinstance(g, dict) else g)
-    inner = venv.venv if isinstance(venv, VecNormalize) else venv
+    inner: Any = venv.venv if isinstance(venv, VecNormalize) else venv
     core = inner.core
     saved = core.get_state()
     obs, target = collect(core, gains, int(settings.get("steps", 300)),
