@@ -351,3 +351,11 @@ def test_tune_baselines_is_a_cli_command(tmp_path):
     data = json.loads(out.read_text())
     assert data["split"] == "train" and list(data["baselines"]) == ["ctg"]
     assert_one_line_error(invoke(["tune-baselines", "--controllers", "mpc"]), "ctg and ctg-ff")
+
+
+def test_data_build_slice_is_a_cli_command(tmp_path):
+    res = invoke(["data", "build-slice", tmp_path, "--out", tmp_path / "o"])
+    assert_one_line_error(res, "no i80_0400_0415")  # an empty folder: named, nothing built
+    assert not (tmp_path / "o").exists()
+    res = invoke(["data", "--help"])
+    assert "build-slice" in res.output and "check" in res.output

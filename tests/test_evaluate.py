@@ -168,5 +168,5 @@ def test_strategy_must_sum_to_k_and_unknown_leaders(mods, tmp_path):
     r = CliRunner().invoke(command, ["--module", "1", "--leaders", "heldout:Z", "--modules-dir",
                                      str(mods), "--out", str(tmp_path)])
     assert r.exit_code == 2 and "heldout:Z" in r.output
-    with pytest.raises(EvaluationError, match="unknown --baseline"):
+    with pytest.raises(EvaluationError, match="unknown baseline"):
         evaluate_module(1, "cooperative", LEADERS[:1], ["mpc"], modules_dir=mods)

@@ -11,11 +11,17 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from mixedplatoon.data.model import DataError
 from mixedplatoon.data.set_a import set_a_records
 from mixedplatoon.data.set_b import set_b_records
 from mixedplatoon.data.shipped import SPLIT_NAME, make_split
 from mixedplatoon.data.slice_io import SLICE_NAME, write_slice
 from mixedplatoon.data.tables import DEFAULT_MIN_SEGMENT_S
+
+
+class NgsimFolderError(DataError, FileNotFoundError):
+    """The folder holds no NGSIM set A file and set B folder (a FileNotFoundError too)."""
+
 
 SET_A_FILE = "i80_0400_0415_emd_cf_pairs_lanes123_metric.parquet"
 SET_B_DIR = "zhang_reconstructed_cf_pairs_ft"
@@ -25,7 +31,7 @@ def find_ngsim_dir(shared: Path) -> Path:
     for cand in (shared, shared / "ngsim", shared / "data" / "ngsim"):
         if (cand / SET_A_FILE).exists() and (cand / SET_B_DIR).is_dir():
             return cand
-    raise FileNotFoundError(f"{shared}: no {SET_A_FILE} and {SET_B_DIR}/ found under it")
+    raise NgsimFolderError(f"{shared}: no {SET_A_FILE} and {SET_B_DIR}/ found under it")
 
 
 def build(shared, out_dir=None) -> dict:

@@ -49,7 +49,7 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
     sizes = strategy_sizes(strategy, k)
     bad = [b for b in baselines if b not in BASELINES]
     if bad:
-        raise EvaluationError(f"unknown --baseline {bad[0]!r}: use {', '.join(BASELINES)}")
+        raise EvaluationError(f"unknown baseline {bad[0]!r}: use {', '.join(BASELINES)}")
     h = harness(engine, hdv)
     if isinstance(leaders, str):
         spec = leaders
