@@ -8,6 +8,7 @@ SUMO MSCFModel_ACC gains 0.23 / 0.07 and t_hw = 1.0 s.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,7 +25,7 @@ class ConstantTimeGap:
     feedforward_gain: float = 0.0  # k_a on the predecessor's acceleration (ctg-ff when > 0)
     name: str = "ctg"
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         return None
 
     def __call__(self, obs: Observation) -> np.ndarray:
@@ -47,10 +48,10 @@ class MilanesACC:
     min_gap_m: float = 2.0  # standstill bumper gap
     name: str = "acc"
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         return None
 
-    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology) -> np.ndarray:
+    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology: Sequence[int] | str) -> np.ndarray:
         """Bumper gap (B, N) at which this law holds a steady speed: s0 + t_hw v."""
         return self.min_gap_m + self.time_gap_s * np.asarray(speed_mps)
 

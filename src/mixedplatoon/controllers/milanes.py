@@ -50,7 +50,9 @@ every run starts in) instead of SUMO's minGap + t v + margin.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -145,7 +147,7 @@ class SumoACC:
         self._gap_mode: np.ndarray = np.zeros((0, 0), dtype=bool)
         self._cav: np.ndarray = np.zeros(0, dtype=bool)
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         topo = parse_topology(topology)
         self._cav = np.array([False] + [t == CAV for t in topo])
         self._gap_mode = np.zeros((n_platoons, len(topo)), dtype=bool)  # SUMO starts in 0
@@ -165,7 +167,8 @@ class SumoACC:
             e = e - sumo_dynamic_margin(v)
         return e
 
-    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology=None) -> np.ndarray:
+    def equilibrium_gap_m(self, speed_mps: np.ndarray,
+                          topology: Sequence[int] | str | None = None) -> np.ndarray:
         """Bumper gap (B, N) where the spacing error e is 0 at a steady speed (a = 0)."""
         v = np.asarray(speed_mps, dtype=float)
         if self.spacing == "paper":  # e = dd + (tau* - t) v = 0
@@ -266,14 +269,14 @@ class SumoCACC:
         self._cav: np.ndarray = np.zeros(0, dtype=bool)
         self._pred_cav: np.ndarray = np.zeros(0, dtype=bool)
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         topo = parse_topology(topology)
         self._cav = np.array([False] + [t == CAV for t in topo])
         self._pred_cav = self._cav[:-1].copy()  # predecessor of follower i is vehicle i-1
         self._gap_mode = np.zeros((n_platoons, len(topo)), dtype=bool)
         self.acc.reset(n_platoons, topology)
 
-    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology) -> np.ndarray:
+    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology: Sequence[int] | str) -> np.ndarray:
         """Bumper gap (B, N) at a steady speed: the CACC law's behind a CAV, else the
         embedded ACC's."""
         v = np.asarray(speed_mps, dtype=float)
@@ -339,11 +342,11 @@ class SumoCACC:
         return a
 
 
-def make_acc(**options) -> SumoACC:
+def make_acc(**options: Any) -> SumoACC:
     """Registry factory for ``acc`` (SUMO-faithful; ``spacing="paper"`` for the aligned one)."""
     return SumoACC(**options)
 
 
-def make_cacc(**options) -> SumoCACC:
+def make_cacc(**options: Any) -> SumoCACC:
     """Registry factory for ``cacc``."""
     return SumoCACC(**options)

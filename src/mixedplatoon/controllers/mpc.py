@@ -44,6 +44,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
@@ -75,16 +76,16 @@ class QPLayout:
     soft: bool
     slack_per_step: bool = False  # one slack per (CAV, step), else one per CAV over the horizon
 
-    def x(self, j, t):
+    def x(self, j: Any, t: Any) -> Any:  # ints or index arrays
         return j * (self.horizon + 1) + t
 
-    def v(self, j, t):
+    def v(self, j: Any, t: Any) -> Any:  # ints or index arrays
         return self.k * (self.horizon + 1) + j * (self.horizon + 1) + t
 
-    def u(self, j, t):
+    def u(self, j: Any, t: Any) -> Any:  # ints or index arrays
         return 2 * self.k * (self.horizon + 1) + j * self.horizon + t
 
-    def s(self, j, t):  # t = 1..H
+    def s(self, j: Any, t: Any) -> Any:  # t = 1..H; ints or index arrays
         base = 2 * self.k * (self.horizon + 1) + self.k * self.horizon
         if self.slack_per_step:
             return base + j * self.horizon + t - 1
@@ -285,7 +286,7 @@ class MPCController:
     def reset(
         self,
         n_platoons: int,
-        topology,
+        topology: tuple[int, ...],
         subsystems: Sequence[Subsystem] | None = None,
     ) -> None:
         import osqp
@@ -350,7 +351,8 @@ class MPCController:
         np.cumsum((v[:, 1:] + v[:, :-1]) * (0.5 * h), axis=1, out=x[:, 1:])
         return x, v
 
-    def qp_vectors(self, obs: Observation, s: Subsystem, upstream=None):
+    def qp_vectors(self, obs: Observation, s: Subsystem, upstream: Any = None) -> tuple[np.ndarray,
+                   np.ndarray, np.ndarray]:
         """q, l, u (B, n / m) of subsystem ``s`` for all platoons, built with numpy.
 
         ``upstream``: (x_abs, v, ok) of the leader's own plan this step, (B, H+1) each and
@@ -454,6 +456,6 @@ class MPCController:
         return out
 
 
-def make_mpc(**options) -> MPCController:
+def make_mpc(**options: Any) -> MPCController:
     """Registry factory for ``mpc``."""
     return MPCController(**options)

@@ -139,13 +139,13 @@ def _solve(xl, vl, k, w, leader_length, dt, a_min, a_max, vmax, warm, soft, lead
     n_s = k * (n - 1) if soft else 0
     nz = 2 * n_p + k * m + n_s
 
-    def P(j, t):
+    def P(j: int, t: int):
         return j * n + t
 
-    def U(j, t):
+    def U(j: int, t: int):
         return n_p + j * n + t
 
-    def A_(j, t):
+    def A_(j: int, t: int):
         return 2 * n_p + j * m + t
 
     jj, tt = np.meshgrid(np.arange(k), np.arange(m), indexing="ij")
@@ -284,7 +284,7 @@ class PlanReplay:
         for b, p in enumerate(self.plans):
             self.table[b, : p.accel_mps2.shape[1]] = p.accel_mps2.T
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         if n_platoons != len(self.plans) or tuple(topology) != (0,) * self.k:
             raise ValueError(f"plans are for {len(self.plans)} platoons of {self.k} CAVs, got "
                              f"{n_platoons} platoons with topology {tuple(topology)}")

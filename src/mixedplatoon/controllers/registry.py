@@ -8,6 +8,7 @@ The simulate command (and later experiments) pick controllers here. Extend with
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 from mixedplatoon.controllers.linear import ConstantTimeGap, MilanesACC
 from mixedplatoon.controllers.milanes import make_acc, make_cacc
@@ -87,7 +88,7 @@ def controller_names() -> tuple[str, ...]:
     return tuple(sorted(CONTROLLERS))
 
 
-def make_controller(name: str, **options) -> Controller:
+def make_controller(name: str, **options: Any) -> Controller:
     """A fresh controller instance for ``name`` (case-insensitive).
 
     A ``strategy`` option goes to subsystem controllers (rl, rl0, mpc) and is dropped for

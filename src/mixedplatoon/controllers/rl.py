@@ -72,7 +72,7 @@ class ModuleController:
         self.policies: list[NumpyPolicy] = []
         self.decisions: list[CompiledDecision] = []
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         self.subsystems = decompose(topology, strategy=self.strategy)
         self.policies = [self.policy_for(s.size) for s in self.subsystems]
         self.decisions = [compile_decision(p, s, n_platoons, self.name)

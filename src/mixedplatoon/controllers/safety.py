@@ -40,13 +40,13 @@ _UNSAFE_TOL_M = 1e-9  # a state counts as outside S when its value is below m by
 
 
 def safety_value(
-    gap_m,
-    speed_mps,
-    pred_speed_mps,
+    gap_m: np.ndarray | float,
+    speed_mps: np.ndarray | float,
+    pred_speed_mps: np.ndarray | float,
     decel_mps2: float = -ACCEL_MIN_MPS2,
-    pred_decel_mps2=None,
+    pred_decel_mps2: np.ndarray | float | None = None,
     dt_s: float = DT_S,
-):
+) -> np.ndarray:
     """min(g, g + D_bp(v_p) - D_b(v)): the smallest sampled gap if both vehicles brake fully
     from now on (exact for pred_decel >= decel). The state is safe with margin m iff >= m."""
     bp = decel_mps2 if pred_decel_mps2 is None else pred_decel_mps2
@@ -58,14 +58,14 @@ def safety_value(
 
 
 def safe_acceleration_bound(
-    gap_m,
-    speed_mps,
-    pred_speed_mps,
+    gap_m: np.ndarray | float,
+    speed_mps: np.ndarray | float,
+    pred_speed_mps: np.ndarray | float,
     min_gap_m: float = DEFAULT_MIN_GAP_M,
     decel_mps2: float = -ACCEL_MIN_MPS2,
-    pred_decel_mps2=None,
+    pred_decel_mps2: np.ndarray | float | None = None,
     dt_s: float = DT_S,
-):
+) -> np.ndarray:
     """The largest acceleration a* for this step that keeps the next state in the safe set for
     every predecessor acceleration in [-pred_decel, +inf). Arrays broadcast.
 
@@ -183,7 +183,7 @@ class SafetyFilter:
         self._cav = np.zeros(1, dtype=bool)
         self._pred_decel = np.array([decel])
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         self.inner.reset(n_platoons, topology)
         topo = tuple(int(t) for t in topology)
         v = len(topo) + 1

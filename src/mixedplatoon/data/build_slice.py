@@ -9,6 +9,7 @@ resources/ngsim_slice.npz and resources/split.json (by default inside the instal
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 from mixedplatoon.data.model import DataError
@@ -34,7 +35,7 @@ def find_ngsim_dir(shared: Path) -> Path:
     raise NgsimFolderError(f"{shared}: no {SET_A_FILE} and {SET_B_DIR}/ found under it")
 
 
-def build(shared, out_dir=None) -> dict:
+def build(shared: str | os.PathLike[str], out_dir: str | os.PathLike[str] | None = None) -> dict:
     ngsim = find_ngsim_dir(Path(shared))
     a = set_a_records(ngsim / SET_A_FILE, lanes=(1, 2, 3), cars_only=True,
                       min_segment_s=DEFAULT_MIN_SEGMENT_S)

@@ -7,6 +7,7 @@ sets A and B are trimmed of their end effects (end_effects.py), like the shipped
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pandas as pd
@@ -27,7 +28,7 @@ from mixedplatoon.data.tables import (
 )
 
 
-def detect_format(path) -> str:
+def detect_format(path: str | os.PathLike[str]) -> str:
     """'A', 'B', 'raw', 'plain', 'plain-dir' or 'slice' for a file or directory; DataError if
     none fits."""
     path = Path(path)
@@ -76,7 +77,8 @@ def detect_format(path) -> str:
     )
 
 
-def load_records(path, min_segment_s: float = DEFAULT_MIN_SEGMENT_S, units: str = "m",
+def load_records(path: str | os.PathLike[str], min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
+                 units: str = "m",
                  trim: bool = True) -> LoadResult:
     """Records of any supported file or directory (format detected). ``units`` ('m' or 'ft')
     applies to plain files only; ``trim``: cut the end effects of sets A and B."""
@@ -107,7 +109,7 @@ def load_records(path, min_segment_s: float = DEFAULT_MIN_SEGMENT_S, units: str 
     return out
 
 
-def load_any(path, min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
+def load_any(path: str | os.PathLike[str], min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
              units: str = "m") -> list[FieldPlatoon]:
     """FieldPlatoons from any supported file or directory; DataError naming the file if the
     format cannot be recognised or the content is invalid."""

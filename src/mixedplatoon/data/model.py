@@ -4,10 +4,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mixedplatoon.units import DT_S
+
+if TYPE_CHECKING:
+    from mixedplatoon.physics.rollout import LeaderProfiles
 
 
 class DataError(ValueError):
@@ -65,7 +69,7 @@ class FieldPlatoon:
         return np.arange(self.n_samples) * self.dt_s
 
 
-def leader_profiles(platoons: Sequence[FieldPlatoon]):
+def leader_profiles(platoons: Sequence[FieldPlatoon]) -> LeaderProfiles:
     """Stack the leaders of field platoons into the simulator's LeaderProfiles (padded)."""
     from mixedplatoon.physics.rollout import LeaderProfiles
 

@@ -9,6 +9,7 @@ feet, the error says "values look like feet: pass --units ft". Rows must be in t
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +35,7 @@ PLAIN_OPTIONAL = ("leader_length_m", "leader_accel_mps2", "follower_accel_mps2",
                   "follower_length_m")
 
 
-def plain_records(path, min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
+def plain_records(path: str | os.PathLike[str], min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
                   units: str = "m") -> LoadResult:
     """The project's per-pair CSV; leader-only if the follower columns are absent."""
     if units not in LENGTH_UNITS:
@@ -87,12 +88,12 @@ def plain_records(path, min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
     return result
 
 
-def load_plain(path, min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
+def load_plain(path: str | os.PathLike[str], min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
                units: str = "m") -> list[FieldPlatoon]:
     return records_to_platoons(plain_records(path, min_segment_s, units).records)
 
 
-def write_plain(platoon: FieldPlatoon, path) -> Path:
+def write_plain(platoon: FieldPlatoon, path: str | os.PathLike[str]) -> Path:
     """Write a FieldPlatoon's leader (and first follower) in the plain format (SI)."""
     lead = platoon.leader
     cols = {"time_s": platoon.time_s, "leader_position_m": lead.position_m,

@@ -8,6 +8,8 @@ vehicle keeps its own v_Length (a truck leader is as long as the file says).
 from __future__ import annotations
 
 import gzip
+import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -57,7 +59,8 @@ def _read_raw(path: Path) -> pd.DataFrame:
     return df
 
 
-def raw_ngsim_records(path, lanes=None, cars_only: bool = True,
+def raw_ngsim_records(path: str | os.PathLike[str], lanes: Sequence[int] | None = None,
+                      cars_only: bool = True,
                       min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> LoadResult:
     """Raw NGSIM trajectories (feet) -> leader/follower records.
 
@@ -112,6 +115,7 @@ def raw_ngsim_records(path, lanes=None, cars_only: bool = True,
     return result
 
 
-def load_raw_ngsim(path, lanes=None, cars_only: bool = True,
+def load_raw_ngsim(path: str | os.PathLike[str], lanes: Sequence[int] | None = None,
+                   cars_only: bool = True,
                    min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
     return records_to_platoons(raw_ngsim_records(path, lanes, cars_only, min_segment_s).records)

@@ -72,7 +72,8 @@ class PairRecord:
         return self.leader_position_m - self.follower()[1] - self.leader_length_m
 
 
-def integrate_positions(x0_m, speed_mps: np.ndarray, dt_s: float = DT_S) -> np.ndarray:
+def integrate_positions(x0_m: np.ndarray | float, speed_mps: np.ndarray,
+                        dt_s: float = DT_S) -> np.ndarray:
     """Ballistic positions from a speed series (last axis = time) and initial positions."""
     speed = np.asarray(speed_mps, dtype=float)
     x0 = np.asarray(x0_m, dtype=float)

@@ -6,6 +6,8 @@ The table is sorted by (pair_id, frame_id) first. Column table: docs/data.md.
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +33,8 @@ SET_A_COLUMNS = (
 )
 
 
-def set_a_records(path, lanes=None, cars_only: bool = True,
+def set_a_records(path: str | os.PathLike[str], lanes: Sequence[int] | None = None,
+                  cars_only: bool = True,
                   min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> LoadResult:
     """Set A (EMD I-80 pairs table, metric) -> records, one per pair_id piece."""
     path = Path(path)
@@ -80,6 +83,7 @@ def set_a_records(path, lanes=None, cars_only: bool = True,
     return result
 
 
-def load_set_a(path, lanes=None, cars_only: bool = True,
+def load_set_a(path: str | os.PathLike[str], lanes: Sequence[int] | None = None,
+               cars_only: bool = True,
                min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
     return records_to_platoons(set_a_records(path, lanes, cars_only, min_segment_s).records)

@@ -6,6 +6,7 @@ raises). Set B has no class column (its leaders are 3.4-5.7 m). Column table: do
 
 from __future__ import annotations
 
+import os
 import re
 from pathlib import Path
 
@@ -61,7 +62,8 @@ def _set_b_files(directory: Path) -> list[dict]:
     return out
 
 
-def set_b_records(directory, min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> LoadResult:
+def set_b_records(directory: str | os.PathLike[str],
+                  min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> LoadResult:
     """Set B (a directory of per-pair CSVs in feet, or one such file) -> records.
 
     Follower lengths are not in the files: a follower that leads another pair of the set
@@ -102,5 +104,6 @@ def set_b_records(directory, min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> Lo
     return result
 
 
-def load_set_b(directory, min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
+def load_set_b(directory: str | os.PathLike[str],
+               min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
     return records_to_platoons(set_b_records(directory, min_segment_s).records)

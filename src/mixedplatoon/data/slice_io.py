@@ -8,10 +8,12 @@ end_effects.py). Rebuilt from the shared data by `mixedplatoon data build-slice`
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Sequence
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +24,8 @@ SLICE_NAME = "ngsim_slice.npz"
 _ARRAYS = ("leader_position_m", "leader_speed_mps", "follower_position_m", "follower_speed_mps")
 
 
-def write_slice(records: Sequence[PairRecord], path, meta: dict | None = None) -> Path:
+def write_slice(records: Sequence[PairRecord], path: str | os.PathLike[str],
+                meta: dict | None = None) -> Path:
     path = Path(path)
     n = np.array([r.n_samples for r in records], dtype=np.int64)
     nan = [np.full(r.n_samples, np.nan) for r in records]
@@ -45,7 +48,7 @@ def write_slice(records: Sequence[PairRecord], path, meta: dict | None = None) -
     return path
 
 
-def read_slice(path) -> list[PairRecord]:
+def read_slice(path: str | os.PathLike[str]) -> list[PairRecord]:
     try:
         z = np.load(path, allow_pickle=False)
         info = json.loads(str(z["records"]))
@@ -67,7 +70,7 @@ def read_slice(path) -> list[PairRecord]:
     return out
 
 
-def resource(name: str):
+def resource(name: str) -> Any:
     return resources.files("mixedplatoon.resources").joinpath(name)
 
 

@@ -10,6 +10,7 @@ them, so a synthetic leader obeys the simulator's kinematics. See docs/simulate.
 
 from __future__ import annotations
 
+from typing import Any
 from urllib.parse import parse_qsl
 
 import numpy as np
@@ -42,7 +43,7 @@ def is_synthetic(spec: str) -> bool:
     return isinstance(spec, str) and spec.strip().lower().startswith(PREFIX)
 
 
-def parse_spec(spec: str, **overrides) -> tuple[str, dict[str, float]]:
+def parse_spec(spec: str, **overrides: Any) -> tuple[str, dict[str, float]]:
     """'synthetic:sine?period=20' -> ('sine', {all parameters with defaults filled in})."""
     if not is_synthetic(spec):
         raise SyntheticSpecError(f"{spec!r} is not a synthetic spec (write e.g. 'synthetic:brake')")
@@ -152,7 +153,7 @@ def synthetic_leader(
     duration_s: float = DEFAULT_DURATION_S,
     seed: int = 0,
     dt_s: float = DT_S,
-    **params,
+    **params: Any,
 ) -> list[FieldPlatoon]:
     """One leader-only FieldPlatoon built from a synthetic spec (see the module doc).
 

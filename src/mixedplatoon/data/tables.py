@@ -11,6 +11,8 @@ Policies (the same for every format, docs/data.md):
 
 from __future__ import annotations
 
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -41,7 +43,8 @@ def min_samples(min_segment_s: float, dt_s: float = DT_S) -> int:
     return max(2, int(round(min_segment_s / dt_s)) + 1)
 
 
-def make_records(result: LoadResult, base_id: str, source: str, lane, frames: np.ndarray,
+def make_records(result: LoadResult, base_id: str, source: str, lane: int | None,
+                 frames: np.ndarray,
                  leader: tuple, follower: tuple | None, min_n: int,
                  upstream_split: str | None = None) -> None:
     """Split one pair at frame gaps, apply the overlap policy, append records to ``result``.
@@ -78,7 +81,7 @@ def _unreadable(path: Path, exc: Exception) -> DataError:
     return DataError(f"{path}: cannot be read as a table: {exc}")
 
 
-def read_table(path: Path, columns=None) -> pd.DataFrame:
+def read_table(path: Path, columns: Sequence[str] | None = None) -> pd.DataFrame:
     """A parquet or CSV(.gz) table (optionally only ``columns``); DataError if unreadable or if
     it has no data row."""
     name = path.name.lower()
@@ -109,7 +112,8 @@ def columns_of(path: Path) -> list[str]:
         raise _unreadable(path, exc) from exc
 
 
-def column(df: pd.DataFrame, name: str, path, rows) -> np.ndarray:
+def column(df: pd.DataFrame, name: str, path: str | os.PathLike[str],
+           rows: np.ndarray | None) -> np.ndarray:
     """A numeric, finite column as float; DataError naming file, column, row and value."""
     s = df[name]
     values = np.asarray(s.astype(object) if isinstance(s.dtype, pd.CategoricalDtype) else s)

@@ -55,7 +55,8 @@ def require_columns(columns: Iterable[str], required: Sequence[str], path: str,
         )
 
 
-def to_float(values, path: str, column: str, rows: np.ndarray | None = None) -> np.ndarray:
+def to_float(values: np.ndarray, path: str, column: str,
+             rows: np.ndarray | None = None) -> np.ndarray:
     """Convert a column to float; a non-numeric cell raises naming its row and value."""
     raw = np.asarray(values)
     try:
@@ -104,7 +105,8 @@ def check_range(values: np.ndarray, path: str, column: str, lo: float | None, hi
         )
 
 
-def check_speed(values, path, column, rows=None, unit_hint=True) -> None:
+def check_speed(values: np.ndarray, path: str, column: str,
+                rows: np.ndarray | None = None, unit_hint: bool = True) -> None:
     check_finite(values, path, column, rows)
     check_range(values, path, column, 0.0, None, rows, "speeds cannot be negative")
     check_range(
@@ -114,13 +116,15 @@ def check_speed(values, path, column, rows=None, unit_hint=True) -> None:
     )
 
 
-def check_length(values, path, column, rows=None) -> None:
+def check_length(values: np.ndarray, path: str, column: str,
+                 rows: np.ndarray | None = None) -> None:
     check_finite(values, path, column, rows)
     check_range(values, path, column, MIN_PLAUSIBLE_LENGTH_M, MAX_PLAUSIBLE_LENGTH_M, rows,
                 "implausible vehicle length in m: is the column in feet (wrong units)?")
 
 
-def check_accel(values, path, column, rows=None) -> None:
+def check_accel(values: np.ndarray, path: str, column: str,
+                rows: np.ndarray | None = None) -> None:
     check_finite(values, path, column, rows)
     check_range(values, path, column, -MAX_PLAUSIBLE_ACCEL_MPS2, MAX_PLAUSIBLE_ACCEL_MPS2, rows,
                 "implausible acceleration in m/s^2: is the column in ft/s^2 (wrong units)?")
