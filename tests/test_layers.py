@@ -11,16 +11,6 @@ from mixedplatoon.devtools import layers as L
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 
-# Known arrows that other pieces of work remove (the data split moves slice reading below the
-# shipped data). Each entry
-# must still be reported, so this set can only shrink: delete an entry when its fix lands.
-PENDING: set[str] = set()
-
-
-def _key(problem: str) -> str:
-    return re.sub(r", line \d+.*$", "", problem)
-
-
 @pytest.fixture(scope="module")
 def problems() -> list[str]:
     return L.violations()
@@ -31,19 +21,11 @@ def test_every_module_is_in_a_layer(problems):
 
 
 def test_no_upward_or_sideways_import(problems):
-    bad = [p for p in problems if p.startswith(("upward", "sideways")) and _key(p) not in PENDING]
-    assert bad == []
+    assert [p for p in problems if p.startswith(("upward", "sideways"))] == []
 
 
 def test_no_import_cycle(problems):
-    bad = [p for p in problems if p.startswith("import cycle") and p not in PENDING]
-    assert bad == []
-
-
-def test_pending_arrows_still_exist(problems):
-    """An entry of PENDING that no longer occurs must be deleted (the set only shrinks)."""
-    found = {_key(p) for p in problems}
-    assert PENDING - found == set()
+    assert [p for p in problems if p.startswith("import cycle")] == []
 
 
 def test_function_level_imports_are_arrows(tmp_path):
@@ -62,7 +44,8 @@ def test_function_level_imports_are_arrows(tmp_path):
     assert [(a.target, a.line, a.lazy) for a in arrows] == [
         ("units", 2, False), ("experiments.common", 4, True), ("report.page", 5, True)]
     found = L.violations(arrows)
-    assert any(p.startswith("upward import: physics.rollout (layer 2 'physics') -> "
+    level = L.layer_index()["physics"]
+    assert any(p.startswith(f"upward import: physics.rollout (layer {level} 'physics') -> "
                             "experiments.common") and "inside a function" in p for p in found)
     assert not any("-> units" in p for p in found)
 
