@@ -70,7 +70,8 @@ MEAN_COLUMNS = (
 MIN_COLUMNS = ("min_speed_mps", "min_gap_m", "min_time_gap_s")
 
 
-def reference_indices(topology: Sequence[int], reference: str | Sequence[int] = "platoon"):
+def reference_indices(topology: Sequence[int],
+                      reference: str | Sequence[int] = "platoon") -> np.ndarray:
     """Reference vehicle of each vehicle's dampening ratio, an int array (V,).
 
     'platoon': vehicle 0 (the platoon leader) for every vehicle (the paper's cumulative ratio
@@ -144,7 +145,7 @@ def vehicle_metrics_arrays(
     control = _masked_mean(Q_SPACING * dd_ft**2 + Q_SPEED * dv_ft**2, mask, count)
     control[:, 0] = np.nan
     comfort = _masked_mean(COMFORT_WEIGHT * m_to_ft(a) ** 2, mask, count)
-    fuel = _masked_mean(vt_micro(v, a), mask, count)
+    fuel = _masked_mean(np.asarray(vt_micro(v, a)), mask, count)
 
     mean_speed = _masked_mean(v, mask, count)
     min_speed = _masked_min(v, mask)
@@ -330,7 +331,7 @@ def improvement_ratios(run: RunMetrics, reference: RunMetrics) -> dict:
     }
 
 
-def reduction_pct(value, reference) -> float | None:
+def reduction_pct(value: float | None, reference: float | None) -> float | None:
     """100 (reference - value) / reference: % reduction of a cost against a reference (None
     where either is missing or not finite, or the reference is 0)."""
     if value is None or reference is None:

@@ -32,7 +32,7 @@ def module_command(output, dd, dv, pred_accel, spec: ActionSpec, gap=None, speed
 
 def command_from_platoon(output, obs, subsystem, spec: ActionSpec) -> np.ndarray:
     """``module_command`` on a physics.rollout.Observation and a topology.Subsystem."""
-    if not spec.residual:
+    if not spec.uses_state:
         return np.asarray(output, dtype=float)
     cols = list(subsystem.cavs)
     preds = [subsystem.leader, *cols[:-1]]

@@ -8,7 +8,7 @@ MODULE_FORMAT = "mixedplatoon-module-v1"
 # own names: the reward 'v2' is not this layout.
 OBS_VARIANTS = ("paper", "accels")
 LEGACY_OBS_VARIANTS = {"v2": "accels"}
-ACTION_VARIANTS = ("direct", "residual-ctgff")
+ACTION_VARIANTS = ("direct", "direct-capped", "residual-ctgff")
 
 
 class ModuleError(ValueError):
