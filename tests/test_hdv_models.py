@@ -226,3 +226,27 @@ def test_named_errors():
     assert params_from_dict("gipps", good) == GIPPS
     assert resolve_hdv("treiber2000") == TREIBER2000 and isinstance(
         resolve_hdv("idm:treiber2000"), IDMParams)
+
+
+def test_heterogeneous_drivers_are_seeded_whole_driver_draws():
+    from mixedplatoon.physics.hdv.population import DriverPopulation
+
+    drivers = np.array([[1.0, 2.5], [2.0, 3.0], [3.5, 4.0]])  # (s0, b) of three drivers
+    pop = DriverPopulation(GIPPS, ("min_gap_m", "comfort_decel_mps2"), drivers, seed=5)
+    p = pop.draw(4, 6)
+    v, a = np.asarray(p.min_gap_m), np.asarray(p.comfort_decel_mps2)
+    assert v.shape == (4, 6) and p.reaction_time_s == GIPPS.reaction_time_s
+    # every HDV is one whole driver: its (V, a) is a row of the population
+    pairs = set(zip(v.ravel().tolist(), a.ravel().tolist(), strict=True))
+    assert pairs <= {tuple(r) for r in drivers.tolist()} and len(pairs) > 1
+    assert np.array_equal(v, np.asarray(pop.draw(4, 6).min_gap_m))
+    other = DriverPopulation(GIPPS, pop.names, drivers, seed=6).draw(4, 6)
+    assert not np.array_equal(v, np.asarray(other.min_gap_m))
+    lp = LeaderProfiles.from_speeds([_leader(300, 7)] * 4)
+    r1 = simulate(lp, "111111", None, pop)
+    r2 = simulate(lp, "111111", None, p)
+    assert np.array_equal(r1.speed, r2.speed)
+    # the four identical leaders see different drivers
+    assert not np.allclose(r1.position[0], r1.position[1])
+    with pytest.raises(HDVModelError, match="suffix must be"):
+        resolve_hdv("gipps:gipps1981+colour")

@@ -30,9 +30,9 @@ SCORE_POSITIONS = (2, 3, 4)
 SETTINGS: dict[str, list[dict]] = {
     "idm": [{}],
     "fvd": [{}],
-    "gipps": [{"reaction_time_s": t} for t in (0.6, 0.9, 1.2, 1.5)],
+    "gipps": [{"reaction_time_s": t} for t in (0.6, 0.9, 1.2, 1.3, 1.4, 1.5)],
     "hdm": [{"reaction_time_s": t, "anticipated_vehicles": n}
-            for t in (0.2, 0.4, 0.6, 0.8) for n in (1, 3)],
+            for t in (0.4, 0.6, 0.8, 1.0, 1.2) for n in (1, 3)],
 }
 # settings that change a single follower's behaviour (so the pair fit); the rest only matter
 # in platoons (anticipation depth)
@@ -65,6 +65,16 @@ def field_summary(data: SplitData) -> dict:
 
 
 def model_summary(params, data: SplitData) -> dict:
+    import warnings
+
+    from mixedplatoon.physics.equilibrium import InitialStateNote
+
+    with warnings.catch_warnings():  # a start above a fitted desired speed is expected here
+        warnings.simplefilter("ignore", InitialStateNote)
+        return _model_summary(params, data)
+
+
+def _model_summary(params, data: SplitData) -> dict:
     links = field.model_links(data.pairs, params)
     longp = field.long_platoon(data.leaders, params)
     return {"dr_link": float(links.dr.mean()), "band_ratio": float(links.band_ratio.mean()),
@@ -79,6 +89,19 @@ def rule_score(model: dict, fld: dict) -> tuple[float, bool]:
         [abs(model["chain"][k][0] - fld["chain"][k][0]) for k in SCORE_POSITIONS]))
     lp = model["long_platoon"]
     return score, bool(lp["collisions"] == 0 and lp["dr_last"] < MAX_DR_LAST)
+
+
+def choose_default(files: dict[str, dict]) -> str:
+    """The default HDV model from the shipped fits' TRAINING statistics only: among models whose
+    chosen setting is admissible (rule above) and whose training gap RMSE is no worse than the
+    calibrated IDM's, the lowest rule score; IDM if none qualifies."""
+    def chosen(data):
+        return next(c for c in data["rule"]["candidates"] if c["setting"] == data["rule"]["chosen"])
+
+    idm_rmse = chosen(files["idm"])["train"]["gap_rmse_m"]
+    ok = {m: chosen(d) for m, d in files.items()
+          if chosen(d)["admissible"] and chosen(d)["train"]["gap_rmse_m"] <= idm_rmse + 1e-12}
+    return min(ok, key=lambda m: ok[m]["score"]) if ok else "idm"
 
 
 def _with(params, **kw):

@@ -261,6 +261,8 @@ def simulate_sumo(
         )
     libsumo = _import_libsumo()
     opts = options or SimulationOptions()
+    if hasattr(hdv_params, "draw"):  # heterogeneous drivers (physics.hdv.population)
+        hdv_params = hdv_params.draw(leaders.speed_mps.shape[0], len(parse_topology(topology)))
     project_hdv = not isinstance(hdv_params, IDMParams)  # moved by physics.hdv via libsumo
     if project_hdv:
         car_follow_model = "project"

@@ -374,6 +374,8 @@ def simulate(
     n_f = len(topo)
     b, horizon = leaders.speed_mps.shape
     v_count = n_f + 1
+    if hasattr(hdv_params, "draw"):  # heterogeneous drivers (physics.hdv.population)
+        hdv_params = hdv_params.draw(b, n_f)
     is_cav = np.array([False] + [t == 0 for t in topo])
     if is_cav.any() and cav_controller is None:
         raise ValueError(f"topology {''.join(map(str, topo))} has CAVs but no CAV controller")

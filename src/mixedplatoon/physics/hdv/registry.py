@@ -64,6 +64,10 @@ def get_model(name: str) -> HDVModel:
 
 
 def model_of(params) -> HDVModel:
+    from mixedplatoon.physics.hdv.population import DriverPopulation
+
+    if isinstance(params, DriverPopulation):
+        params = params.base
     for m in MODELS.values():
         if type(params) is m.params_type:
             return m
@@ -147,13 +151,22 @@ def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET):
 
 def resolve_hdv(spec=None):
     """A parameter object from a parameter object, None (the default HDV), 'model',
-    'model:preset' or an IDM preset name alone."""
+    'model:preset' or an IDM preset name alone; a suffix '+drivers' or '+drivers=SEED' makes
+    the HDVs heterogeneous (physics.hdv.population, seed 0 by default)."""
     if spec is None:
         return hdv_preset(DEFAULT_MODEL, DEFAULT_PRESET)
     if not isinstance(spec, str):
         model_of(spec)
         return spec
-    text = spec.strip()
+    text, _, suffix = spec.strip().partition("+")
+    if suffix:
+        from mixedplatoon.physics.hdv.population import load_population
+
+        key, _, seed = suffix.partition("=")
+        if key.strip().lower() != "drivers" or (seed and not seed.strip().isdigit()):
+            raise HDVModelError(f"HDV {spec!r}: the suffix must be +drivers or +drivers=SEED")
+        base = resolve_hdv(text)
+        return load_population(model_of(base).name, base, int(seed or 0))
     model, _, preset = text.partition(":")
     if model.lower() in MODELS:
         return hdv_preset(model, preset or "calibrated")
@@ -168,10 +181,11 @@ def hdv_spec(spec: str | None = None) -> str:
     if spec is None:
         return DEFAULT_SPEC
     resolve_hdv(spec)
-    model, _, preset = spec.strip().lower().partition(":")
+    text, plus, suffix = spec.strip().lower().partition("+")
+    model, _, preset = text.partition(":")
     if model not in MODELS:
-        return f"idm:{model}"
-    return f"{model}:{preset or 'calibrated'}"
+        return f"idm:{model}{plus}{suffix}"
+    return f"{model}:{preset or 'calibrated'}{plus}{suffix}"
 
 
 def hdv_spec_from_options(model: str | None, preset: str | None) -> str | None:
