@@ -193,7 +193,7 @@ def test_generalisation_field_reduction_recomputable(tmp_path):
     from mixedplatoon.experiments import generalisation
 
     res = generalisation.run(tmp_path, controllers="ctg", module_controller="test-coop",
-                             max_leaders=2, sizes=(3,))
+                             max_leaders=2, sizes=(3,), hdv="idm:calibrated")
     field = chains("heldout", min_vehicles=4, max_vehicles=4)
     red = res["per_k"]["3"]["reductions_vs_field"]["ctg"]["dampening_ratio"]
     if not field:
@@ -211,7 +211,7 @@ def test_generalisation_field_reduction_recomputable(tmp_path):
 def test_long_platoon_travel_efficiency_recomputable(tmp_path):
     from mixedplatoon.experiments import long_platoon
 
-    res = long_platoon.run(tmp_path, controllers="ctg", max_leaders=2)
+    res = long_platoon.run(tmp_path, controllers="ctg", max_leaders=2, hdv="idm:calibrated")
     leaders = leader_profiles(heldout_leaders(50.0)[:2])
     hdv = idm_preset("calibrated")
     cav = evaluate(simulate(leaders, "0" * 15, ConstantTimeGap(*CTG_TUNED_GAINS), hdv)).platoons

@@ -56,7 +56,7 @@ def test_interrupted_penetration_sweep_resumes_to_the_same_table(tmp_path, monke
 
 def test_penetration_numbers_recomputable(tmp_path):
     res = penetration.run(tmp_path, controllers="ctg", max_leaders=2, seeds=[3],
-                          rates=(0.0, 0.6), figures=False)
+                          rates=(0.0, 0.6), figures=False, hdv="idm:calibrated")
     leaders = leader_profiles(heldout_leaders(50.0)[:2])
     hdv = idm_preset("calibrated")
     topo = make_topology(15, 0.6, "random", seed=3)
@@ -76,7 +76,8 @@ def test_penetration_numbers_recomputable(tmp_path):
 
 
 def test_orders_cav_first_vs_hdv_first_recomputable(tmp_path):
-    res = orders.run(tmp_path, controllers="ctg", max_leaders=2, seeds=[0], rates=(0.47,))
+    res = orders.run(tmp_path, controllers="ctg", max_leaders=2, seeds=[0], rates=(0.47,),
+                     hdv="idm:calibrated")
     leaders = leader_profiles(heldout_leaders(50.0)[:2])
     hdv = idm_preset("calibrated")
     ctg = ConstantTimeGap(*CTG_TUNED_GAINS)

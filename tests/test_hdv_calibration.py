@@ -99,3 +99,38 @@ def test_validate_command_bad_hdv_is_a_named_error():
     assert r.exit_code == 2 and "unknown HDV model 'krauss'" in r.output
     r = CliRunner().invoke(group, ["validate", "--hdv", "gipps:nope"])
     assert r.exit_code == 2 and "unknown gipps preset 'nope'" in r.output
+
+
+@pytest.mark.parametrize("model", ["gipps", "hdm", "fvd"])
+def test_shipped_fits_are_consistent(model):
+    """The shipped set reproduces its training RMSE; the chosen setting is the rule's choice
+    among the file's own candidates; the population loads and has one driver per pair."""
+    from mixedplatoon.calibration.rule import rule_score, split_data
+    from mixedplatoon.physics.hdv import hdv_preset
+    from mixedplatoon.physics.hdv.registry import calibrated_file, resolve_hdv
+
+    data = calibrated_file(model)
+    train = split_data("train")
+    assert data["n_pairs"] == len(train.pairs)
+    p = hdv_preset(model, "calibrated")
+    assert pooled_rmse(train.pairs, p) == pytest.approx(data["train_rmse_m"], rel=1e-6)
+    cands = data["rule"]["candidates"]
+    fld = data["rule"]["field_train"]
+    fld = {**fld, "chain": {int(k): v for k, v in fld["chain"].items()}}
+    for c in cands:
+        summary = {**c["train"], "chain": {int(k): v for k, v in c["train"]["chain"].items()}}
+        assert rule_score(summary, fld) == pytest.approx((c["score"], c["admissible"]))
+    ok = [c for c in cands if c["admissible"]]
+    assert data["rule"]["chosen"] == min(ok, key=lambda c: c["score"])["setting"]
+    pop = resolve_hdv(f"{model}:calibrated+drivers=1")
+    assert pop.values.shape == (len(train.pairs), len(data["population"]["params"]))
+    drawn = pop.draw(2, 3)
+    assert np.asarray(getattr(drawn, pop.names[0])).shape == (2, 3)
+
+
+def test_default_model_is_the_training_choice():
+    from mixedplatoon.calibration.rule import choose_default
+    from mixedplatoon.physics.hdv.registry import DEFAULT_MODEL, MODEL_NAMES, calibrated_file
+
+    files = {m: calibrated_file(m) for m in MODEL_NAMES}
+    assert DEFAULT_MODEL == choose_default(files)

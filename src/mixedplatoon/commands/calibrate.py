@@ -1,4 +1,5 @@
-"""`mixedplatoon calibrate-idm`: fit one pooled IDM set on the training-split recorded followers."""
+"""`mixedplatoon calibrate-idm`: fit one pooled IDM set on the training-split recorded followers;
+`mixedplatoon calibrate fit|validate|sensitivity|idm`: every HDV model (docs/hdv_models.md)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ import json
 
 import click
 
-from mixedplatoon.commands.errors import Command
+from mixedplatoon.commands.errors import Command, Group
 from mixedplatoon.commands.options import OUT_FILE
 
 
@@ -70,7 +71,7 @@ def command(source, seed, maxiter, popsize, tol, no_polish, out, dry_run, as_jso
 MODEL_CHOICES = ("idm", "gipps", "hdm", "fvd")
 
 
-@click.group("calibrate")
+@click.group("calibrate", cls=Group)
 def group():
     """HDV car-following models: fit on the training pairs, validate on the held-out split."""
 
@@ -91,7 +92,7 @@ def fit_command(models, generations, members, seed, no_drivers, out_dir):
     from pathlib import Path
 
     from mixedplatoon.calibration.rule import calibrate_model, split_data
-    from mixedplatoon.runner import atomic_write_json
+    from mixedplatoon.fileio import atomic_write_json
 
     out = Path(out_dir) if out_dir else Path(__file__).resolve().parent.parent / "resources" / "hdv"
     train = split_data("train")
@@ -116,13 +117,9 @@ def validate_command(specs, out_dir, as_json):
     from pathlib import Path
 
     from mixedplatoon.calibration.validate import plot_dr_by_position, table_lines, validate
-    from mixedplatoon.physics.hdv.base import HDVModelError
-    from mixedplatoon.runner import atomic_write_json
+    from mixedplatoon.fileio import atomic_write_json
 
-    try:
-        result = validate(specs or None)
-    except HDVModelError as exc:
-        raise click.UsageError(str(exc)) from None
+    result = validate(specs or None)
     if as_json:
         click.echo(json.dumps(result, indent=1))
     else:
@@ -138,3 +135,18 @@ def validate_command(specs, out_dir, as_json):
 
 
 group.add_command(command, "idm")
+
+
+@group.command("sensitivity")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
+@click.option("--hdv", "specs", multiple=True,
+              help="model[:preset] to compare (default: every calibrated model, Gipps at "
+                   "tau 0.9 / 1.2 / 1.5 s).")
+@click.option("--full", is_flag=True, help="Full experiments instead of --quick ones.")
+def sensitivity_command(out_dir, specs, full):
+    """Long-platoon, penetration and orders headline numbers under each HDV model."""
+    from mixedplatoon.experiments.hdv_sensitivity import DEFAULT_SPECS, run, table_lines
+
+    data = run(out_dir, specs or DEFAULT_SPECS, quick=not full, log=click.echo)
+    for line in table_lines(data):
+        click.echo(line)

@@ -64,7 +64,7 @@ ROLES: dict[str, str] = {
     "data.__init__": "the data package's public names",
     "data.build_slice": "rebuilds the shipped slice from the source files",
     "metrics": "evaluation indexes (docs/spec.md §8)",
-    "calibration": "IDM fit on the recorded followers",
+    "calibration": "HDV model fits on the recorded followers, field metrics, validation",
     "module": "the M_k contract: observation, action law, safety cap",
     "controllers": "rl (shipped modules), ctg, ACC/CACC, MPC, safety filter, registry",
     "engines": "internal (numpy) and SUMO simulators, one signature",

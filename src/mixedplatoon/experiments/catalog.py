@@ -6,6 +6,8 @@ import importlib
 import inspect
 
 EXPERIMENTS: dict[str, tuple[str, str]] = {
+    "hdv_validation": ("mixedplatoon.experiments.hdv_validation",
+                       "Beyond the paper: HDV models vs the field on held-out pairs and chains."),
     "training_curves": ("mixedplatoon.experiments.training_curves",
                         "Fig. 9: training curves of the shipped modules (eq. 25)."),
     "two_vehicle": ("mixedplatoon.experiments.two_vehicle",

@@ -22,11 +22,12 @@ import numpy as np
 from mixedplatoon.physics.hdv import fvd, gipps, hdm
 from mixedplatoon.physics.hdv import idm as idm_model
 from mixedplatoon.physics.hdv.base import HDVModelError
+from mixedplatoon.physics.hdv.population import DriverPopulation
 from mixedplatoon.physics.idm import IDM_PRESETS, IDMParams, idm_preset
 
 # The default HDV of every experiment (chosen by docs/hdv_models.md's rule; `idm` stays
 # available as `idm:calibrated`).
-DEFAULT_MODEL = "idm"
+DEFAULT_MODEL = "gipps"
 DEFAULT_PRESET = "calibrated"
 DEFAULT_SPEC = f"{DEFAULT_MODEL}:{DEFAULT_PRESET}"
 
@@ -64,8 +65,6 @@ def get_model(name: str) -> HDVModel:
 
 
 def model_of(params) -> HDVModel:
-    from mixedplatoon.physics.hdv.population import DriverPopulation
-
     if isinstance(params, DriverPopulation):
         params = params.base
     for m in MODELS.values():
@@ -145,8 +144,30 @@ def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET):
     if key == "calibrated":
         data = calibrated_file(m.name)
         return params_from_dict(m.name, data.get("params"), f"resources/hdv/{m.name}.json")
+    if key.startswith("tau="):  # the rule's global fit at another reaction time
+        return _candidate(m.name, key[4:], preset)
     raise HDVModelError(f"unknown {m.name} preset {preset!r}: use "
-                        f"{', '.join(preset_names(m.name))}")
+                        f"{', '.join(preset_names(m.name))} or tau=<s> (a fitted reaction time)")
+
+
+def _candidate(model: str, tau_text: str, preset: str):
+    """The global fit at reaction time tau among the shipped rule's candidates (for HDM: with
+    the chosen anticipation depth)."""
+    data = calibrated_file(model)
+    where = f"resources/hdv/{model}.json"
+    try:
+        tau = float(tau_text)
+    except ValueError:
+        raise HDVModelError(f"{model} preset {preset!r}: tau must be a number of seconds") from None
+    chosen = data.get("rule", {}).get("chosen", {})
+    for c in data.get("rule", {}).get("candidates", []):
+        setting = c.get("setting", {})
+        same = all(setting.get(k) == v for k, v in chosen.items() if k != "reaction_time_s")
+        if same and abs(setting.get("reaction_time_s", -1.0) - tau) < 1e-9:
+            return params_from_dict(model, c["params"], where)
+    taus = sorted({c["setting"].get("reaction_time_s") for c in
+                   data.get("rule", {}).get("candidates", []) if c.get("setting")})
+    raise HDVModelError(f"{where}: no fit at tau = {tau:g} s (fitted: {taus})")
 
 
 def resolve_hdv(spec=None):
@@ -160,8 +181,6 @@ def resolve_hdv(spec=None):
         return spec
     text, _, suffix = spec.strip().partition("+")
     if suffix:
-        from mixedplatoon.physics.hdv.population import load_population
-
         key, _, seed = suffix.partition("=")
         if key.strip().lower() != "drivers" or (seed and not seed.strip().isdigit()):
             raise HDVModelError(f"HDV {spec!r}: the suffix must be +drivers or +drivers=SEED")
@@ -209,3 +228,24 @@ def make_stepper(params, b: int, n_followers: int, dt_s: float, seed: int = 0):
 
 def equilibrium_gap(params, speed_mps):
     return model_of(params).equilibrium_gap(speed_mps, params)
+
+
+def load_population(model: str, base, seed: int = 0) -> DriverPopulation:
+    m = get_model(model)
+    data = calibrated_file(m.name).get("population")
+    where = f"resources/hdv/{m.name}.json"
+    if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
+        raise HDVModelError(f"{where}: no per-driver population")
+    known = {f.name for f in fields(m.params_type)}
+    names = tuple(data["params"])
+    if not names or any(k not in known for k in names):
+        raise HDVModelError(f"{where}: population fields {names} are not {m.name} parameters")
+    try:
+        values = np.array([data["params"][k] for k in names], dtype=float).T
+    except (TypeError, ValueError):
+        raise HDVModelError(f"{where}: population values are not numbers") from None
+    if values.ndim != 2 or values.shape[0] == 0 or not np.all(np.isfinite(values)):
+        raise HDVModelError(f"{where}: population values must be finite numbers")
+    pop = DriverPopulation(base, names, values, int(seed))
+    pop.draw(1, 1)  # validates the fields against the model's checks
+    return pop
