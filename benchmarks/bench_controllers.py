@@ -10,7 +10,11 @@ start works as in closed loop). Rounds interleave the controllers, so machine no
 alike; the table gives the median and p99 over all timed calls (the first 20 of each pass are
 warm-up and not timed), in microseconds, on one core.
 
-To add a controller (e.g. an RL module's policy), register a factory:
+The RL rows time the shipped modules' full decision (module.decision: observation, policy,
+residual prior, safety cap) on its default backend (scalar math) and, for k = 5, on the numba
+and numpy backends: the same commands bit for bit, side by side with the MPC in one run.
+
+To add a controller, register a factory:
 
     BENCHMARKS["m5"] = Bench(lambda: MyPolicyController(...), sizes=(5,))
 
@@ -35,15 +39,29 @@ from mixedplatoon.controllers.linear import ConstantTimeGap  # noqa: E402
 from mixedplatoon.controllers.milanes import SumoACC, SumoCACC  # noqa: E402
 from mixedplatoon.controllers.mpc import MPCController  # noqa: E402
 from mixedplatoon.controllers.rl import ModuleController  # noqa: E402
+from mixedplatoon.engines.internal import simulate  # noqa: E402
 from mixedplatoon.physics.idm import TREIBER2000  # noqa: E402
-from mixedplatoon.physics.rollout import (  # noqa: E402
-    LeaderProfiles,
-    Observation,
-    _copy_obs,
-    simulate,
-)
+from mixedplatoon.physics.observe import copy_observation  # noqa: E402
+from mixedplatoon.physics.rollout import LeaderProfiles, Observation  # noqa: E402
 
 WARMUP = 20
+
+
+class BackendController(ModuleController):
+    """ModuleController whose decisions use one module.decision backend."""
+
+    def __init__(self, backend: str):
+        super().__init__(energy_weight=2.5)
+        self.backend = backend
+
+    def reset(self, n_platoons, topology):
+        from mixedplatoon.module import decision
+
+        default, decision.BACKEND = decision.BACKEND, self.backend
+        try:
+            super().reset(n_platoons, topology)
+        finally:
+            decision.BACKEND = default
 
 
 @dataclass
@@ -62,8 +80,11 @@ BENCHMARKS: dict[str, Bench] = {
     "mpc H=50 h=0.1": Bench(lambda: MPCController(horizon=50, step_s=0.1)),
     "mpc H=25 h=0.2": Bench(lambda: MPCController(horizon=25, step_s=0.2)),
     # the shipped RL modules (M_1 and M_5, F = 2.5), full decision: observation, policy,
-    # residual prior and safety cap
+    # residual prior and safety cap (module.decision; default backend: scalar math)
     "rl (shipped M_k)": Bench(lambda: ModuleController(energy_weight=2.5)),
+    # the same decision with the prior and cap compiled by numba / vectorised in numpy
+    "rl numba backend": Bench(lambda: BackendController("numba"), sizes=(5,)),
+    "rl numpy backend": Bench(lambda: BackendController("numpy"), sizes=(5,)),
 }
 
 
@@ -81,7 +102,7 @@ def record_states(k: int, n_steps: int) -> list[Observation]:
 
     class Recorder(ConstantTimeGap):
         def __call__(self, obs):
-            states.append(_copy_obs(obs))
+            states.append(copy_observation(obs))
             return super().__call__(obs)
 
     simulate(LeaderProfiles.from_speeds([leader_speeds(n_steps)]), "0" * k, Recorder(), TREIBER2000)

@@ -2,8 +2,8 @@
 scored by the docs/spec.md §8 indexes on the TRAINING leaders (whole trajectories; no held-out
 data).
 
-    /work/venv/bin/python benchmarks/bench_presets.py RUN_DIR [RUN_DIR ...]
-    /work/venv/bin/python benchmarks/bench_presets.py --ship RUN_DIR [RUN_DIR ...]
+    python benchmarks/bench_presets.py RUN_DIR [RUN_DIR ...]
+    python benchmarks/bench_presets.py --ship RUN_DIR [RUN_DIR ...]
 
 ``--ship``: each RUN_DIR named ``<preset>-M<k>`` or ``<preset>-M<k>_0`` is copied into
 ``mixedplatoon/resources/modules/<preset>/`` (module, card, ``.episodes.csv``) and the card gets
@@ -25,9 +25,9 @@ import numpy as np
 from mixedplatoon import units
 from mixedplatoon.controllers.linear import ConstantTimeGap
 from mixedplatoon.data import leader_profiles, training_leaders
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.fuel import vt_micro
 from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.rollout import simulate
 from mixedplatoon.topology import Subsystem
 from mixedplatoon.train.export import load_policy
 from mixedplatoon.train.guided import PolicyController

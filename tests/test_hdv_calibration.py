@@ -11,9 +11,10 @@ from mixedplatoon.calibration import field
 from mixedplatoon.calibration.fit import fit_drivers, fit_global, pooled_rmse
 from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
 from mixedplatoon.data.records import consistent_track
+from mixedplatoon.engines.internal import simulate
 from mixedplatoon.physics.hdv import FVDParams, GippsParams, HDMParams
 from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.rollout import LeaderProfiles, simulate
+from mixedplatoon.physics.rollout import LeaderProfiles
 
 SEED_PER_DRIVER = 7
 TRUE = {

@@ -180,7 +180,7 @@ def test_data_leader_path_through_resolve_leaders(tmp_path, monkeypatch):
                                                            lead.speed_mps, lead.accel_mps2, 4.5)))
     calls = []
 
-    def fake(spec):
+    def fake(spec, units="m"):
         calls.append(spec)
         if spec == "two":
             return [field, field]

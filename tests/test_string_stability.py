@@ -9,7 +9,6 @@ from click.testing import CliRunner
 
 from mixedplatoon.cli import main
 from mixedplatoon.controllers.linear import ConstantTimeGap, MilanesACC
-from mixedplatoon.experiments import string_stability as ss
 from mixedplatoon.experiments.string_stability import (
     LinearLaw,
     SweepConfig,
@@ -22,6 +21,7 @@ from mixedplatoon.experiments.string_stability import (
     summary_table,
     write_outputs,
 )
+from mixedplatoon.experiments.string_stability import sweep as ss
 from mixedplatoon.physics.idm import SETA_LANE2_QUICKFIT, TREIBER2000, idm_acceleration
 from mixedplatoon.physics.idm import idm_equilibrium_gap as s_e
 
@@ -241,7 +241,7 @@ def test_cli(tmp_path):
             "--out", str(tmp_path), "--no-figures"]
     r = CliRunner().invoke(main, args)
     assert r.exit_code == 0, r.output
-    verdict = {ln.split()[0]: ln for ln in r.output.splitlines() if "string stable" in ln}
+    verdict = {ln.split(":")[0]: ln for ln in r.output.splitlines() if "string stable" in ln}
     assert "NOT string stable" in verdict["ctg-probe"] and "NOT" not in verdict["ctg-ff"]
     assert "NOT" not in verdict["ctg"]  # the tuned gains 0.15 / 1.0
     assert "ctg+safety" in verdict

@@ -43,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from mixedplatoon.physics.rollout import LeaderProfiles, Observation
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 DEFAULT_GAINS = {"ctg": (0.2, 0.6, 0.0), "ctg-ff": (0.2, 0.6, 0.4)}
 GRID_KS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 1.5)
@@ -102,9 +103,9 @@ def robust_options():
 def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
                 n_cavs: int = N_CAVS, hdv=None, options=None) -> list[dict]:
     """Metrics of each gain triple over all leaders of ``lp`` (one batched run per chunk)."""
+    from mixedplatoon.engines.internal import simulate
     from mixedplatoon.metrics import evaluate
     from mixedplatoon.physics.idm import idm_preset
-    from mixedplatoon.physics.rollout import simulate
 
     hdv = hdv if hdv is not None else idm_preset("calibrated")
     nb = lp.n_platoons
@@ -132,7 +133,9 @@ def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
                 "running_cost": float(p["running_cost"].to_numpy(float)[ok].mean()),
                 "fuel_ml_per_s": float(p["fuel_ml_per_s"].to_numpy(float)[ok].mean()),
                 "dr_last": float(p["last_dampening_ratio"].to_numpy(float)[ok].mean()),
-                "min_time_gap_s": float(p["min_time_gap_s"].to_numpy(float)[ok].min()),
+                # every leader collided: no minimum (the row's J is inf anyway)
+                "min_time_gap_s": float(p["min_time_gap_s"].to_numpy(float)[ok].min())
+                if ok.any() else float("nan"),
                 "share_below_0_6": pooled,
             })
     return out
@@ -162,7 +165,7 @@ def training_profiles(max_leaders: int | None = None) -> LeaderProfiles:
     """The training split's leaders (>= 30 s): the only data tuning may see."""
     from mixedplatoon.data import leader_profiles, training_leaders
 
-    plats = training_leaders(30.0)
+    plats = training_leaders(MIN_LEADER_DURATION_S)
     return leader_profiles(plats[:max_leaders] if max_leaders else plats)
 
 
@@ -201,7 +204,7 @@ def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
         if heldout_check:
             from mixedplatoon.data import heldout_leaders, leader_profiles
 
-            hp = leader_profiles(heldout_leaders(30.0))
+            hp = leader_profiles(heldout_leaders(MIN_LEADER_DURATION_S))
             d, b = score_gains(hp, [default, (best["k_s"], best["k_v"], best["k_a"])])
             entry["heldout"] = {"default": d, "tuned": b,
                                 "note": "reported only; the gains were chosen on train"}
@@ -245,33 +248,26 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     """The ctg (/ ctg-ff) law as a module file M_k: one linear layer on the observation.
 
     feedforward_gain > 0 needs the predecessor's acceleration, so the card uses obs variant
-    'v2' (leader acceleration + each CAV's latest acceleration). ``hidden`` > 0 prepends a
+    'accels' (leader acceleration + each CAV's latest acceleration). ``hidden`` > 0 prepends a
     random tanh layer (weights ~ N(0, 0.3), seeded) for export tests; the law then no longer
     holds. Returns the base path (without suffix)."""
     import torch
     from safetensors.torch import save
 
-    from mixedplatoon.controllers.rl import check_module_size
-    from mixedplatoon.env.observation import (
-        ACCEL_SCALE_MPS2,
-        DD_SCALE_M,
-        DV_SCALE_MPS,
-        observation_size,
-    )
     from mixedplatoon.fileio import atomic_write_bytes, atomic_write_text
-    from mixedplatoon.train.export import FORMAT
+    from mixedplatoon.module.shipped import check_module_size
+    from mixedplatoon.module.spec import MODULE_FORMAT, ModuleSpec, ObservationLayout
     from mixedplatoon.units import ACCEL_MAX_MPS2
 
     k = check_module_size(k)
-    variant = "v2" if feedforward_gain else "paper"
-    n = observation_size(k, variant)
+    spec = ModuleSpec(k, ObservationLayout("accels" if feedforward_gain else "paper"))
+    lay, n = spec.observation, spec.obs_dim
     w = np.zeros((k, n), np.float32)
     for i in range(k):
-        w[i, 4 * i + 2] = speed_gain * DV_SCALE_MPS
-        w[i, 4 * i + 3] = spacing_gain * DD_SCALE_M
-        if feedforward_gain:
-            col = 4 * k if i == 0 else 4 * k + 1 + (i - 1)  # leader accel / CAV i-1's accel
-            w[i, col] = feedforward_gain * ACCEL_SCALE_MPS2
+        gains = {"dv": speed_gain, "dd": spacing_gain, "a_pred": feedforward_gain}
+        for quantity, gain in gains.items():
+            if gain:
+                w[i, lay.column(quantity, i, k)] = gain * lay.scale_of(quantity)
     tensors = {}
     if hidden:
         rng = np.random.default_rng(seed)
@@ -283,10 +279,10 @@ def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: flo
     tensors["action.bias"] = torch.zeros(k)
     tensors["obs_mean"] = torch.zeros(n, dtype=torch.float64)
     tensors["obs_var"] = torch.ones(n, dtype=torch.float64)
-    card = {"format": FORMAT, "activation": "tanh", "n_layers": 1 if hidden else 0,
-            "obs_dim": n, "action_dim": k, "action_low": [-ACCEL_MAX_MPS2] * k,
+    card = {"format": MODULE_FORMAT, "activation": "tanh", "n_layers": 1 if hidden else 0,
+            **spec.to_card(), "action_low": [-ACCEL_MAX_MPS2] * k,
             "action_high": [ACCEL_MAX_MPS2] * k, "obs_normalized": False, "clip_obs": None,
-            "obs_epsilon": None, "obs_variant": variant, "module_k": k,
+            "obs_epsilon": None,
             "model_name": f"M_{k} (linear ctg{'-ff' if feedforward_gain else ''} reference)",
             "reference_law": {"k_s": spacing_gain, "k_v": speed_gain, "k_a": feedforward_gain,
                               "hidden": hidden}}

@@ -2,7 +2,8 @@
 chains), and how safe a long all-HDV platoon of it is. Shared by the reaction-time rule (on
 training data) and `calibrate validate` (on held-out data).
 
-Definitions (all on the records trimmed by END_TRIM_S at each end, see trim):
+Definitions (all on the shipped records as loaded: the loader trims set A's smoothing end
+effects, data.end_effects; END_TRIM_S adds nothing by default):
 - per-link DR: ||a_follower|| / ||a_leader|| (L2 over the record) of each pair; the model's
   follower is simulated behind the recorded leader from the model's equilibrium at the
   leader's initial speed (the simulator's start: a start off equilibrium would add a transient
@@ -27,11 +28,10 @@ import numpy as np
 from mixedplatoon.calibration.fit import simulate_followers
 from mixedplatoon.calibration.pooled_idm import pair_batch
 from mixedplatoon.data.model import FieldPlatoon, leader_profiles
-from mixedplatoon.physics.rollout import simulate
+from mixedplatoon.engines.internal import simulate
 
-# Set A's EMD smoothing leaves acceleration spikes at both ends of each record; until the
-# loader trims them (data item 10.1), the validation drops this much at each end.
-END_TRIM_S = 5.0
+# Extra trim at each end on top of the loader's (data.end_effects; set A: 4 s): none.
+END_TRIM_S = 0.0
 BAND_HZ = (0.02, 0.2)
 LONG_PLATOON = 15
 CHAIN_POSITIONS = (1, 2, 3, 4, 5)

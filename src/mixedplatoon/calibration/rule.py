@@ -7,8 +7,9 @@ calibration.fit). Then, on the training split only (records trimmed as in calibr
   - admissible: zero collisions and a dampening ratio of vehicle 15 below MAX_DR_LAST in
     15-vehicle all-HDV platoons behind every training leader (>= 30 s): a wave may not grow
     more than that over 15 vehicles, the training chains show no growth along positions 1-4;
-  - score: |mean per-link DR - field's| + mean over chain positions 2-4 of |cumulative DR -
-    field's| on the training pairs and chains;
+  - score: |mean per-link DR - field's| + the mean over chain positions 2-4 (those the
+    training chains reach, weighted by the number of chains at each) of |cumulative DR -
+    field's|, on the training pairs and chains;
 the admissible candidate with the lowest score is chosen (lowest gap RMSE if none is
 admissible, flagged). Gap RMSE alone barely separates reaction times. Per-driver fits at the
 chosen setting give the population.
@@ -23,6 +24,7 @@ import numpy as np
 from mixedplatoon.calibration import field
 from mixedplatoon.calibration.fit import FIT_BOUNDS, fit_drivers, fit_global, pooled_rmse
 from mixedplatoon.physics.hdv.registry import get_model, hdv_preset
+from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 SOURCE = "A"
 MAX_DR_LAST = 2.0
@@ -30,9 +32,9 @@ SCORE_POSITIONS = (2, 3, 4)
 SETTINGS: dict[str, list[dict]] = {
     "idm": [{}],
     "fvd": [{}],
-    "gipps": [{"reaction_time_s": t} for t in (0.6, 0.9, 1.2, 1.3, 1.4, 1.5)],
+    "gipps": [{"reaction_time_s": t} for t in (0.9, 1.2, 1.3, 1.4, 1.5)],
     "hdm": [{"reaction_time_s": t, "anticipated_vehicles": n}
-            for t in (0.4, 0.6, 0.8, 1.0, 1.2) for n in (1, 3)],
+            for t in (0.6, 0.8, 1.0, 1.2) for n in (1, 3)],
 }
 # settings that change a single follower's behaviour (so the pair fit); the rest only matter
 # in platoons (anticipation depth)
@@ -52,7 +54,7 @@ def split_data(split: str, source: str = SOURCE) -> SplitData:
 
     pairs = field.trim_all(shipped_platoons(split, source))
     ch = field.trim_all(chains(split, source))
-    leaders = field.trim_all(shipped_platoons(split, source, 30.0))
+    leaders = field.trim_all(shipped_platoons(split, source, MIN_LEADER_DURATION_S))
     return SplitData(pairs, ch, leaders, split)
 
 
@@ -85,8 +87,11 @@ def _model_summary(params, data: SplitData) -> dict:
 
 
 def rule_score(model: dict, fld: dict) -> tuple[float, bool]:
-    score = abs(model["dr_link"] - fld["dr_link"]) + float(np.mean(
-        [abs(model["chain"][k][0] - fld["chain"][k][0]) for k in SCORE_POSITIONS]))
+    positions = [k for k in SCORE_POSITIONS if k in fld["chain"]]  # those the chains reach
+    weights = [fld["chain"][k][1] for k in positions]  # chains at each position
+    score = abs(model["dr_link"] - fld["dr_link"]) + (float(np.average(
+        [abs(model["chain"][k][0] - fld["chain"][k][0]) for k in positions], weights=weights))
+        if positions else 0.0)
     lp = model["long_platoon"]
     return score, bool(lp["collisions"] == 0 and lp["dr_last"] < MAX_DR_LAST)
 
@@ -133,7 +138,8 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
                            "train": summary, "score": score, "admissible": ok,
                            "fit_seconds": round(secs, 1)})
         log(f"{m.name} {setting}: fit RMSE {rmse:.3f} m, DR link {summary['dr_link']:.3f}, "
-            f"chain 2-4 " + "/".join(f"{summary['chain'][k][0]:.2f}" for k in SCORE_POSITIONS)
+            f"chain 2-4 " + "/".join(f"{summary['chain'][k][0]:.2f}" for k in SCORE_POSITIONS
+                                    if k in summary["chain"])
             + f", DR15 {summary['long_platoon']['dr_last']:.2f}, collisions "
             f"{summary['long_platoon']['collisions']}, score {score:.3f}"
             + ("" if ok else " (not admissible)"))
@@ -146,7 +152,7 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
         "objective": "pooled bumper-gap RMSE (m) over all samples of the training pairs",
         "bounds": {k: list(v) for k, v in FIT_BOUNDS[m.name].items()},
         "source": SOURCE, "split": "train (resources/split.json)",
-        "end_trim_s": field.END_TRIM_S, "n_pairs": len(train.pairs),
+        "end_trim_s": _loader_trims(), "n_pairs": len(train.pairs),
         "train_rmse_m": chosen["train_fit_rmse_m"],
         "optimizer": {"method": "vectorised DE current-to-best/1/bin (calibration.fit)",
                       "generations": generations, "members": members, "seed": seed},
@@ -168,6 +174,12 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
         log(f"{m.name}: {len(pop.params)} per-driver fits, median RMSE "
             f"{np.median(pop.rmse_m):.3f} m, {pop.seconds:.0f} s")
     return out
+
+
+def _loader_trims() -> dict:
+    from mixedplatoon.data.end_effects import shipped_trims
+
+    return shipped_trims()
 
 
 def _plain(params) -> dict:

@@ -21,7 +21,7 @@ REFERENCE = "idm:calibrated"
 def criteria(row: dict, fld: dict, reference_gap_rmse_m: float) -> dict:
     link_ok = abs(row["dr_link"] - fld["dr_link"]) <= TOL_DR_LINK
     chain_ok = all(abs(row["chain"][k][0] - fld["chain"][k][0]) <= TOL_DR_CHAIN
-                   for k in SCORE_POSITIONS)
+                   for k in SCORE_POSITIONS if k in fld["chain"])
     rmse_ok = row["gap_rmse_m"] <= reference_gap_rmse_m + 1e-12
     safe = row["long_platoon"]["collisions"] == 0
     return {"dr_link": link_ok, "dr_chain": chain_ok, "gap_rmse": rmse_ok, "no_collision": safe,

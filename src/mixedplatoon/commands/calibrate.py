@@ -8,7 +8,7 @@ import json
 import click
 
 from mixedplatoon.commands.errors import Command, Group
-from mixedplatoon.commands.options import OUT_FILE
+from mixedplatoon.commands.options import OUT_DIR, OUT_FILE
 
 
 @click.command("calibrate-idm", cls=Command)
@@ -84,7 +84,7 @@ def group():
               help="DE population per fit (per driver for the population).")
 @click.option("--seed", type=int, default=42, show_default=True)
 @click.option("--no-drivers", is_flag=True, help="Skip the per-driver population fits.")
-@click.option("--out-dir", type=click.Path(file_okay=False), default=None,
+@click.option("--out", "--out-dir", "out_dir", type=OUT_DIR, default=None,
               help="Where to write <model>.json (default: the package's resources/hdv/).")
 def fit_command(models, generations, members, seed, no_drivers, out_dir):
     """Global and per-driver fits of each model on the training pairs (set A), the reaction
@@ -107,11 +107,11 @@ def fit_command(models, generations, members, seed, no_drivers, out_dir):
 @group.command("validate")
 @click.option("--hdv", "specs", multiple=True,
               help="model[:preset] rows (default: every model's calibrated set).")
-@click.option("--out-dir", type=click.Path(file_okay=False), default=None,
+@click.option("--out", "--out-dir", "out_dir", type=OUT_DIR, default=None,
               help="Write validation.json and dr_by_position.png here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
 def validate_command(specs, out_dir, as_json):
-    """Held-out pairs and chains (set A, 5 s trimmed at each end), one row per model: per-link
+    """Held-out pairs and chains (set A, trimmed at load), one row per model: per-link
     DR, cumulative DR by chain position beside the field (chains per position), stop-and-go
     band power ratio, gap/speed RMSE, and 15-HDV platoons behind every held-out leader."""
     from pathlib import Path

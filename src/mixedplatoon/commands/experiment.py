@@ -13,7 +13,12 @@ import inspect
 import click
 
 from mixedplatoon.commands.errors import Command, Group
-from mixedplatoon.commands.options import INT_RANGE, engine_option, out_option
+from mixedplatoon.commands.options import (
+    INT_RANGE,
+    engine_option,
+    out_option,
+    ray_address_option,
+)
 from mixedplatoon.experiments.catalog import EXPERIMENTS, SWEEPS
 from mixedplatoon.physics.idm import IDM_PRESETS
 
@@ -85,10 +90,7 @@ OPTIONS = {
     "workers": lambda n: click.option("--workers", type=click.IntRange(min=1), default=1,
                                       show_default=True,
                                       help="Local worker processes for the sweep cells."),
-    "ray_address": lambda n: click.option(
-        "--ray-address", default=None,
-        help="Run cells as Ray tasks on this cluster ('auto', 'ray://h:p', 'local'); needs the "
-             "`ray` extra."),
+    "ray_address": lambda n: ray_address_option(),
     "leaders_per_cell": lambda n: click.option("--leaders-per-cell", type=click.IntRange(min=1),
                                                default=None,
                                                help="Leaders batched in one cell [default: 16]."),
@@ -115,6 +117,9 @@ OPTIONS = {
     "safety": lambda n: click.option(
         "--safety", is_flag=True,
         help="Also run every CAV controller wrapped in the safety filter ('<name>+safety')."),
+    # limits
+    "sizes": lambda n: click.option("--sizes", type=INT_RANGE, default=None,
+                                    help="Module sizes k, e.g. '1,5' or '1-5' [default: 1,5]."),
     # string stability
     "followers": lambda n: click.option("--followers", type=click.IntRange(min=1), default=None,
                                         help="Followers of each pure platoon [default: 5]."),
@@ -146,13 +151,15 @@ def run_parameters(name: str) -> list[str]:
 
 
 def _format_string_stability(result: dict) -> str:
-    rows = result.get("table", [])
-    lines = [f"{'controller':<18}{'max gain':>10}{'f (Hz)':>9}{'max link':>10}  verdict"]
-    for r in rows:
-        stable = r.get("platoon_string_stable")
-        lines.append(f"{r['controller']:<18}{r['max_gain']:>10.4f}{r['f_max_gain_hz']:>9.4f}"
-                     f"{r['max_link_gain']:>10.4f}  "
-                     f"{'string stable' if stable else 'NOT string stable'}")
+    """One verdict line per controller: the worst link of the platoon, the last vehicle's
+    head-to-tail gain."""
+    lines = []
+    for r in result.get("table", []):
+        verdict = "string stable" if r.get("platoon_string_stable") else "NOT string stable"
+        worst = r.get("platoon_max_link_gain", r["max_link_gain"])
+        lines.append(f"{r['controller']}: {verdict} (max link gain {worst:.4f}; head-to-tail "
+                     f"gain at vehicle {r['vehicle']} up to {r['max_gain']:.4f}, at "
+                     f"{r['f_max_gain_hz']:.3g} Hz)")
     return "\n".join(lines)
 
 

@@ -54,7 +54,7 @@ def run(out_dir, *, quick: bool = False, figures: bool = True) -> dict:
     notes = [
         f"held-out set A: {res['n_pairs']} pairs, {res['n_chains']} chains (chains at each "
         f"position: {counts}), {res['n_leaders_long_platoon']} leaders >= 30 s for the "
-        "15-HDV platoon; records trimmed by 5 s at each end",
+        "15-HDV platoon; records as loaded (set A trimmed at load, data.end_effects)",
         f"default criteria: per-link DR within {TOL_DR_LINK} and chain positions 2-4 within "
         f"{TOL_DR_CHAIN} of the field, gap RMSE no worse than idm:calibrated, no collision "
         "behind any held-out leader",
