@@ -105,7 +105,9 @@ def test_validate_command_bad_hdv_is_a_named_error():
 @pytest.mark.parametrize("model", ["gipps", "hdm", "fvd"])
 def test_shipped_fits_are_consistent(model):
     """The shipped set reproduces its training RMSE; the chosen setting is the rule's choice
-    among the file's own candidates; the population loads and has one driver per pair."""
+    among the file's own candidates; the population loads with one driver per fitted pair
+    (files rescored after the loader's trim keep the population of the pairs they were
+    fitted on)."""
     from mixedplatoon.calibration.rule import rule_score, split_data
     from mixedplatoon.physics.hdv import hdv_preset
     from mixedplatoon.physics.hdv.registry import calibrated_file, resolve_hdv
@@ -124,14 +126,22 @@ def test_shipped_fits_are_consistent(model):
     ok = [c for c in cands if c["admissible"]]
     assert data["rule"]["chosen"] == min(ok, key=lambda c: c["score"])["setting"]
     pop = resolve_hdv(f"{model}:calibrated+drivers=1")
-    assert pop.values.shape == (len(train.pairs), len(data["population"]["params"]))
+    n_drivers = len(train.pairs) if "rescored" not in data else len(
+        data["population"]["driver_ids"])
+    assert pop.values.shape == (n_drivers, len(data["population"]["params"]))
     drawn = pop.draw(2, 3)
     assert np.asarray(getattr(drawn, pop.names[0])).shape == (2, 3)
 
 
-def test_default_model_is_the_training_choice():
+def test_default_model_is_the_rule_choice():
+    """DEFAULT_MODEL = the lowest training score among the models that pass the held-out gate
+    of `calibrate validate` (and the gate's verdicts are those of the shipped sets)."""
     from mixedplatoon.calibration.rule import choose_default
+    from mixedplatoon.calibration.validate import validate
     from mixedplatoon.physics.hdv.registry import DEFAULT_MODEL, MODEL_NAMES, calibrated_file
 
+    res = validate()
+    gate = {spec.partition(":")[0]: row["criteria"]["all"] for spec, row in res["models"].items()}
     files = {m: calibrated_file(m) for m in MODEL_NAMES}
-    assert DEFAULT_MODEL == choose_default(files)
+    assert DEFAULT_MODEL == choose_default(files, gate)
+    assert res["models"][f"{DEFAULT_MODEL}:calibrated"]["long_platoon"]["collisions"] == 0

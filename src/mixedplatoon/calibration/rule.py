@@ -96,17 +96,15 @@ def rule_score(model: dict, fld: dict) -> tuple[float, bool]:
     return score, bool(lp["collisions"] == 0 and lp["dr_last"] < MAX_DR_LAST)
 
 
-def choose_default(files: dict[str, dict]) -> str:
-    """The default HDV model from the shipped fits' TRAINING statistics only: among models whose
-    chosen setting is admissible (rule above) and whose training gap RMSE is no worse than the
-    calibrated IDM's, the lowest rule score; IDM if none qualifies."""
+def choose_default(files: dict[str, dict], heldout_gate: dict[str, bool]) -> str:
+    """The default HDV model: among the models whose training-chosen set (rule above) passes
+    the issue's fixed held-out gate (``heldout_gate``: calibration.validate criteria, reported,
+    never tuned on), the one with the lowest TRAINING rule score; IDM if none passes."""
     def chosen(data):
         return next(c for c in data["rule"]["candidates"] if c["setting"] == data["rule"]["chosen"])
 
-    idm_rmse = chosen(files["idm"])["train"]["gap_rmse_m"]
-    ok = {m: chosen(d) for m, d in files.items()
-          if chosen(d)["admissible"] and chosen(d)["train"]["gap_rmse_m"] <= idm_rmse + 1e-12}
-    return min(ok, key=lambda m: ok[m]["score"]) if ok else "idm"
+    ok = {m: chosen(d)["score"] for m, d in files.items() if heldout_gate.get(m)}
+    return min(ok, key=ok.get) if ok else "idm"
 
 
 def _with(params, **kw):
@@ -195,4 +193,32 @@ def _plain_dict(d: dict) -> dict:
             out[k] = int(v)
         else:
             out[k] = float(np.asarray(v).ravel()[0])
+    return out
+
+
+def rescore(data: dict, train: SplitData, log=print) -> dict:
+    """A fit's file with its rule table, choice and training statistics recomputed on ``train``
+    (the fitted parameter sets kept): for data that changed after the fit (e.g. a new trim)."""
+    m = get_model(data["model"])
+    fld = field_summary(train)
+    cands = []
+    for c in data["rule"]["candidates"]:
+        params = m.params_type(**c["params"])
+        summary = model_summary(params, train)
+        score, ok = rule_score(summary, fld)
+        cands.append({**c, "train": summary, "score": score, "admissible": ok,
+                      "train_fit_rmse_m": summary["gap_rmse_m"]})
+        log(f"{m.name} {c['setting']}: RMSE {summary['gap_rmse_m']:.3f} m, score {score:.3f}"
+            + ("" if ok else " (not admissible)"))
+    admissible = [c for c in cands if c["admissible"]]
+    chosen = (min(admissible, key=lambda c: c["score"]) if admissible
+              else min(cands, key=lambda c: c["train_fit_rmse_m"]))
+    out = dict(data)
+    out.update(params=chosen["params"], train_rmse_m=chosen["train_fit_rmse_m"],
+               n_pairs=len(train.pairs), end_trim_s=_loader_trims())
+    out["rule"] = {**data["rule"], "field_train": fld, "candidates": cands,
+                   "chosen": chosen["setting"], "any_admissible": bool(admissible)}
+    out["rescored"] = ("parameter sets fitted before the loader's trim (5 s at each end, "
+                       f"{data['n_pairs']} pairs); rule table and statistics recomputed on the "
+                       "current training data")
     return out
