@@ -66,7 +66,7 @@ class CellStore:
             return f"not valid JSON ({exc})", None
         if not isinstance(cell, dict) or "result" not in cell:
             return "no result in it", None
-        if self.key_text(cell.get("key")) != self.key_text(key):
+        if self.key_text(cell.get("key") or {}) != self.key_text(key):
             return "it holds another cell's key", None
         why = self.validate(cell["result"]) if self.validate is not None else None
         return why, cell["result"]
@@ -84,14 +84,14 @@ class CellStore:
         path.unlink(missing_ok=True)
         return False
 
-    def get(self, key: dict):
+    def get(self, key: dict) -> Any:
         path = self.path(key)
         why, result = self._problem(key, path)
         if why is not None:
             raise ValueError(f"cell {path} is damaged: {why}")
         return result
 
-    def put(self, key: dict, result) -> None:
+    def put(self, key: dict, result: Any) -> None:
         atomic_write_json(self.path(key), {"key": key, "result": result})
 
     def all(self) -> list[dict]:

@@ -247,6 +247,7 @@ class ModuleCore:
     # -- domain randomisation ---------------------------------------------------------------------
     def _draw_conditions(self, rows: np.ndarray, h: np.ndarray) -> None:
         """Draw each row's condition and its whole episode of noise / loss (CavChannel order)."""
+        assert self.randomization is not None  # called only with domain randomisation on
         d = self.randomization.draw(h)
         lag = d["lag_s"]
         self.dr_lag[rows] = lag
@@ -322,7 +323,7 @@ class ModuleCore:
     def observe(self) -> np.ndarray:
         x, v, a = self.seen_state()
         gap, dv, dd = self.relative_state(x, v)
-        return self._observe(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:])
+        return self._observe(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:], step=self.t)
 
     # -- one transition for all B subsystems ----------------------------------------------------
     def step(self, actions):
@@ -337,7 +338,7 @@ class ModuleCore:
         if np.any(self.finished):
             raise RuntimeError("step() on a finished episode: call reset() first")
         sx, sv, sa = self.seen_state()
-        if self.action_spec.residual:
+        if self.action_spec.uses_state:
             gap0, dv0, dd0 = self.relative_state(sx, sv)
             cmd = self.spec.command(out, dd0, dv0, sa[:, :-1], gap=gap0, speed=sv[:, 1:],
                                     pred_speed=sv[:, :-1])

@@ -16,6 +16,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 from functools import cache
 from importlib import resources
+from typing import Any
 
 import numpy as np
 
@@ -64,7 +65,7 @@ def get_model(name: str) -> HDVModel:
     return MODELS[key]
 
 
-def model_of(params) -> HDVModel:
+def model_of(params: Any) -> HDVModel:
     if isinstance(params, DriverPopulation):
         params = params.base
     for m in MODELS.values():
@@ -80,7 +81,7 @@ def preset_names(model: str) -> tuple[str, ...]:
     return ("calibrated", *m.literature)
 
 
-def params_from_dict(model: str, data, where: str = "parameter set"):
+def params_from_dict(model: str, data: Any, where: str = "parameter set") -> Any:
     """A model's parameter set from a JSON-like dict: exactly its fields, finite numbers."""
     m = get_model(model)
     if not isinstance(data, dict):
@@ -93,7 +94,7 @@ def params_from_dict(model: str, data, where: str = "parameter set"):
                             + (f"missing {', '.join(missing)}" if missing else "")
                             + ("; " if missing and unknown else "")
                             + (f"unknown {', '.join(unknown)}" if unknown else ""))
-    values = {}
+    values: dict[str, Any] = {}
     for n in names:
         v = data[n]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -128,7 +129,7 @@ def calibrated_file(model: str) -> dict:
         raise HDVModelError(f"resources/hdv/{name}: not JSON ({exc})") from None
 
 
-def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET):
+def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET) -> Any:
     """A named parameter set of a model (HDVModelError if either is unknown or missing)."""
     m = get_model(model)
     key = str(preset).strip().lower().replace("_", "-")
@@ -170,7 +171,7 @@ def _candidate(model: str, tau_text: str, preset: str):
     raise HDVModelError(f"{where}: no fit at tau = {tau:g} s (fitted: {taus})")
 
 
-def resolve_hdv(spec=None):
+def resolve_hdv(spec: Any = None) -> Any:
     """A parameter object from a parameter object, None (the default HDV), 'model',
     'model:preset' or an IDM preset name alone; a suffix '+drivers' or '+drivers=SEED' makes
     the HDVs heterogeneous (physics.hdv.population, seed 0 by default)."""
@@ -214,7 +215,7 @@ def hdv_spec_from_options(model: str | None, preset: str | None) -> str | None:
     return hdv_spec(f"{model or DEFAULT_MODEL}:{preset or DEFAULT_PRESET}")
 
 
-def describe(params) -> str:
+def describe(params: Any) -> str:
     """'model' and the parameter values, one line."""
     m = model_of(params)
     vals = ", ".join(f"{f.name}={np.round(np.asarray(getattr(params, f.name), float), 4)}"
@@ -222,11 +223,12 @@ def describe(params) -> str:
     return f"{m.name}({vals})"
 
 
-def make_stepper(params, b: int, n_followers: int, dt_s: float, seed: int = 0):
+def make_stepper(params: Any, b: int, n_followers: int, dt_s: float,
+                 seed: int | tuple[int, ...] = 0) -> Any:
     return model_of(params).stepper(params, b, n_followers, dt_s, seed)
 
 
-def equilibrium_gap(params, speed_mps):
+def equilibrium_gap(params: Any, speed_mps: float | np.ndarray) -> np.ndarray:
     return model_of(params).equilibrium_gap(speed_mps, params)
 
 
