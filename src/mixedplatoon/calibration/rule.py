@@ -104,8 +104,8 @@ def choose_default(files: dict[str, dict], heldout_gate: dict[str, bool]) -> str
     def chosen(data):
         return next(c for c in data["rule"]["candidates"] if c["setting"] == data["rule"]["chosen"])
 
-    ok = {m: chosen(d)["score"] for m, d in files.items() if heldout_gate.get(m)}
-    return min(ok, key=ok.get) if ok else "idm"
+    ok = {m: float(chosen(d)["score"]) for m, d in files.items() if heldout_gate.get(m)}
+    return min(ok, key=lambda m: ok[m]) if ok else "idm"
 
 
 def _with(params, **kw):

@@ -11,18 +11,19 @@ The same seed, platoon count and platoon length always give the same drivers.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
 
 @dataclass(frozen=True)
 class DriverPopulation:
-    base: object  # the model's global parameter set (fixed fields come from it)
+    base: Any  # the model's global parameter set (a dataclass; fixed fields come from it)
     names: tuple[str, ...]  # fitted fields
     values: np.ndarray  # (drivers, fields)
     seed: int = 0
 
-    def draw(self, b: int, n: int):
+    def draw(self, b: int, n: int) -> Any:
         rng = np.random.default_rng((int(self.seed), b, n, 0x504F50))
         pick = rng.integers(0, self.values.shape[0], size=(b, n))
         return replace(self.base, **{name: self.values[pick, i]

@@ -232,7 +232,7 @@ def equilibrium_gap(params: Any, speed_mps: float | np.ndarray) -> np.ndarray:
     return model_of(params).equilibrium_gap(speed_mps, params)
 
 
-def load_population(model: str, base, seed: int = 0) -> DriverPopulation:
+def load_population(model: str, base: Any, seed: int = 0) -> DriverPopulation:
     m = get_model(model)
     data = calibrated_file(m.name).get("population")
     where = f"resources/hdv/{m.name}.json"
