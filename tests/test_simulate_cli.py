@@ -89,7 +89,8 @@ def test_missing_calibrated_idm_falls_back_with_a_message(tmp_path, monkeypatch)
 
     monkeypatch.setattr(idm, "_load_calibrated", lambda: None)
     res = CliRunner().invoke(command, ["--topology", "10", "--leader", "synthetic:brake",
-                                       "--no-figures", "--out", str(tmp_path)])
+                                       "--hdv-model", "idm", "--no-figures",
+                                       "--out", str(tmp_path)])
     assert res.exit_code == 0, res.output
     assert "falling back to the 'seta-lane2-quickfit'" in res.output
     assert json.loads((tmp_path / "metrics.json").read_text())["idm_preset"] == \
