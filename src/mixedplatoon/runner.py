@@ -52,7 +52,7 @@ class CellStore:
         self.discarded: list[str] = []
 
     @staticmethod
-    def key_text(key: dict) -> str:
+    def key_text(key: Any) -> str:
         return json.dumps(key, sort_keys=True, default=to_builtin)
 
     def path(self, key: dict) -> Path:

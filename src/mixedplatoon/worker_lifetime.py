@@ -110,7 +110,7 @@ class _Reaper:
 
     def release(self) -> None:
         """The driver ended normally: tell the reaper to leave everything alone."""
-        if self.proc is None:
+        if self.proc is None or self.proc.stdin is None:
             return
         try:
             self.proc.stdin.write(b"done\n")

@@ -123,7 +123,7 @@ def per_leader(results: dict[str, dict], controller: str, topology: str,
 
 def per_vehicle(results, controller, topology, chunked, engine, hdv) -> dict[str, list]:
     """Per-vehicle means over the cells' non-collided platoons, weighted by chunk size."""
-    acc: dict[str, list] = {}
+    acc: dict[str, np.ndarray] = {}
     total = 0
     for ch in chunked:
         r = results[CellStore.key_text(cell_key(controller, topology, ch, engine, hdv))]

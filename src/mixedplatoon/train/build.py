@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from mixedplatoon.train.presets import TrainPreset
 
 
-def torch_single_thread():
+def torch_single_thread() -> Any:
     """torch, limited to one thread (one training = one core; many run side by side)."""
     import torch
 
@@ -13,8 +15,8 @@ def torch_single_thread():
     return torch
 
 
-def build_venv(k: int, energy_weight: float, preset: TrainPreset, leaders,
-               guided_leaders=None, guided_episodes_per_env: int = 0):
+def build_venv(k: int, energy_weight: float, preset: TrainPreset, leaders: Any,
+               guided_leaders: Any = None, guided_episodes_per_env: int = 0) -> Any:
     """The batched SB3 VecEnv for a preset (VecNormalize on top when the preset asks)."""
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -26,14 +28,14 @@ def build_venv(k: int, energy_weight: float, preset: TrainPreset, leaders,
                      guided_leaders, guided_episodes_per_env,
                      exponent_scale=preset.reward_exponent_scale, action=preset.action_spec(k),
                      randomization=preset.randomization)
-    venv = ModuleVecEnv(core=core)
+    venv: Any = ModuleVecEnv(core=core)
     if preset.norm_obs or preset.norm_reward:
         venv = VecNormalize(venv, norm_obs=preset.norm_obs, norm_reward=preset.norm_reward,
                             gamma=preset.gamma)
     return venv
 
 
-def make_model(venv, preset: TrainPreset, seed: int):
+def make_model(venv: Any, preset: TrainPreset, seed: int) -> Any:
     """A fresh SB3 PPO with the preset's hyper-parameters (Table 1 for 'paper')."""
     torch = torch_single_thread()
     from stable_baselines3 import PPO
@@ -52,13 +54,13 @@ def make_model(venv, preset: TrainPreset, seed: int):
     )
 
 
-def vecnorm(venv):
+def vecnorm(venv: Any) -> Any:
     """The VecNormalize wrapper of ``venv``, or None."""
     from stable_baselines3.common.vec_env import VecNormalize
 
     return venv if isinstance(venv, VecNormalize) else None
 
 
-def core_of(venv):
+def core_of(venv: Any) -> Any:
     """The batched env core (env.core.ModuleCore) under the VecEnv wrappers."""
     return (venv.venv if vecnorm(venv) is not None else venv).core

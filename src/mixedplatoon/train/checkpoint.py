@@ -24,6 +24,7 @@ import random
 import shutil
 import tempfile
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -42,7 +43,7 @@ def _digest(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def _env_arrays(model, venv) -> dict[str, np.ndarray]:
+def _env_arrays(model: Any, venv: Any) -> dict[str, np.ndarray]:
     torch = torch_single_thread()
     arrays = {f"core.{k}": v for k, v in core_of(venv).get_state().items()}
     vn = vecnorm(venv)
@@ -55,11 +56,12 @@ def _env_arrays(model, venv) -> dict[str, np.ndarray]:
     arrays["last_obs"] = np.asarray(model._last_obs)
     arrays["last_episode_starts"] = np.asarray(model._last_episode_starts)
     arrays["torch_rng"] = torch.get_rng_state().numpy()
-    arrays["np_rng_keys"] = np.random.get_state()[1]  # noqa: NPY002  (SB3 shuffles with it)
+    np_state = cast(tuple, np.random.get_state())  # noqa: NPY002  (SB3 shuffles with it)
+    arrays["np_rng_keys"] = np_state[1]
     return {k: np.ascontiguousarray(v) for k, v in arrays.items()}
 
 
-def save_checkpoint(out_dir: Path, model, venv, meta: dict, keep: int = 2) -> Path:
+def save_checkpoint(out_dir: Path, model: Any, venv: Any, meta: dict, keep: int = 2) -> Path:
     """Write a complete checkpoint to a temp dir, rename it, then switch LATEST atomically;
     keep the newest ``keep`` intact checkpoints."""
     from safetensors.numpy import save_file as save_np
@@ -75,7 +77,7 @@ def save_checkpoint(out_dir: Path, model, venv, meta: dict, keep: int = 2) -> Pa
                 for pid, per in opt["state"].items() for name, t in per.items()},
                str(tmp / "optimizer.safetensors"))
     save_np(_env_arrays(model, venv), str(tmp / "state.safetensors"))
-    np_state = np.random.get_state()  # noqa: NPY002
+    np_state = cast(tuple, np.random.get_state())  # noqa: NPY002
     meta = dict(meta)
     meta.update({
         "format": CHECKPOINT_FORMAT, "num_timesteps": int(model.num_timesteps),
@@ -161,7 +163,7 @@ def has_checkpoints(out_dir: Path) -> bool:
     return (Path(out_dir) / "checkpoints" / "LATEST").exists()
 
 
-def restore_checkpoint(path: Path, model, venv) -> dict:
+def restore_checkpoint(path: Path, model: Any, venv: Any) -> dict:
     """Load the checkpoint at ``path`` into a freshly built ``model`` and its ``venv``;
     return its meta. Raises CheckpointError when the tensors do not fit the model."""
     from safetensors import SafetensorError

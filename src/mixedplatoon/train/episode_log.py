@@ -7,6 +7,7 @@ import csv
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -79,7 +80,7 @@ def make_callback(run: dict):
                 raise TrainingInterrupted(f"stopped after {it} updates (test hook)")
             run["heartbeat"]()
             if run["warmup"]:  # critic warm-up: the actor is frozen for the first updates
-                pol = self.model.policy
+                pol: Any = self.model.policy
                 frozen = it < run["warmup"]
                 for prm in (*pol.mlp_extractor.policy_net.parameters(),
                             *pol.action_net.parameters(), pol.log_std):

@@ -28,6 +28,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from mixedplatoon.fileio import atomic_write_text
 from mixedplatoon.train.build import build_venv, core_of, make_model, torch_single_thread, vecnorm
@@ -170,7 +171,7 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
     venv = build_venv(k, energy_weight, p, pool, guided, guided_per_env)
     every = checkpoint_every or max(1, 40_000 // (p.n_steps * p.n_envs))
     model = make_model(venv, p, seed)  # resumed: the preset's learner, then the saved tensors
-    meta0 = {"iteration": 0, "csv_rows": 0, "wall_s": 0.0}
+    meta0: dict[str, Any] = {"iteration": 0, "csv_rows": 0, "wall_s": 0.0}
     wall_file = out / "checkpoints" / "WALL"
     if ckpt is not None:
         try:
@@ -190,7 +191,7 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
     rollout = p.n_steps * p.n_envs  # SB3 runs whole rollouts: the bar's true total
     log = EpisodeLog(out, -(-budget // rollout) * rollout, model.num_timesteps,
                      meta0["csv_rows"], progress, wall_offset_s=meta0["wall_s"])
-    run = {"iteration": meta0["iteration"], "start_iteration": meta0["iteration"],
+    run: dict[str, Any] = {"iteration": meta0["iteration"], "start_iteration": meta0["iteration"],
            "checkpoint_every": every, "stop_after": stop_after_updates, "log": log,
            "max_episodes": max_episodes, "warmup": int(p.policy_warmup_updates)}
 
