@@ -144,12 +144,14 @@ def latest_checkpoint(out_dir: Path, notes: list[str] | None = None) -> Path | N
     notes = [] if notes is None else notes
     named = pointer.read_text(errors="replace").strip()
     first = root / named if named and "/" not in named and named not in (".", "..") else None
+    if first is None:
+        notes.append(f"LATEST names {named[:80]!r}, which is not a checkpoint name")
     candidates = ([first] if first is not None else []) + [
         p for p in sorted(root.glob("step-*"), reverse=True) if p != first]
     for i, path in enumerate(candidates):
         problem = checkpoint_problem(path)
         if problem is None:
-            if i:
+            if i or first is None:
                 notes.append(f"resuming from {path.name}, the newest intact checkpoint")
             return path
         notes.append(f"checkpoint {root.name}/{path.name} skipped: {problem}"
