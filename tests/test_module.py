@@ -262,7 +262,7 @@ def test_simulate_refuses_a_controller_that_commands_nan(leaders, engine):
 
 
 def test_a_target_without_a_finite_value_never_passes():
-    from mixedplatoon.evaluation import _row
+    from mixedplatoon.evaluation.targets import _row
 
     assert _row("x", float("nan"), 1.0, True)["status"] == "fail"
     assert _row("x", None, 1.0, True)["status"] == "fail"

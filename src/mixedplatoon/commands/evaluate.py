@@ -1,7 +1,8 @@
 """`mixedplatoon evaluate`: a module M_k (any strategy) behind many leaders, with baselines.
 
-Writes DIR/metrics.json (+ DIR/baseline_<name>.json) and prints the comparison table and the
-targets check. See docs/evaluate.md and mixedplatoon.evaluation.
+Writes DIR/metrics.json (+ DIR/baseline_<name>.json) and prints the comparison table (with the
+best linear law and the preview limit on the same leaders), the fuel floor and the targets
+check. See docs/evaluate.md and mixedplatoon.evaluation.
 """
 
 from __future__ import annotations
@@ -41,14 +42,20 @@ from mixedplatoon.units import MIN_LEADER_DURATION_S
 @engine_option()
 @click.option("--min-duration", "min_duration_s", default=MIN_LEADER_DURATION_S, show_default=True,
               type=click.FloatRange(min=0.0), help="Leaders shorter than this are left out (s).")
+@click.option("--limits/--no-limits", default=True, show_default=True,
+              help="Also run the best linear law (gains chosen on the training split), the "
+                   "full-preview QP limit and the fuel floor on the same leaders.")
+@click.option("--units", type=click.Choice(["m", "ft"]), default="m", show_default=True,
+              help="Units of a plain pair CSV given as --leaders (ft: ft, ft/s, ft/s^2).")
 def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, module_file,
-            modules_dir, controllers, engine, min_duration_s):
+            modules_dir, controllers, engine, min_duration_s, limits, units):
     """Evaluate M_k on a pure-CAV subsystem behind every leader of a set."""
     from mixedplatoon.controllers.rl import ModuleError
     from mixedplatoon.evaluation import (
         BASELINES,
         evaluate_module,
         format_comparison,
+        format_limits,
         format_targets,
         parse_module_size,
         write_result,
@@ -66,7 +73,8 @@ def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, mo
     try:
         result = evaluate_module(
             k, strategy, leaders_spec, baselines, energy_weight, preset,
-            module_file, modules_dir, engine, min_duration_s or None)
+            module_file, modules_dir, engine, min_duration_s or None, limits=limits,
+            units=units)
     except ModuleError as exc:
         raise InputError(f"module: {exc}") from exc
     path = write_result(out_dir, result)
@@ -75,6 +83,8 @@ def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, mo
                f"{m['energy_weight']:g}, preset {m['preset']}, {result['n_leaders']} leaders "
                f"({result['leaders']}), engine {result['engine']}")
     click.echo(format_comparison(result))
+    if result.get("limits"):
+        click.echo(format_limits(result))
     click.echo("")
     click.echo("targets (paper Sec. 4.2, docs/evaluate.md):")
     click.echo(format_targets(result["targets"]))

@@ -9,6 +9,7 @@ controller at all raises ``UnknownControllerError``.
 
 from __future__ import annotations
 
+import contextvars
 import inspect
 import math
 from collections.abc import Sequence
@@ -157,26 +158,39 @@ def build(name: str, strategy: str | None = None):
     return make_controller(name)
 
 
-def simulate(h: Harness, leaders: LeaderProfiles, topology, name: str | None,
+# The progress of the experiment being run (set by catalog.run): one step per batched run.
+RUN_PROGRESS: contextvars.ContextVar = contextvars.ContextVar("run_progress", default=None)
+
+
+def simulate(h: Harness, leaders: LeaderProfiles, topology, name,
              strategy: str | None = None) -> Rollout:
-    """One batched run on the harness's engine; ``name`` None or 'idm' -> all HDV."""
+    """One batched run on the harness's engine; ``name`` None or 'idm' -> all HDV; a registry
+    name, or a controller object (reset + __call__) that is used as given."""
     from mixedplatoon.engines import get_engine
 
     sim = get_engine(h.engine)
-    if name in (None, HDV):
+    if name is None or (isinstance(name, str) and name == HDV):
         n = len(topology) if not isinstance(topology, int) else topology
-        return sim(leaders, "1" * n, None, h.hdv)
-    return sim(leaders, topology, build(name, strategy), h.hdv)
+        out = sim(leaders, "1" * n, None, h.hdv)
+    else:
+        ctrl = build(name, strategy) if isinstance(name, str) else name
+        out = sim(leaders, topology, ctrl, h.hdv)
+    bar = RUN_PROGRESS.get()
+    if bar is not None:
+        label = name if isinstance(name, str) else HDV if name is None else type(name).__name__
+        bar.set_postfix(f"last: {label}")
+        bar.update()
+    return out
 
 
 def subset(leaders: LeaderProfiles, idx: Sequence[int]) -> LeaderProfiles:
     """The leaders ``idx`` of a LeaderProfiles, trimmed to their longest valid horizon."""
-    idx = np.asarray(list(idx), dtype=int)
-    horizon = int(leaders.n_samples[idx].max())
-    ids = tuple(leaders.ids[i] for i in idx) if leaders.ids else ()
+    rows = np.asarray(list(idx), dtype=int)
+    horizon = int(leaders.n_samples[rows].max())
+    ids = tuple(leaders.ids[i] for i in rows) if leaders.ids else ()
     return LeaderProfiles(
-        leaders.position_m[idx, :horizon], leaders.speed_mps[idx, :horizon],
-        leaders.accel_mps2[idx, :horizon], leaders.length_m[idx], leaders.n_samples[idx],
+        leaders.position_m[rows, :horizon], leaders.speed_mps[rows, :horizon],
+        leaders.accel_mps2[rows, :horizon], leaders.length_m[rows], leaders.n_samples[rows],
         ids, leaders.dt_s,
     )
 
@@ -215,6 +229,20 @@ def summary_row(label: str, metrics: RunMetrics, **extra) -> dict:
     row["per_vehicle"] = s["per_vehicle"]
     row.update(extra)
     return row
+
+
+def pooled_share_below(metrics: RunMetrics, roles_kept=("cav", "hdv")) -> float | None:
+    """Share of all follower steps (non-collided leaders) with a time gap < g_t = 0.6 s:
+    per-vehicle shares weighted by their valid steps (steps below v = 0.1 m/s count as safe,
+    as in metrics)."""
+    veh = metrics.vehicles
+    keep = (~veh["collided"].to_numpy(bool)) & veh["role"].isin(roles_kept).to_numpy()
+    share = veh.loc[keep, "share_time_gap_below_0_6"].to_numpy(float)
+    steps = veh.loc[keep, "valid_steps"].to_numpy(float)
+    ok = np.isfinite(share)
+    if not ok.any() or steps[ok].sum() == 0:
+        return None
+    return float((share[ok] * steps[ok]).sum() / steps[ok].sum())
 
 
 def vehicles_frame(label: str, metrics: RunMetrics, **columns) -> pd.DataFrame:
@@ -326,7 +354,8 @@ def paper_lines(quantity: str, paper, values: dict, unit: str = "%",
     others = {k: v for k, v in values.items()
               if k not in (*RL_CONTROLLERS, HDV, FIELD) and v is not None}
     if others:
-        best = (max if higher_is_better else min)(others, key=others.get)
+        pick = max if higher_is_better else min
+        best = pick(others, key=lambda name: others[name])
         lines.append(comparison(f"{quantity} (best classical: {best})", paper, others[best],
                                 unit, higher_is_better))
     return lines

@@ -56,8 +56,8 @@ def _env_arrays(model: Any, venv: Any) -> dict[str, np.ndarray]:
     arrays["last_obs"] = np.asarray(model._last_obs)
     arrays["last_episode_starts"] = np.asarray(model._last_episode_starts)
     arrays["torch_rng"] = torch.get_rng_state().numpy()
-    np_state = cast(tuple, np.random.get_state())  # noqa: NPY002  (SB3 shuffles with it)
-    arrays["np_rng_keys"] = np_state[1]
+    # SB3 shuffles with the legacy global generator: its state is part of the checkpoint
+    arrays["np_rng_keys"] = cast(tuple[Any, ...], np.random.get_state())[1]  # noqa: NPY002
     return {k: np.ascontiguousarray(v) for k, v in arrays.items()}
 
 
@@ -77,7 +77,7 @@ def save_checkpoint(out_dir: Path, model: Any, venv: Any, meta: dict, keep: int 
                 for pid, per in opt["state"].items() for name, t in per.items()},
                str(tmp / "optimizer.safetensors"))
     save_np(_env_arrays(model, venv), str(tmp / "state.safetensors"))
-    np_state = cast(tuple, np.random.get_state())  # noqa: NPY002
+    np_state = cast(tuple[Any, ...], np.random.get_state())  # noqa: NPY002
     meta = dict(meta)
     meta.update({
         "format": CHECKPOINT_FORMAT, "num_timesteps": int(model.num_timesteps),
