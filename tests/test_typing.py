@@ -19,7 +19,7 @@ PACKAGE = ROOT / "src" / "mixedplatoon"
 # Units whose every public function and method is annotated (parameters and return). The
 # README's "Typing" section names the same list; a unit joins it once it holds.
 ANNOTATED = ("arraytypes", "controllers", "data", "devtools", "engines", "fileio", "fuel",
-             "metrics", "physics", "plotting", "runner", "seeding", "topology", "units")
+             "metrics", "module", "physics", "plotting", "runner", "seeding", "topology", "units")
 NOT_YET: tuple[str, ...] = ()  # inside an ANNOTATED unit, not annotated yet
 
 

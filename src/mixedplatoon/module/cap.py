@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import types
+from typing import Any
 
 import numpy as np
 
@@ -36,7 +37,8 @@ NAN = float("nan")
 floor, sqrt, minimum, clamp_min, where = np.floor, np.sqrt, np.minimum, np.maximum, np.where
 
 
-def braking_distance(speed_mps, decel_mps2=BRAKE_DECEL_MPS2, dt_s: float = DT_S):
+def braking_distance(speed_mps: Any, decel_mps2: Any = BRAKE_DECEL_MPS2,
+                     dt_s: float = DT_S) -> Any:
     """D(u) = h [u/2 + n u - b h n (n + 1) / 2], n = floor(u / (b h)): the distance covered
     braking at ``decel`` from ``speed`` to standstill in the discrete ballistic update (last
     step clipped to land on v = 0); between u^2 / (2 b) and u^2 / (2 b) + b h^2 / 8."""
@@ -45,7 +47,7 @@ def braking_distance(speed_mps, decel_mps2=BRAKE_DECEL_MPS2, dt_s: float = DT_S)
     return dt_s * (0.5 * u + n * u - 0.5 * decel_mps2 * dt_s * n * (n + 1.0))
 
 
-def inverse_reach(c, decel_mps2: float, dt_s: float):
+def inverse_reach(c: Any, decel_mps2: float, dt_s: float) -> Any:
     """The largest u >= 0 with F(u) = u h / 2 + D(u) <= c (F continuous, strictly increasing,
     F(0) = 0); -1 where c < 0 (no admissible speed)."""
     unit = decel_mps2 * dt_s * dt_s  # F at u = n b h is unit * n (n + 1) / 2
@@ -58,9 +60,9 @@ def inverse_reach(c, decel_mps2: float, dt_s: float):
     return where(c < 0.0, -1.0, u)
 
 
-def next_speed_bound(gap_m, speed_mps, pred_speed_mps, margin_m: float,
-                     decel_mps2: float = BRAKE_DECEL_MPS2, pred_decel_mps2=None,
-                     dt_s: float = DT_S):
+def next_speed_bound(gap_m: Any, speed_mps: Any, pred_speed_mps: Any, margin_m: float,
+                     decel_mps2: float = BRAKE_DECEL_MPS2, pred_decel_mps2: Any = None,
+                     dt_s: float = DT_S) -> tuple[Any, Any]:
     """(u*, max(v, 0)): the largest next speed that keeps the state safe (module doc; < 0:
     none is) and the CAV's speed."""
     b = float(decel_mps2)
@@ -75,8 +77,8 @@ def next_speed_bound(gap_m, speed_mps, pred_speed_mps, margin_m: float,
     return minimum(u_gap, u_stop), v
 
 
-def capped_command(cmd, gap_m, speed_mps, pred_speed_mps, margin_m: float,
-                   a_min_mps2: float = ACCEL_MIN_MPS2, dt_s: float = DT_S):
+def capped_command(cmd: Any, gap_m: Any, speed_mps: Any, pred_speed_mps: Any, margin_m: float,
+                   a_min_mps2: float = ACCEL_MIN_MPS2, dt_s: float = DT_S) -> Any:
     """min(cmd, max(a*, a_min)): the module's safety cap (a* = -inf when no command is safe,
     so the cap is then a_min, full braking)."""
     u, v = next_speed_bound(gap_m, speed_mps, pred_speed_mps, margin_m, -a_min_mps2, None,
@@ -85,14 +87,17 @@ def capped_command(cmd, gap_m, speed_mps, pred_speed_mps, margin_m: float,
     return minimum(cmd, cap)
 
 
-def residual_command(u, dd_m, dv_mps, pred_accel_mps2, k_s, k_v, k_a, u_min, u_max):
+def residual_command(u: Any, dd_m: Any, dv_mps: Any, pred_accel_mps2: Any, k_s: float,
+                     k_v: float, k_a: float, u_min: float, u_max: float) -> Any:
     """The residual-ctgff law before the cap: k_s dd + k_v dv + k_a a_pred + clip(u)."""
     return (k_s * dd_m + k_v * dv_mps + k_a * pred_accel_mps2
             + minimum(clamp_min(u, u_min), u_max))
 
 
-def decide_rows(u, dd, dv, accel, gap, speed, first, k, k_s, k_v, k_a, u_min, u_max, margin_m,
-                capped, a_min_mps2, dt_s, out):
+def decide_rows(u: Any, dd: Any, dv: Any, accel: Any, gap: Any, speed: Any, first: int, k: int,
+                k_s: float, k_v: float, k_a: float, u_min: float, u_max: float,
+                margin_m: float, capped: bool, a_min_mps2: float, dt_s: float,
+                out: Any) -> None:
     """Commands of CAV columns first..first+k-1 (predecessors one column to the left) for
     every row, element by element (the scalar backends' loop); u is (rows, k), the state
     arrays (rows, V). A non-finite input gives NaN (scalar min/max would hide it, numpy's

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -128,7 +129,7 @@ def _check_field(where: str, name: str, kind: str, x, card: Mapping) -> None:
         raise AssertionError(kind)
 
 
-def validate_card(card, where: str = "model card") -> dict:
+def validate_card(card: Any, where: str = "model card") -> dict:
     """Check every schema field of ``card``; returns it. Raises CardError naming the field."""
     if not isinstance(card, dict):
         raise CardError(f"{where}: a model card is a JSON object, got {type(card).__name__}")

@@ -24,6 +24,8 @@ from mixedplatoon.module.ops import command as vector_command
 from mixedplatoon.module.policy import NumpyPolicy
 from mixedplatoon.module.spec import ModuleError
 from mixedplatoon.physics.rollout import NonFiniteCommandError as _RolloutNonFinite
+from mixedplatoon.physics.rollout import Observation
+from mixedplatoon.topology import Subsystem
 from mixedplatoon.units import ACCEL_MIN_MPS2, DT_S
 
 SCALAR_MAX_CAVS = 5  # scalar backend: rows * k up to this in Python floats, else numpy
@@ -78,7 +80,7 @@ class CompiledDecision:
                          float(lo), float(hi), law.guard_margin_m, law.capped, ACCEL_MIN_MPS2,
                          DT_S)
 
-    def observe(self, obs) -> np.ndarray:
+    def observe(self, obs: Observation) -> np.ndarray:
         """The policy input (n_rows, obs_dim) float32 of this step (the shared buffer)."""
         if obs.speed.shape[0] != self.n_rows:
             raise ModuleError(f"controller {self.name}: observation of {obs.speed.shape[0]} "
@@ -97,7 +99,7 @@ class CompiledDecision:
                 c[:, cav], step=obs.step)[:, self.extra_cols]
         return self.buf
 
-    def __call__(self, obs, out: np.ndarray) -> None:
+    def __call__(self, obs: Observation, out: np.ndarray) -> None:
         """Write the k commands of every row into ``out[:, cavs]`` (m/s^2, before the
         simulator's own bounds). Raises NonFiniteCommandError on a NaN/inf command."""
         u = self.policy.act_into(self.observe(obs), self.work)
@@ -117,7 +119,7 @@ class CompiledDecision:
         if not np.isfinite(cmd).all():
             self._raise(obs, cmd)
 
-    def _raise(self, obs, cmd: np.ndarray) -> None:
+    def _raise(self, obs: Observation, cmd: np.ndarray) -> None:
         rows, cols = np.nonzero(~np.isfinite(cmd))
         raise NonFiniteCommandError(
             f"controller {self.name}: non-finite command {cmd[rows[0], cols[0]]} for vehicle "
@@ -125,6 +127,6 @@ class CompiledDecision:
             f"(module M_{self.k}, {self.policy.path})")
 
 
-def compile_decision(policy: NumpyPolicy, subsystem, n_rows: int,
+def compile_decision(policy: NumpyPolicy, subsystem: Subsystem, n_rows: int,
                      name: str = "module") -> CompiledDecision:
     return CompiledDecision(policy, subsystem.leader, tuple(subsystem.cavs), n_rows, name)

@@ -30,7 +30,7 @@ class ModuleFiles:
     log_std: np.ndarray | None
 
 
-def module_file_paths(path) -> tuple[Path, Path, Path]:
+def module_file_paths(path: str | Path) -> tuple[Path, Path, Path]:
     """(base, .safetensors, .json) of a module given with or without a suffix."""
     base = Path(path)
     if base.suffix in (".safetensors", ".json"):
@@ -38,7 +38,7 @@ def module_file_paths(path) -> tuple[Path, Path, Path]:
     return base, base.with_suffix(".safetensors"), base.with_suffix(".json")
 
 
-def read_card(path) -> dict:
+def read_card(path: str | Path) -> dict:
     """The validated model card of the module at ``path``."""
     _, _, js = module_file_paths(path)
     if not js.exists():
@@ -51,7 +51,7 @@ def read_card(path) -> dict:
     return card
 
 
-def read_module(path, expect_k: int | None = None) -> ModuleFiles:
+def read_module(path: str | Path, expect_k: int | None = None) -> ModuleFiles:
     """Load and validate ``<path>.safetensors`` + ``<path>.json`` (no pickle)."""
     from safetensors import SafetensorError
     from safetensors.numpy import load_file

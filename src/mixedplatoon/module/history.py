@@ -116,11 +116,12 @@ class LeaderHistory:
         self.lags = spec.stride * np.arange(spec.n_samples, 0, -1)  # oldest first
         self.rows = np.arange(b)
 
-    def mark_fresh(self, mask) -> None:
+    def mark_fresh(self, mask: np.ndarray) -> None:
         """These rows start a new episode: their next observation is their first."""
         self.fresh[np.asarray(mask, bool)] = True
 
-    def observe(self, speed, accel, step=None) -> None:
+    def observe(self, speed: np.ndarray, accel: np.ndarray,
+                step: int | np.ndarray | None = None) -> None:
         """Record the values of this step (every row); ``step`` (scalar or per row) marks a
         repeated observation of the same step (no push) and step 0 (a new episode)."""
         v = np.asarray(speed, dtype=float)

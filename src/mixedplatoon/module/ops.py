@@ -6,8 +6,11 @@ order, so both give bit-identical numbers (tests/test_module.py).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
+from mixedplatoon.arraytypes import ArrayLike
 from mixedplatoon.module.blocks import get_block
 from mixedplatoon.module.cap import capped_command, residual_command
 from mixedplatoon.module.errors import ActionError, ObservationError
@@ -28,16 +31,17 @@ def _state(speed, gap, dv, dd):
     return speed, parts
 
 
-def observe_base(spec, speed, gap, dv, dd, leader_accel=None,
-                 prev_action=None) -> np.ndarray:
+def observe_base(spec: Any, speed: ArrayLike, gap: ArrayLike, dv: ArrayLike, dd: ArrayLike,
+                 leader_accel: ArrayLike | None = None,
+                 prev_action: ArrayLike | None = None) -> np.ndarray:
     """The layout variant's columns (B, base_size) float32, SI inputs (B, k)."""
     lay = spec.observation
-    speed, (gap, dv, dd) = _state(speed, gap, dv, dd)
-    b, k = speed.shape
+    speed_a, (gap, dv, dd) = _state(speed, gap, dv, dd)
+    b, k = speed_a.shape
     if k != spec.k:
         raise ObservationError(f"state of {k} CAVs for module M_{spec.k}")
     per_cav = np.stack(
-        [speed / lay.speed_scale_mps, gap / lay.gap_scale_m, dv / lay.dv_scale_mps,
+        [speed_a / lay.speed_scale_mps, gap / lay.gap_scale_m, dv / lay.dv_scale_mps,
          dd / lay.dd_scale_m], axis=2
     ).reshape(b, 4 * k)
     if not lay.has_accels:
@@ -53,8 +57,9 @@ def observe_base(spec, speed, gap, dv, dd, leader_accel=None,
                           axis=1).astype(np.float32)
 
 
-def observe(spec, speed, gap, dv, dd, leader_accel=None,
-            prev_action=None) -> np.ndarray:
+def observe(spec: Any, speed: ArrayLike, gap: ArrayLike, dv: ArrayLike, dd: ArrayLike,
+            leader_accel: ArrayLike | None = None,
+            prev_action: ArrayLike | None = None) -> np.ndarray:
     """Policy input (B, obs_dim) float32 of a layout without stateful extra blocks."""
     if spec.observation.extra:
         raise ObservationError("a layout with extra blocks is observed through "
@@ -65,7 +70,7 @@ def observe(spec, speed, gap, dv, dd, leader_accel=None,
 class ObservationBuilder:
     """Observation of B rows with the layout's extra blocks (their state lives here)."""
 
-    def __init__(self, spec, n_rows: int):
+    def __init__(self, spec: Any, n_rows: int):
         self.spec = spec
         self.blocks = [get_block(name) for name in spec.observation.extra]
         self.states = [blk.start(int(n_rows), spec.k) for blk in self.blocks]
@@ -74,8 +79,9 @@ class ObservationBuilder:
         for blk, st in zip(self.blocks, self.states, strict=True):
             blk.reset_rows(st, mask)
 
-    def __call__(self, speed, gap, dv, dd, leader_accel=None, prev_action=None,
-                 step=None) -> np.ndarray:
+    def __call__(self, speed: ArrayLike, gap: ArrayLike, dv: ArrayLike, dd: ArrayLike,
+                 leader_accel: ArrayLike | None = None, prev_action: ArrayLike | None = None,
+                 step: ArrayLike | None = None) -> np.ndarray:
         base = observe_base(self.spec, speed, gap, dv, dd, leader_accel, prev_action)
         if not self.blocks:
             return base
@@ -92,15 +98,16 @@ class ObservationBuilder:
         return np.concatenate(parts, axis=1)
 
 
-def ctgff_prior(dd, dv, pred_accel, law) -> np.ndarray:
+def ctgff_prior(dd: ArrayLike, dv: ArrayLike, pred_accel: ArrayLike, law: Any) -> np.ndarray:
     """a_prior = k_s dd + k_v dv + k_a a_pred, arrays (B, k), SI."""
     return (law.spacing_gain * np.asarray(dd, dtype=float)
             + law.speed_gain * np.asarray(dv, dtype=float)
             + law.feedforward_gain * np.asarray(pred_accel, dtype=float))
 
 
-def command(law, output, dd, dv, pred_accel, gap=None, speed=None,
-            pred_speed=None) -> np.ndarray:
+def command(law: Any, output: ArrayLike, dd: ArrayLike, dv: ArrayLike, pred_accel: ArrayLike,
+            gap: ArrayLike | None = None, speed: ArrayLike | None = None,
+            pred_speed: ArrayLike | None = None) -> np.ndarray:
     """Commanded accelerations (B, k) from the policy output (B, k) and the subsystem state.
 
     dd, dv: (B, k) of the k CAVs; pred_accel: (B, k) latest acceleration of each CAV's

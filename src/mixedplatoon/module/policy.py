@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from mixedplatoon.module.files import ModuleFiles
 from mixedplatoon.module.spec import ActionSpec, CardError, ModuleError, ModuleSpec
 
 
@@ -98,7 +99,7 @@ class NumpyPolicy:
         return self.act_into(x, self.buffers(x.shape[0])).copy()
 
 
-def numpy_policy(files) -> NumpyPolicy:
+def numpy_policy(files: ModuleFiles) -> NumpyPolicy:
     """A NumpyPolicy from validated module files (module.files.ModuleFiles)."""
     card = files.card
     normalized = card["obs_normalized"]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from importlib import resources
 from pathlib import Path
+from typing import Any
 
 from mixedplatoon.module.spec import ModuleError, ModuleSpec
 from mixedplatoon.units import MAX_MODULE_SIZE
@@ -17,7 +18,7 @@ def module_name(k: int, energy_weight: float) -> str:
     return f"M{k}" if energy_weight > 0 else f"M{k}_0"
 
 
-def check_module_size(k) -> int:
+def check_module_size(k: Any) -> int:
     try:
         k_int = int(k)
     except (TypeError, ValueError):

@@ -28,9 +28,11 @@ braking-distance bound of module.cap when ``safety_guard``).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
+from mixedplatoon.arraytypes import ArrayLike
 from mixedplatoon.module import ops
 from mixedplatoon.module.blocks import get_block
 from mixedplatoon.module.cap import capped_command
@@ -222,7 +224,7 @@ class ModuleSpec:
     def obs_dim(self) -> int:
         return self.observation.size(self.k)
 
-    def with_action(self, **changes) -> ModuleSpec:
+    def with_action(self, **changes: Any) -> ModuleSpec:
         return replace(self, action=replace(self.action, **changes))
 
     def to_card(self) -> dict:
@@ -247,12 +249,16 @@ class ModuleSpec:
         return spec
 
     # -- the three operations, on (B, k) arrays (env, batched evaluation) ------------------------
-    def observe(self, speed, gap, dv, dd, leader_accel=None, prev_action=None) -> np.ndarray:
+    def observe(self, speed: ArrayLike, gap: ArrayLike, dv: ArrayLike, dd: ArrayLike,
+                leader_accel: ArrayLike | None = None,
+                prev_action: ArrayLike | None = None) -> np.ndarray:
         return ops.observe(self, speed, gap, dv, dd, leader_accel, prev_action)
 
-    def command(self, output, dd, dv, pred_accel, gap=None, speed=None,
-                pred_speed=None) -> np.ndarray:
+    def command(self, output: ArrayLike, dd: ArrayLike, dv: ArrayLike, pred_accel: ArrayLike,
+                gap: ArrayLike | None = None, speed: ArrayLike | None = None,
+                pred_speed: ArrayLike | None = None) -> np.ndarray:
         return ops.command(self.action, output, dd, dv, pred_accel, gap, speed, pred_speed)
 
-    def cap(self, cmd, gap, speed, pred_speed) -> np.ndarray:
+    def cap(self, cmd: ArrayLike, gap: ArrayLike, speed: ArrayLike,
+            pred_speed: ArrayLike) -> np.ndarray:
         return capped_command(cmd, gap, speed, pred_speed, self.action.guard_margin_m)
