@@ -52,7 +52,7 @@ class CellStore:
         self.discarded: list[str] = []
 
     @staticmethod
-    def key_text(key: dict) -> str:
+    def key_text(key: Any) -> str:
         return json.dumps(key, sort_keys=True, default=to_builtin)
 
     def path(self, key: dict) -> Path:
@@ -84,14 +84,14 @@ class CellStore:
         path.unlink(missing_ok=True)
         return False
 
-    def get(self, key: dict):
+    def get(self, key: dict) -> Any:
         path = self.path(key)
         why, result = self._problem(key, path)
         if why is not None:
             raise ValueError(f"cell {path} is damaged: {why}")
         return result
 
-    def put(self, key: dict, result) -> None:
+    def put(self, key: dict, result: Any) -> None:
         atomic_write_json(self.path(key), {"key": key, "result": result})
 
     def all(self) -> list[dict]:

@@ -171,7 +171,7 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
     venv = build_venv(k, energy_weight, p, pool, guided, guided_per_env)
     every = checkpoint_every or max(1, 40_000 // (p.n_steps * p.n_envs))
     model = make_model(venv, p, seed)  # resumed: the preset's learner, then the saved tensors
-    meta0 = {"iteration": 0, "csv_rows": 0, "wall_s": 0.0}
+    meta0: dict[str, Any] = {"iteration": 0, "csv_rows": 0, "wall_s": 0.0}
     if ckpt is None and p.extra.get("bc"):  # behaviour-cloning warm start (train.warmstart)
         from mixedplatoon.train.warmstart import warm_start
 
