@@ -14,23 +14,31 @@ decision, bit-identical). Variants:
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from mixedplatoon.module.ops import command, ctgff_prior
 from mixedplatoon.module.spec import ACTION_VARIANTS, ActionError, ActionSpec
 
+if TYPE_CHECKING:
+    from mixedplatoon.physics.rollout import Observation
+    from mixedplatoon.topology import Subsystem
+
 __all__ = ["ACTION_VARIANTS", "ActionError", "ActionSpec", "command_from_platoon",
            "ctgff_prior", "module_command"]
 
 
-def module_command(output, dd, dv, pred_accel, spec: ActionSpec, gap=None, speed=None,
-                   pred_speed=None) -> np.ndarray:
+def module_command(output: np.ndarray, dd: np.ndarray, dv: np.ndarray, pred_accel: np.ndarray,
+                   spec: ActionSpec, gap: np.ndarray | None = None, speed: np.ndarray | None = None,
+                   pred_speed: np.ndarray | None = None) -> np.ndarray:
     """Commanded accelerations (B, k) from the policy output (B, k) and the subsystem state
     (module.ops.command)."""
     return command(spec, output, dd, dv, pred_accel, gap, speed, pred_speed)
 
 
-def command_from_platoon(output, obs, subsystem, spec: ActionSpec) -> np.ndarray:
+def command_from_platoon(output: np.ndarray, obs: Observation, subsystem: Subsystem,
+                         spec: ActionSpec) -> np.ndarray:
     """``module_command`` on a physics.rollout.Observation and a topology.Subsystem."""
     if not spec.uses_state:
         return np.asarray(output, dtype=float)

@@ -28,6 +28,8 @@ CavChannel's order at reset, so ``simulate`` with ``episode_options(row)`` repro
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import numpy as np
 
 from mixedplatoon.env.leaders import LeaderError, LeaderPool
@@ -47,15 +49,19 @@ from mixedplatoon.units import (
     VEHICLE_LENGTH_M,
 )
 
+if TYPE_CHECKING:
+    from mixedplatoon.physics.rollout import SimulationOptions
+
 PAPER_EPISODE_STEPS = 218
 
 
 class ModuleCore:
     """B subsystems of module M_k. State arrays (B, k+1), column 0 the module leader."""
 
-    def __init__(self, k: int, leaders, num_envs: int = 1, reward: RewardConfig | None = None,
+    def __init__(self, k: int, leaders: Any, num_envs: int = 1, reward: RewardConfig | None = None,
                  obs_variant: str = "paper", episode_steps: int | None = PAPER_EPISODE_STEPS,
-                 guided_leaders=None, guided_episodes: int = 0, action: ActionSpec | None = None,
+                 guided_leaders: Any = None, guided_episodes: int = 0,
+                 action: ActionSpec | None = None,
                  randomization: DomainRandomization | str | None = None,
                  spec: ModuleSpec | None = None):
         if not 1 <= int(k) <= MAX_MODULE_SIZE:
@@ -177,7 +183,7 @@ class ModuleCore:
             cur[...] = value
 
     # -- episodes -----------------------------------------------------------------------------
-    def reset(self, mask=None, seeds=None) -> np.ndarray:
+    def reset(self, mask: np.ndarray | None = None, seeds: Any = None) -> np.ndarray:
         """Start a new episode in the rows of ``mask`` (all when None); return the observation.
 
         With ``seeds`` (one per selected row) the rows restart their episode counter at 0;
@@ -291,7 +297,7 @@ class ModuleCore:
                 rows, t, self.x[rows], self.v[rows], self.a[rows], self.noise_x[rows, t],
                 self.noise_v[rows, t], self.dr_delay[rows], arrived)
 
-    def episode_options(self, row: int = 0):
+    def episode_options(self, row: int = 0) -> SimulationOptions:
         """The current episode's condition of sub-environment ``row`` as SimulationOptions."""
         from mixedplatoon.physics.rollout import SimulationOptions
 
@@ -304,7 +310,9 @@ class ModuleCore:
             position_noise_std_m=float(self.dr_pos_std[row]), seed=int(self.dr_seed[row]))
 
     # -- observation ----------------------------------------------------------------------------
-    def relative_state(self, x=None, v=None):
+    def relative_state(self, x: np.ndarray | None = None,
+                       v: np.ndarray | None = None) -> tuple[np.ndarray,
+                       np.ndarray, np.ndarray]:
         """(gap, dv, dd) of the k CAVs, each (B, k), from the current state (docs/spec.md §4)."""
         x = self.x if x is None else x
         v = self.v if v is None else v
@@ -314,7 +322,7 @@ class ModuleCore:
         dd = spacing_error_m(spacing, v[:, 1:], self.lengths)
         return gap, dv, dd
 
-    def seen_state(self):
+    def seen_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(x, v, a) that the CAVs observe: the true state, or the randomised message."""
         if self.randomization is None:
             return self.x, self.v, self.a
@@ -326,7 +334,8 @@ class ModuleCore:
         return self._observe(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:], step=self.t)
 
     # -- one transition for all B subsystems ----------------------------------------------------
-    def step(self, actions):
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+             dict[str, Any]]:
         """Apply accelerations (B, k) in m/s^2; return (obs, reward, terminated, truncated, info).
 
         obs is the observation reached (before any reset); info holds per-row arrays: the

@@ -8,6 +8,7 @@ taking speed[t] to speed[t+1]); training code gets it from the training split on
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -43,7 +44,7 @@ class LeaderPool:
         )
 
     @classmethod
-    def coerce(cls, leaders) -> LeaderPool:
+    def coerce(cls, leaders: Any) -> LeaderPool:
         """Accept a LeaderPool, LeaderProfiles or a sequence of data.model.FieldPlatoon."""
         if isinstance(leaders, LeaderPool):
             return leaders

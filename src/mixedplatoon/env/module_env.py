@@ -8,6 +8,8 @@ the k CAVs of ``env.reward.module_reward`` (variant 'paper' or 'v2'; F = energy_
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 import gymnasium as gym
 import numpy as np
 
@@ -15,9 +17,12 @@ from mixedplatoon.env.core import PAPER_EPISODE_STEPS, ModuleCore
 from mixedplatoon.env.reward import RewardConfig
 from mixedplatoon.units import DT_S, ENERGY_WEIGHT_F
 
+if TYPE_CHECKING:
+    from mixedplatoon.module.spec import ModuleSpec
+
 
 def module_spec_for(k: int, obs_variant: str | None = None, action_variant: str | None = None,
-                    preset: str | None = None, spec=None, action=None):
+                    preset: str | None = None, spec: Any = None, action: Any = None) -> ModuleSpec:
     """The module contract of an env (module.spec.ModuleSpec), from the most specific input:
 
     ``spec`` as given; else ``preset``: the shipped module set's M_k law and layout (read from
@@ -50,12 +55,14 @@ def module_spec_for(k: int, obs_variant: str | None = None, action_variant: str 
     return ModuleSpec(k, ObservationLayout(obs_variant or "paper"), action)
 
 
-def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY_WEIGHT_F,
+def make_core(k: int, num_envs: int, leaders: Any = None, energy_weight: float = ENERGY_WEIGHT_F,
               reward_variant: str = "paper", obs_variant: str | None = None,
               episode_steps: int | None = PAPER_EPISODE_STEPS, stability_check: str = "window",
-              guided_leaders=None, guided_episodes: int = 0, reward: RewardConfig | None = None,
-              exponent_scale: float = 1.0, action=None, randomization=None,
-              action_variant: str | None = None, preset: str | None = None, spec=None):
+              guided_leaders: Any = None, guided_episodes: int = 0,
+              reward: RewardConfig | None = None,
+              exponent_scale: float = 1.0, action: Any = None, randomization: Any = None,
+              action_variant: str | None = None, preset: str | None = None,
+              spec: Any = None) -> ModuleCore:
     """Build the shared core; ``leaders=None`` loads the training split (never held-out data).
     The module contract comes from ``module_spec_for``."""
     if leaders is None:
@@ -71,7 +78,7 @@ def make_core(k: int, num_envs: int, leaders=None, energy_weight: float = ENERGY
                       randomization=randomization, spec=spec)
 
 
-def spaces_for(core: ModuleCore):
+def spaces_for(core: ModuleCore) -> tuple[gym.spaces.Box, gym.spaces.Box]:
     obs = gym.spaces.Box(-np.inf, np.inf, shape=(core.obs_size,), dtype=np.float32)
     lo, hi = core.action_spec.bounds()
     act = gym.spaces.Box(lo, hi, shape=(core.k,), dtype=np.float32)
@@ -93,12 +100,14 @@ class ModuleEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, k: int = 1, energy_weight: float = ENERGY_WEIGHT_F, leaders=None,
+    def __init__(self, k: int = 1, energy_weight: float = ENERGY_WEIGHT_F, leaders: Any = None,
                  reward_variant: str = "paper", obs_variant: str | None = None,
                  episode_steps: int | None = PAPER_EPISODE_STEPS,
-                 stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
-                 render_mode=None, action_variant: str | None = None, randomization=None,
-                 preset: str | None = None, spec=None):
+                 stability_check: str = "window", guided_leaders: Any = None,
+                 guided_episodes: int = 0,
+                 render_mode: str | None = None, action_variant: str | None = None,
+                 randomization: Any = None,
+                 preset: str | None = None, spec: Any = None):
         self.core = make_core(k, 1, leaders, energy_weight, reward_variant, obs_variant,
                               episode_steps, stability_check, guided_leaders, guided_episodes,
                               randomization=randomization, action_variant=action_variant,
@@ -108,7 +117,8 @@ class ModuleEnv(gym.Env):
         self.render_mode = render_mode
         self._seeded = False
 
-    def reset(self, *, seed: int | None = None, options=None):
+    def reset(self, *, seed: int | None = None, options: Any = None) -> tuple[np.ndarray, dict[str,
+              Any]]:
         super().reset(seed=seed)
         if seed is None and not self._seeded:
             seed = int(self.np_random.integers(0, 2**62))
@@ -124,7 +134,7 @@ class ModuleEnv(gym.Env):
         return {"leader": c.pool.ids[c.leader[0]] if c.pool.ids else int(c.leader[0]),
                 "offset": int(c.offset[0]), "episode": int(c.episode[0])}
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         obs, reward, term, trunc, info = self.core.step(np.asarray(action, dtype=float)[None])
         out = {"accel": info["accel"][0], "collision": bool(info["collision"][0]),
                "reward_per_cav": info["reward_per_cav"][0]}

@@ -10,6 +10,8 @@ trainer adds on top (VecNormalize) is exported with the policy (train.export).
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from mixedplatoon.module.ops import observe_base
@@ -24,6 +26,10 @@ from mixedplatoon.module.spec import (
     ObservationError,
     ObservationLayout,
 )
+
+if TYPE_CHECKING:
+    from mixedplatoon.physics.rollout import Observation
+    from mixedplatoon.topology import Subsystem
 
 __all__ = ["ACCEL_SCALE_MPS2", "DD_SCALE_M", "DV_SCALE_MPS", "GAP_SCALE_M", "OBS_SCALES",
            "OBS_VARIANTS", "SPEED_SCALE_MPS", "ObservationError", "check_variant",
@@ -41,7 +47,9 @@ def check_variant(variant: str) -> str:
     return ObservationLayout(variant).variant
 
 
-def module_observation(speed, gap, dv, dd, leader_accel=None, prev_action=None,
+def module_observation(speed: np.ndarray, gap: np.ndarray, dv: np.ndarray, dd: np.ndarray,
+                       leader_accel: np.ndarray | None = None,
+                       prev_action: np.ndarray | None = None,
                        variant: str = "paper") -> np.ndarray:
     """Policy input (B, obs_size) float32 from the k CAVs' state arrays (B, k), SI units.
 
@@ -55,7 +63,8 @@ def module_observation(speed, gap, dv, dd, leader_accel=None, prev_action=None,
     return observe_base(spec, speed, gap, dv, dd, leader_accel, prev_action)
 
 
-def observation_from_platoon(obs, subsystem, variant: str = "paper", prev_action=None):
+def observation_from_platoon(obs: Observation, subsystem: Subsystem, variant: str = "paper",
+                             prev_action: np.ndarray | None = None) -> np.ndarray:
     """The same input from a physics.rollout.Observation and a topology.Subsystem.
 
     Columns ``subsystem.cavs`` give the CAV states, column ``subsystem.leader`` the leader's

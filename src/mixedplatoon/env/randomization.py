@@ -136,7 +136,7 @@ NAMED = {
 }
 
 
-def get_randomization(spec) -> DomainRandomization | None:
+def get_randomization(spec: Any) -> DomainRandomization | None:
     """None / a DomainRandomization / a name in NAMED / a dict (to_dict) -> config or None."""
     if spec is None or isinstance(spec, DomainRandomization):
         return spec

@@ -26,6 +26,7 @@ gap g / v < g_t (only for v > 0), D when v > v_f.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -93,8 +94,9 @@ class RewardConfig:
             )
 
 
-def running_cost_ft(dd_m, dv_mps, accel_mps2, q_spacing=units.Q_SPACING, q_speed=units.Q_SPEED,
-                    comfort_weight=units.COMFORT_WEIGHT):
+def running_cost_ft(dd_m: np.ndarray, dv_mps: np.ndarray, accel_mps2: np.ndarray,
+                    q_spacing: float = units.Q_SPACING, q_speed: float = units.Q_SPEED,
+                    comfort_weight: float = units.COMFORT_WEIGHT) -> np.ndarray:
     """l = q1 dd^2 + q2 dv^2 + M a^2 on feet units (eq. 8-10); SI in, ft-based cost out."""
     dd = units.m_to_ft(dd_m)
     dv = units.m_to_ft(dv_mps)
@@ -102,7 +104,7 @@ def running_cost_ft(dd_m, dv_mps, accel_mps2, q_spacing=units.Q_SPACING, q_speed
     return q_spacing * dd * dd + q_speed * dv * dv + comfort_weight * a * a
 
 
-def energy_term(speed_mps, accel_mps2, variant: str = "paper"):
+def energy_term(speed_mps: np.ndarray, accel_mps2: np.ndarray, variant: str = "paper") -> Any:
     """The fuel term of r_o in ml/s: e(v, a) ('paper') or e(v, a) - e(v, 0) ('v2')."""
     if variant == "paper":
         return vt_micro(speed_mps, accel_mps2)
@@ -113,7 +115,8 @@ def energy_term(speed_mps, accel_mps2, variant: str = "paper"):
     )
 
 
-def original_reward(dd_m, dv_mps, speed_mps, accel_mps2, cfg: RewardConfig):
+def original_reward(dd_m: np.ndarray, dv_mps: np.ndarray, speed_mps: np.ndarray,
+                    accel_mps2: np.ndarray, cfg: RewardConfig) -> np.ndarray:
     """r_o = exp(-(C l + F e)) per CAV (eq. 17, or the variant's fuel term)."""
     cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
                            cfg.comfort_weight)
@@ -121,7 +124,8 @@ def original_reward(dd_m, dv_mps, speed_mps, accel_mps2, cfg: RewardConfig):
     return np.exp(-(cfg.cost_weight * cost + cfg.energy_weight * fuel) / cfg.exponent_scale)
 
 
-def dampening_ratio(sq_sum_cav, sq_sum_leader):
+def dampening_ratio(sq_sum_cav: np.ndarray, sq_sum_leader: np.ndarray) -> tuple[np.ndarray,
+                    np.ndarray]:
     """||a_i||_2 / ||a_0||_2 from window sums of squares (eq. 11), 0/0 guarded.
 
     Returns (ratio, checkable): ratio is 1 where both sums are 0 (and checkable False there, the
@@ -136,7 +140,8 @@ def dampening_ratio(sq_sum_cav, sq_sum_leader):
     return ratio, ~both_zero
 
 
-def stability_penalty(sq_sum_cav, sq_sum_leader, check_now, cfg: RewardConfig):
+def stability_penalty(sq_sum_cav: np.ndarray, sq_sum_leader: np.ndarray, check_now: np.ndarray,
+                      cfg: RewardConfig) -> np.ndarray:
     """S where the window's dampening ratio > 1 and a check is due (``check_now`` (B,) or (B,k))."""
     ratio, checkable = dampening_ratio(sq_sum_cav, sq_sum_leader)
     due = np.asarray(check_now, dtype=bool)
@@ -146,7 +151,7 @@ def stability_penalty(sq_sum_cav, sq_sum_leader, check_now, cfg: RewardConfig):
     return np.where(fire, cfg.string_penalty, 0.0)
 
 
-def safety_penalties(gap_m, speed_mps, cfg: RewardConfig):
+def safety_penalties(gap_m: np.ndarray, speed_mps: np.ndarray, cfg: RewardConfig) -> np.ndarray:
     """G where v > 0 and g / v < g_t (eq. 19-b), plus D where v > v_f (eq. 19-c)."""
     gap = np.asarray(gap_m, dtype=float)
     v = np.asarray(speed_mps, dtype=float)
@@ -157,8 +162,11 @@ def safety_penalties(gap_m, speed_mps, cfg: RewardConfig):
     return pen + np.where(v > cfg.speed_limit_mps, cfg.speed_penalty, 0.0)
 
 
-def module_reward(dd_m, dv_mps, gap_m, speed_next_mps, speed_mps, accel_mps2, sq_sum_cav,
-                  sq_sum_leader, check_now, cfg: RewardConfig):
+def module_reward(dd_m: np.ndarray, dv_mps: np.ndarray, gap_m: np.ndarray,
+                  speed_next_mps: np.ndarray, speed_mps: np.ndarray, accel_mps2: np.ndarray,
+                  sq_sum_cav: np.ndarray,
+                  sq_sum_leader: np.ndarray, check_now: np.ndarray,
+                  cfg: RewardConfig) -> np.ndarray:
     """Per-CAV reward r = r_o + r_p (eq. 16), arrays (B, k); sum over axis 1 for eq. 15.
 
     Timing (one transition t -> t+1 under the effective acceleration a_t): fuel and comfort use
@@ -174,7 +182,8 @@ def module_reward(dd_m, dv_mps, gap_m, speed_next_mps, speed_mps, accel_mps2, sq
     return r_o + r_p
 
 
-def v3_terms(dd_m, dv_mps, gap_m, speed_next_mps, speed_mps, accel_mps2, cfg: RewardConfig):
+def v3_terms(dd_m: np.ndarray, dv_mps: np.ndarray, gap_m: np.ndarray, speed_next_mps: np.ndarray,
+             speed_mps: np.ndarray, accel_mps2: np.ndarray, cfg: RewardConfig) -> np.ndarray:
     """The extra, non-saturating terms of variant 'v3' (see the module docstring)."""
     cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
                            cfg.comfort_weight)

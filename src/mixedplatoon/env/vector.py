@@ -39,11 +39,12 @@ class ModuleVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 4, k: int = 1, energy_weight: float = ENERGY_WEIGHT_F,
-                 leaders=None, reward_variant: str = "paper", obs_variant: str | None = None,
+                 leaders: Any = None, reward_variant: str = "paper", obs_variant: str | None = None,
                  episode_steps: int | None = PAPER_EPISODE_STEPS,
-                 stability_check: str = "window", guided_leaders=None, guided_episodes: int = 0,
+                 stability_check: str = "window", guided_leaders: Any = None,
+                 guided_episodes: int = 0,
                  core: ModuleCore | None = None, action_variant: str | None = None,
-                 randomization=None, preset: str | None = None, spec=None,
+                 randomization: Any = None, preset: str | None = None, spec: Any = None,
                  render_mode: str | None = None):
         if render_mode is not None:  # gymnasium passes it; a misspelt keyword is a TypeError
             raise ValueError(f"render_mode {render_mode!r}: this environment does not render")
@@ -59,7 +60,7 @@ class ModuleVectorEnv(VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self._seeded = False
 
-    def reset(self, *, seed=None, options=None):
+    def reset(self, *, seed: Any = None, options: Any = None) -> tuple[np.ndarray, dict[str, Any]]:
         seeds = _seed_rows(seed, self.num_envs)
         super().reset(seed=None if seeds is None else int(seeds[0]))
         if seeds is None and not self._seeded:
@@ -67,7 +68,8 @@ class ModuleVectorEnv(VectorEnv):
         self._seeded = True
         return self.core.reset(seeds=seeds), {}
 
-    def step(self, actions):
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+             dict[str, Any]]:
         obs, reward, term, trunc, info = self.core.step(actions)
         done = term | trunc
         infos = {"collision": info["collision"], "_collision": np.ones(self.num_envs, bool)}
@@ -94,13 +96,13 @@ if _SB3VecEnv is not None:
         """Stable-Baselines3 VecEnv over ModuleCore (kwargs as ModuleEnv, plus num_envs)."""
 
         def __init__(self, num_envs: int = 4, k: int = 1,
-                     energy_weight: float = ENERGY_WEIGHT_F, leaders=None,
+                     energy_weight: float = ENERGY_WEIGHT_F, leaders: Any = None,
                      reward_variant: str = "paper", obs_variant: str | None = None,
                      episode_steps: int | None = PAPER_EPISODE_STEPS,
-                     stability_check: str = "window", guided_leaders=None,
+                     stability_check: str = "window", guided_leaders: Any = None,
                      guided_episodes: int = 0, core: ModuleCore | None = None,
-                     action_variant: str | None = None, randomization=None,
-                     preset: str | None = None, spec=None):
+                     action_variant: str | None = None, randomization: Any = None,
+                     preset: str | None = None, spec: Any = None):
             self.core = core or make_core(k, num_envs, leaders, energy_weight, reward_variant,
                                           obs_variant, episode_steps, stability_check,
                                           guided_leaders, guided_episodes,
@@ -128,7 +130,7 @@ if _SB3VecEnv is not None:
             self._reset_options()
             return obs
 
-        def step_async(self, actions):
+        def step_async(self, actions: Any) -> None:
             self._actions = actions
 
         def step_wait(self):
