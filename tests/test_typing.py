@@ -18,8 +18,9 @@ PACKAGE = ROOT / "src" / "mixedplatoon"
 
 # Units whose every public function and method is annotated (parameters and return). The
 # README's "Typing" section names the same list; a unit joins it once it holds.
-ANNOTATED = ("arraytypes", "controllers", "data", "devtools", "engines", "env", "fileio", "fuel",
-             "metrics", "module", "physics", "plotting", "runner", "seeding", "topology", "units")
+ANNOTATED = ("arraytypes", "baselines", "calibration", "controllers", "data", "devtools",
+             "engines", "env", "fileio", "fuel", "metrics", "module", "physics", "plotting",
+             "runner", "seeding", "topology", "units")
 NOT_YET: tuple[str, ...] = ()  # inside an ANNOTATED unit, not annotated yet
 
 

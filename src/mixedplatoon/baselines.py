@@ -35,16 +35,20 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mixedplatoon.physics.rollout import LeaderProfiles, Observation
 from mixedplatoon.units import MIN_LEADER_DURATION_S
+
+if TYPE_CHECKING:
+    from mixedplatoon.physics.rollout import SimulationOptions
 
 DEFAULT_GAINS = {"ctg": (0.2, 0.6, 0.0), "ctg-ff": (0.2, 0.6, 0.4)}
 GRID_KS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 1.5)
@@ -68,7 +72,7 @@ class GainGrid:
     feedforward_gain: np.ndarray
     name: str = "ctg-grid"
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         if len(self.spacing_gain) != n_platoons:
             raise TuningError(f"{len(self.spacing_gain)} gain rows for {n_platoons} platoons")
         self._ks = np.asarray(self.spacing_gain, float)[:, None]
@@ -95,14 +99,15 @@ ROBUST_DELAY_STEPS = 2
 MAX_ROBUST_DR = 1.0
 
 
-def robust_options():
+def robust_options() -> SimulationOptions:
     from mixedplatoon.physics.rollout import SimulationOptions
 
     return SimulationOptions(actuator_lag_s=ROBUST_LAG_S, v2x_delay_steps=ROBUST_DELAY_STEPS)
 
 
 def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
-                n_cavs: int = N_CAVS, hdv=None, options=None, bar=None) -> list[dict]:
+                n_cavs: int = N_CAVS, hdv: Any = None, options: Any = None,
+                bar: Any = None) -> list[dict]:
     """Metrics of each gain triple over all leaders of ``lp`` (one batched run per chunk);
     ``bar`` (a mixedplatoon.progress.Progress) advances by the gain triples scored."""
     from mixedplatoon.engines.internal import simulate
@@ -157,7 +162,8 @@ def objective(row: dict, ref: dict) -> float:
             / ref["fuel_ml_per_s"] + row["dr_last"] / ref["dr_last"])
 
 
-def grid(name: str, ks=GRID_KS, kv=GRID_KV, ka=GRID_KA) -> list[tuple[float, float, float]]:
+def grid(name: str, ks: Sequence[float] = GRID_KS, kv: Sequence[float] = GRID_KV,
+         ka: Sequence[float] = GRID_KA) -> list[tuple[float, float, float]]:
     if name == "ctg":
         return [(s, v, 0.0) for s, v in itertools.product(ks, kv)]
     if name == "ctg-ff":
@@ -173,7 +179,7 @@ def training_profiles(max_leaders: int | None = None) -> LeaderProfiles:
     return leader_profiles(plats[:max_leaders] if max_leaders else plats)
 
 
-def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
+def tune(names: Sequence[str] = ("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
          grids: dict | None = None, heldout_check: bool = True, robust: bool = True,
          progress: bool | None = None) -> dict:
     """Grid-search each linear baseline's gains on ``leaders`` (default: the training split).
@@ -257,7 +263,8 @@ def format_tuning(result: dict) -> str:
 
 
 # ------------------------------------------------------------------------------ module file
-def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: float = 0.6,
+def write_linear_module(path: str | os.PathLike[str], k: int, spacing_gain: float = 0.2,
+                        speed_gain: float = 0.6,
                         feedforward_gain: float = 0.0, hidden: int = 0, seed: int = 0
                         ) -> Path:
     """The ctg (/ ctg-ff) law as a module file M_k: one linear layer on the observation.

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -50,11 +51,11 @@ def trim(platoon: FieldPlatoon, seconds: float = END_TRIM_S) -> FieldPlatoon:
                    start_frame=None if platoon.start_frame is None else platoon.start_frame + k)
 
 
-def trim_all(platoons: Sequence[FieldPlatoon], seconds: float = END_TRIM_S):
+def trim_all(platoons: Sequence[FieldPlatoon], seconds: float = END_TRIM_S) -> list[FieldPlatoon]:
     return [trim(p, seconds) for p in platoons]
 
 
-def band_power(accel: np.ndarray, dt_s: float, band=BAND_HZ) -> float:
+def band_power(accel: np.ndarray, dt_s: float, band: tuple[float, float] = BAND_HZ) -> float:
     a = np.asarray(accel, float) - np.mean(accel)
     spec = np.abs(np.fft.rfft(a)) ** 2
     f = np.fft.rfftfreq(a.size, dt_s)
@@ -82,7 +83,7 @@ def field_links(pairs: Sequence[FieldPlatoon]) -> LinkMetrics:
     return LinkMetrics(np.array(dr), np.array(band), 0.0, 0.0)
 
 
-def model_links(pairs: Sequence[FieldPlatoon], params, seed: int = 0) -> LinkMetrics:
+def model_links(pairs: Sequence[FieldPlatoon], params: Any, seed: int = 0) -> LinkMetrics:
     batch = pair_batch(pairs)
     gaps, speeds, _ = simulate_followers(batch, np.arange(batch.n_pairs), params, seed,
                                          full=True)
@@ -100,7 +101,8 @@ def model_links(pairs: Sequence[FieldPlatoon], params, seed: int = 0) -> LinkMet
                        float(np.sqrt(sq_v / count)))
 
 
-def field_chains(chains: Sequence[FieldPlatoon], positions=CHAIN_POSITIONS) -> dict:
+def field_chains(chains: Sequence[FieldPlatoon],
+                 positions: Sequence[int] = CHAIN_POSITIONS) -> dict:
     """{position: (mean cumulative DR, number of chains)} of the recorded chains."""
     out = {}
     for k in positions:
@@ -119,7 +121,8 @@ def _platoon_dr(rollout, n_samples) -> np.ndarray:
     return norm / norm[:, :1]
 
 
-def model_chains(chains: Sequence[FieldPlatoon], params, positions=CHAIN_POSITIONS) -> dict:
+def model_chains(chains: Sequence[FieldPlatoon], params: Any,
+                 positions: Sequence[int] = CHAIN_POSITIONS) -> dict:
     """{position: (mean cumulative DR of the model's platoon, number of chains)}."""
     n_f = max(len(c.vehicles) for c in chains) - 1
     ro = simulate(leader_profiles(chains), "1" * n_f, None, params)
@@ -140,7 +143,8 @@ class LongPlatoon:
     n_platoons: int
 
 
-def long_platoon(leaders: Sequence[FieldPlatoon], params, n: int = LONG_PLATOON) -> LongPlatoon:
+def long_platoon(leaders: Sequence[FieldPlatoon], params: Any,
+                 n: int = LONG_PLATOON) -> LongPlatoon:
     lp = leader_profiles(leaders)
     ro = simulate(lp, "1" * n, None, params)
     dr = _platoon_dr(ro, lp.n_samples)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -52,7 +53,7 @@ def leader_accel(batch: PairBatch) -> np.ndarray:
     return acc
 
 
-def make_params(model: str, values: dict, fixed: dict):
+def make_params(model: str, values: dict, fixed: dict) -> Any:
     """A model's parameter object from per-row arrays (R,) -> per-follower (R, 1) fields."""
     m = get_model(model)
     names = {f.name for f in fields(m.params_type)}
@@ -61,8 +62,8 @@ def make_params(model: str, values: dict, fixed: dict):
     return m.params_type(**kw)
 
 
-def simulate_followers(batch: PairBatch, rows: np.ndarray, params, seed: int = 0,
-                       full: bool = False):
+def simulate_followers(batch: PairBatch, rows: np.ndarray, params: Any, seed: int = 0,
+                       full: bool = False) -> Any:
     """Gaps (R, T) of R simulated followers (with ``full``: gaps, speeds, accelerations; accel
     [t] acts from t to t+1): row r follows the leader of pair ``rows[r]`` with row r of the
     per-follower parameters."""
@@ -195,16 +196,16 @@ def fit_groups(platoons: Sequence[FieldPlatoon], model: str, groups: Sequence[Se
                      generations + n_polish, members, seed, time.perf_counter() - t0)
 
 
-def fit_global(platoons, model: str, **kw) -> FitResult:
+def fit_global(platoons: Sequence[FieldPlatoon], model: str, **kw: Any) -> FitResult:
     return fit_groups(platoons, model, [list(range(len(platoons)))], **kw)
 
 
-def fit_drivers(platoons, model: str, **kw) -> FitResult:
+def fit_drivers(platoons: Sequence[FieldPlatoon], model: str, **kw: Any) -> FitResult:
     """One fit per recorded follower (each training pair is one driver)."""
     return fit_groups(platoons, model, [[i] for i in range(len(platoons))], **kw)
 
 
-def pooled_rmse(platoons, params, seed: int = 0) -> float:
+def pooled_rmse(platoons: Sequence[FieldPlatoon], params: Any, seed: int = 0) -> float:
     """Pooled gap RMSE (m) of one parameter set on the pairs (followers from their recorded
     initial state)."""
     batch = pair_batch(platoons)

@@ -16,6 +16,7 @@ batched simulation: arrays (population, pairs), a loop over time only.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -116,7 +117,8 @@ def simulate_gaps(batch: PairBatch, params: IDMParams | np.ndarray) -> np.ndarra
     return out
 
 
-def gap_rmse(batch: PairBatch, params: IDMParams | np.ndarray, per_pair: bool = False):
+def gap_rmse(batch: PairBatch, params: IDMParams | np.ndarray,
+             per_pair: bool = False) -> np.ndarray:
     """Pooled gap RMSE (S,) (or per pair (S, B) with per_pair=True)."""
     err = simulate_gaps(batch, params) - batch.recorded_gap_m[None]
     sq = np.where(batch.mask[None], err, 0.0) ** 2
@@ -203,7 +205,7 @@ def result_json(result: CalibrationResult, heldout_rmse_m: float | None,
     } | (extra or {})
 
 
-def write_calibrated(data: dict, path=None) -> Path:
+def write_calibrated(data: dict, path: str | os.PathLike[str] | None = None) -> Path:
     if path is None:
         path = Path(__file__).resolve().parent.parent / "resources" / "idm_calibrated.json"
     path = Path(path)

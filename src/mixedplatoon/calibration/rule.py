@@ -66,7 +66,7 @@ def field_summary(data: SplitData) -> dict:
             "chain": {k: list(v) for k, v in field.field_chains(data.chains).items()}}
 
 
-def model_summary(params, data: SplitData) -> dict:
+def model_summary(params: Any, data: SplitData) -> dict:
     links = field.model_links(data.pairs, params)
     longp = field.long_platoon(data.leaders, params)
     return {"dr_link": float(links.dr.mean()), "band_ratio": float(links.band_ratio.mean()),
@@ -89,7 +89,7 @@ def _with(params, **kw):
 
 
 def calibrate_model(model: str, train: SplitData, generations: int = 120, members: int = 24,
-                    seed: int = 42, drivers: bool = True, log=print) -> dict:
+                    seed: int = 42, drivers: bool = True, log: Any = print) -> dict:
     """The JSON of resources/hdv/<model>.json: chosen global set, the rule's table, population."""
     m = get_model(model)
     fld = field_summary(train)

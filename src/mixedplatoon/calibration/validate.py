@@ -7,7 +7,9 @@ calibration.rule on training data).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+from typing import Any
 
 from mixedplatoon.calibration.rule import SCORE_POSITIONS, field_summary, model_summary, split_data
 from mixedplatoon.physics.hdv.registry import MODEL_NAMES, hdv_preset
@@ -28,7 +30,7 @@ def criteria(row: dict, fld: dict, reference_gap_rmse_m: float) -> dict:
             "all": bool(link_ok and chain_ok and rmse_ok and safe)}
 
 
-def validate(specs=None, split: str = "heldout") -> dict:
+def validate(specs: Any = None, split: str = "heldout") -> dict:
     specs = list(specs or [f"{m}:calibrated" for m in MODEL_NAMES])
     data = split_data(split)
     fld = field_summary(data)
@@ -69,7 +71,7 @@ def table_lines(result: dict) -> list[str]:
     return lines
 
 
-def plot_dr_by_position(result: dict, path) -> Path:
+def plot_dr_by_position(result: dict, path: str | os.PathLike[str]) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import base64
 import html
 import math
+import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -253,7 +254,7 @@ def _frontier_figures(name: str, results: Mapping[str, Mapping], out: Path):
              "(experiment limits; preview QP = the limit)"),)
 
 
-def render(results: Mapping[str, Mapping], out_dir, meta: Mapping) -> str:
+def render(results: Mapping[str, Mapping], out_dir: str | os.PathLike[str], meta: Mapping) -> str:
     out = Path(out_dir)
     toc = "".join(f'<li><a href="#{n}">{html.escape(r.get("title", n))}</a></li>'
                   for n, r in results.items())
@@ -280,7 +281,7 @@ def render(results: Mapping[str, Mapping], out_dir, meta: Mapping) -> str:
             f"</title><style>{CSS}</style></head><body>{''.join(body)}</body></html>")
 
 
-def write(out_dir, results: Mapping[str, Mapping], meta: Mapping) -> Path:
+def write(out_dir: str | os.PathLike[str], results: Mapping[str, Mapping], meta: Mapping) -> Path:
     path = Path(out_dir) / "report.html"
     atomic_write_text(path, render(results, out_dir, meta))
     path.chmod(0o644)  # a page to share (the atomic temp file is created 0600)

@@ -11,7 +11,9 @@ import os
 import platform
 import time
 import traceback
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +22,7 @@ from mixedplatoon.fileio import atomic_write_json
 from mixedplatoon.units import DT_S, MIN_LEADER_DURATION_S
 
 
-def measure_latency(controllers, k: int = 5, steps: int = 300) -> list[dict]:
+def measure_latency(controllers: Any, k: int = 5, steps: int = 300) -> list[dict]:
     """Per-call latency of each available controller inside a real rollout: k CAVs behind a
     sinusoidal leader, one platoon (controller.__call__ timed with perf_counter_ns)."""
     from mixedplatoon.engines.internal import simulate
@@ -85,9 +87,12 @@ def not_applied_note(name: str, dropped: dict) -> str | None:
     return f"{text}: does not apply to {name} (it does not take that option), not used there"
 
 
-def reproduce(out_dir, *, quick: bool = False, engine: str = "internal", workers: int = 1,
-              ray_address: str | None = None, controllers=None, max_leaders: int | None = None,
-              only=None, latency_json=None, skip_missing: bool = False,
+def reproduce(out_dir: str | os.PathLike[str], *, quick: bool = False, engine: str = "internal",
+              workers: int = 1,
+              ray_address: str | None = None, controllers: Any = None,
+              max_leaders: int | None = None,
+              only: Sequence[str] | None = None,
+              latency_json: str | os.PathLike[str] | None = None, skip_missing: bool = False,
               progress: bool | None = None, hdv: str | None = None) -> dict:
     """Run the experiments (all, or ``only``) and write DIR/report.html; returns a summary.
 
