@@ -67,7 +67,7 @@ def field_summary(data: SplitData) -> dict:
             "chain": {k: list(v) for k, v in field.field_chains(data.chains).items()}}
 
 
-def model_summary(params, data: SplitData) -> dict:
+def model_summary(params: Any, data: SplitData) -> dict:
     import warnings
 
     from mixedplatoon.physics.equilibrium import InitialStateNote
@@ -77,7 +77,7 @@ def model_summary(params, data: SplitData) -> dict:
         return _model_summary(params, data)
 
 
-def _model_summary(params, data: SplitData) -> dict:
+def _model_summary(params: Any, data: SplitData) -> dict:
     links = field.model_links(data.pairs, params)
     longp = field.long_platoon(data.leaders, params)
     return {"dr_link": float(links.dr.mean()), "band_ratio": float(links.band_ratio.mean()),
@@ -114,7 +114,7 @@ def _with(params, **kw):
 
 
 def calibrate_model(model: str, train: SplitData, generations: int = 120, members: int = 24,
-                    seed: int = 42, drivers: bool = True, log=print) -> dict:
+                    seed: int = 42, drivers: bool = True, log: Any = print) -> dict:
     """The JSON of resources/hdv/<model>.json: chosen global set, the rule's table, population."""
     m = get_model(model)
     fld = field_summary(train)
@@ -198,7 +198,7 @@ def _plain_dict(d: dict) -> dict:
     return out
 
 
-def rescore(data: dict, train: SplitData, log=print) -> dict:
+def rescore(data: dict, train: SplitData, log: Any = print) -> dict:
     """A fit's file with its rule table, choice and training statistics recomputed on ``train``
     (the fitted parameter sets kept): for data that changed after the fit (e.g. a new trim)."""
     m = get_model(data["model"])
