@@ -7,8 +7,9 @@ calibration.fit). Then, on the training split only (records trimmed as in calibr
   - admissible: zero collisions and a dampening ratio of vehicle 15 below MAX_DR_LAST in
     15-vehicle all-HDV platoons behind every training leader (>= 30 s): a wave may not grow
     more than that over 15 vehicles, the training chains show no growth along positions 1-4;
-  - score: |mean per-link DR - field's| + mean over chain positions 2-4 of |cumulative DR -
-    field's| on the training pairs and chains;
+  - score: |mean per-link DR - field's| + the mean over chain positions 2-4 (those the
+    training chains reach, weighted by the number of chains at each) of |cumulative DR -
+    field's|, on the training pairs and chains;
 the admissible candidate with the lowest score is chosen (lowest gap RMSE if none is
 admissible, flagged). Gap RMSE alone barely separates reaction times. Per-driver fits at the
 chosen setting give the population.
@@ -32,9 +33,9 @@ SCORE_POSITIONS = (2, 3, 4)
 SETTINGS: dict[str, list[dict]] = {
     "idm": [{}],
     "fvd": [{}],
-    "gipps": [{"reaction_time_s": t} for t in (0.6, 0.9, 1.2, 1.5)],
+    "gipps": [{"reaction_time_s": t} for t in (0.6, 0.9, 1.2, 1.3, 1.4, 1.5)],
     "hdm": [{"reaction_time_s": t, "anticipated_vehicles": n}
-            for t in (0.2, 0.4, 0.6, 0.8) for n in (1, 3)],
+            for t in (0.4, 0.6, 0.8, 1.0, 1.2) for n in (1, 3)],
 }
 # settings that change a single follower's behaviour (so the pair fit); the rest only matter
 # in platoons (anticipation depth)
@@ -66,7 +67,17 @@ def field_summary(data: SplitData) -> dict:
             "chain": {k: list(v) for k, v in field.field_chains(data.chains).items()}}
 
 
-def model_summary(params, data: SplitData) -> dict:
+def model_summary(params: Any, data: SplitData) -> dict:
+    import warnings
+
+    from mixedplatoon.physics.equilibrium import InitialStateNote
+
+    with warnings.catch_warnings():  # a start above a fitted desired speed is expected here
+        warnings.simplefilter("ignore", InitialStateNote)
+        return _model_summary(params, data)
+
+
+def _model_summary(params: Any, data: SplitData) -> dict:
     links = field.model_links(data.pairs, params)
     longp = field.long_platoon(data.leaders, params)
     return {"dr_link": float(links.dr.mean()), "band_ratio": float(links.band_ratio.mean()),
@@ -77,10 +88,24 @@ def model_summary(params, data: SplitData) -> dict:
 
 
 def rule_score(model: dict, fld: dict) -> tuple[float, bool]:
-    score = abs(model["dr_link"] - fld["dr_link"]) + float(np.mean(
-        [abs(model["chain"][k][0] - fld["chain"][k][0]) for k in SCORE_POSITIONS]))
+    positions = [k for k in SCORE_POSITIONS if k in fld["chain"]]  # those the chains reach
+    weights = [fld["chain"][k][1] for k in positions]  # chains at each position
+    score = abs(model["dr_link"] - fld["dr_link"]) + (float(np.average(
+        [abs(model["chain"][k][0] - fld["chain"][k][0]) for k in positions], weights=weights))
+        if positions else 0.0)
     lp = model["long_platoon"]
     return score, bool(lp["collisions"] == 0 and lp["dr_last"] < MAX_DR_LAST)
+
+
+def choose_default(files: dict[str, dict], heldout_gate: dict[str, bool]) -> str:
+    """The default HDV model: among the models whose training-chosen set (rule above) passes
+    the issue's fixed held-out gate (``heldout_gate``: calibration.validate criteria, reported,
+    never tuned on), the one with the lowest TRAINING rule score; IDM if none passes."""
+    def chosen(data):
+        return next(c for c in data["rule"]["candidates"] if c["setting"] == data["rule"]["chosen"])
+
+    ok = {m: float(chosen(d)["score"]) for m, d in files.items() if heldout_gate.get(m)}
+    return min(ok, key=lambda m: ok[m]) if ok else "idm"
 
 
 def _with(params, **kw):
@@ -89,7 +114,7 @@ def _with(params, **kw):
 
 
 def calibrate_model(model: str, train: SplitData, generations: int = 120, members: int = 24,
-                    seed: int = 42, drivers: bool = True, log=print) -> dict:
+                    seed: int = 42, drivers: bool = True, log: Any = print) -> dict:
     """The JSON of resources/hdv/<model>.json: chosen global set, the rule's table, population."""
     m = get_model(model)
     fld = field_summary(train)
@@ -113,7 +138,8 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
                            "train": summary, "score": score, "admissible": ok,
                            "fit_seconds": round(secs, 1)})
         log(f"{m.name} {setting}: fit RMSE {rmse:.3f} m, DR link {summary['dr_link']:.3f}, "
-            f"chain 2-4 " + "/".join(f"{summary['chain'][k][0]:.2f}" for k in SCORE_POSITIONS)
+            f"chain 2-4 " + "/".join(f"{summary['chain'][k][0]:.2f}" for k in SCORE_POSITIONS
+                                    if k in summary["chain"])
             + f", DR15 {summary['long_platoon']['dr_last']:.2f}, collisions "
             f"{summary['long_platoon']['collisions']}, score {score:.3f}"
             + ("" if ok else " (not admissible)"))
@@ -126,7 +152,7 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
         "objective": "pooled bumper-gap RMSE (m) over all samples of the training pairs",
         "bounds": {k: list(v) for k, v in FIT_BOUNDS[m.name].items()},
         "source": SOURCE, "split": "train (resources/split.json)",
-        "end_trim_s": field.END_TRIM_S, "n_pairs": len(train.pairs),
+        "end_trim_s": _loader_trims(), "n_pairs": len(train.pairs),
         "train_rmse_m": chosen["train_fit_rmse_m"],
         "optimizer": {"method": "vectorised DE current-to-best/1/bin (calibration.fit)",
                       "generations": generations, "members": members, "seed": seed},
@@ -150,6 +176,12 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
     return out
 
 
+def _loader_trims() -> dict:
+    from mixedplatoon.data.end_effects import shipped_trims
+
+    return shipped_trims()
+
+
 def _plain(params) -> dict:
     return _plain_dict({f.name: getattr(params, f.name) for f in fields(params)})
 
@@ -163,4 +195,32 @@ def _plain_dict(d: dict) -> dict:
             out[k] = int(v)
         else:
             out[k] = float(np.asarray(v).ravel()[0])
+    return out
+
+
+def rescore(data: dict, train: SplitData, log: Any = print) -> dict:
+    """A fit's file with its rule table, choice and training statistics recomputed on ``train``
+    (the fitted parameter sets kept): for data that changed after the fit (e.g. a new trim)."""
+    m = get_model(data["model"])
+    fld = field_summary(train)
+    cands = []
+    for c in data["rule"]["candidates"]:
+        params = m.params_type(**c["params"])
+        summary = model_summary(params, train)
+        score, ok = rule_score(summary, fld)
+        cands.append({**c, "train": summary, "score": score, "admissible": ok,
+                      "train_fit_rmse_m": summary["gap_rmse_m"]})
+        log(f"{m.name} {c['setting']}: RMSE {summary['gap_rmse_m']:.3f} m, score {score:.3f}"
+            + ("" if ok else " (not admissible)"))
+    admissible = [c for c in cands if c["admissible"]]
+    chosen = (min(admissible, key=lambda c: c["score"]) if admissible
+              else min(cands, key=lambda c: c["train_fit_rmse_m"]))
+    out = dict(data)
+    out.update(params=chosen["params"], train_rmse_m=chosen["train_fit_rmse_m"],
+               n_pairs=len(train.pairs), end_trim_s=_loader_trims())
+    out["rule"] = {**data["rule"], "field_train": fld, "candidates": cands,
+                   "chosen": chosen["setting"], "any_admissible": bool(admissible)}
+    out["rescored"] = ("parameter sets fitted before the loader's trim (5 s at each end, "
+                       f"{data['n_pairs']} pairs); rule table and statistics recomputed on the "
+                       "current training data")
     return out

@@ -7,7 +7,9 @@ calibration.rule on training data).
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
+from typing import Any
 
 from mixedplatoon.calibration.rule import SCORE_POSITIONS, field_summary, model_summary, split_data
 from mixedplatoon.physics.hdv.registry import MODEL_NAMES, hdv_preset
@@ -21,14 +23,14 @@ REFERENCE = "idm:calibrated"
 def criteria(row: dict, fld: dict, reference_gap_rmse_m: float) -> dict:
     link_ok = abs(row["dr_link"] - fld["dr_link"]) <= TOL_DR_LINK
     chain_ok = all(abs(row["chain"][k][0] - fld["chain"][k][0]) <= TOL_DR_CHAIN
-                   for k in SCORE_POSITIONS)
+                   for k in SCORE_POSITIONS if k in fld["chain"])
     rmse_ok = row["gap_rmse_m"] <= reference_gap_rmse_m + 1e-12
     safe = row["long_platoon"]["collisions"] == 0
     return {"dr_link": link_ok, "dr_chain": chain_ok, "gap_rmse": rmse_ok, "no_collision": safe,
             "all": bool(link_ok and chain_ok and rmse_ok and safe)}
 
 
-def validate(specs=None, split: str = "heldout") -> dict:
+def validate(specs: Any = None, split: str = "heldout") -> dict:
     specs = list(specs or [f"{m}:calibrated" for m in MODEL_NAMES])
     data = split_data(split)
     fld = field_summary(data)
@@ -69,7 +71,7 @@ def table_lines(result: dict) -> list[str]:
     return lines
 
 
-def plot_dr_by_position(result: dict, path) -> Path:
+def plot_dr_by_position(result: dict, path: str | os.PathLike[str]) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
