@@ -145,3 +145,20 @@ def test_default_model_is_the_rule_choice():
     files = {m: calibrated_file(m) for m in MODEL_NAMES}
     assert DEFAULT_MODEL == choose_default(files, gate)
     assert res["models"][f"{DEFAULT_MODEL}:calibrated"]["long_platoon"]["collisions"] == 0
+
+
+def test_validation_section_and_sensitivity_table(tmp_path):
+    from mixedplatoon.experiments import hdv_sensitivity, hdv_validation
+    from mixedplatoon.physics.hdv.registry import DEFAULT_SPEC
+
+    res = hdv_validation.run(tmp_path)
+    models = [r["model"] for r in res["table"]]
+    assert models[0] == "field" and f"{DEFAULT_SPEC} (default)" in models
+    assert (tmp_path / "figures" / "hdv_dr_by_position.png").is_file()
+    assert (tmp_path / "metrics.json").is_file()
+    data = {"rows": [{"hdv": "idm:calibrated", "experiment": "e", "quantity": "q", "project": 1.5},
+                     {"hdv": "gipps:calibrated", "experiment": "e", "quantity": "q",
+                      "project": None}]}
+    lines = hdv_sensitivity.table_lines(data)
+    assert lines[0] == "| experiment | quantity | idm:calibrated | gipps:calibrated |"
+    assert lines[2] == "| e | q | 1.50 | - |"
