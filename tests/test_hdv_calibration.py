@@ -128,7 +128,9 @@ def test_shipped_fits_are_consistent(model):
     pop = resolve_hdv(f"{model}:calibrated+drivers=1")
     n_drivers = len(train.pairs) if "rescored" not in data else len(
         data["population"]["driver_ids"])
-    assert pop.values.shape == (n_drivers, len(data["population"]["params"]))
+    # drivers without an equilibrium at the recorded speeds are not drawn (registry)
+    assert 0.5 * n_drivers < pop.values.shape[0] <= n_drivers
+    assert pop.values.shape[1] == len(data["population"]["params"])
     drawn = pop.draw(2, 3)
     assert np.asarray(getattr(drawn, pop.names[0])).shape == (2, 3)
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from functools import cache
 from importlib import resources
 from typing import Any
@@ -248,6 +248,27 @@ def load_population(model: str, base: Any, seed: int = 0) -> DriverPopulation:
         raise HDVModelError(f"{where}: population values are not numbers") from None
     if values.ndim != 2 or values.shape[0] == 0 or not np.all(np.isfinite(values)):
         raise HDVModelError(f"{where}: population values must be finite numbers")
-    pop = DriverPopulation(base, names, values, int(seed))
+    keep = [i for i in range(values.shape[0]) if _drivable(m, base, names, values[i])]
+    if not keep:
+        raise HDVModelError(f"{where}: no driver of the population has an equilibrium at "
+                            f"0-{POPULATION_CHECK_SPEED_MPS:g} m/s")
+    pop = DriverPopulation(base, names, values[keep], int(seed))
     pop.draw(1, 1)  # validates the fields against the model's checks
     return pop
+
+
+# Drivers are drawn only if they have a positive equilibrium gap at every speed up to this (or
+# their desired speed; the recorded speeds stay below it): some per-driver Gipps fits have
+# b_hat << b, whose equilibrium gap turns negative at higher speeds.
+POPULATION_CHECK_SPEED_MPS = 25.0
+
+
+def _drivable(m: HDVModel, base: Any, names: tuple[str, ...], row: np.ndarray) -> bool:
+    try:
+        p = replace(base, **{n: float(v) for n, v in zip(names, row, strict=True)})
+        top = min(POPULATION_CHECK_SPEED_MPS,  # below v0 (above it the start has a fallback)
+                  0.99 * float(getattr(p, "desired_speed_mps", POPULATION_CHECK_SPEED_MPS)))
+        gap = np.asarray(m.equilibrium_gap(np.linspace(0.0, top, 26), p))
+    except ValueError:
+        return False
+    return bool(np.all(np.isfinite(gap)) and np.all(gap > 0))
