@@ -71,3 +71,15 @@ def test_experiment_command_writes_outputs(tmp_path):
 ])
 def test_explanations_follow_the_numbers(comp, expect):
     assert expect in explain(comp)
+
+
+@pytest.mark.parametrize("damaged", ['{"title": "Two veh', "{}", "[1, 2]", "\xff\xfe"])
+def test_a_damaged_earlier_metrics_json_is_named_and_left_off(tmp_path, damaged):
+    (tmp_path / "two_vehicle").mkdir()
+    (tmp_path / "two_vehicle" / "metrics.json").write_bytes(damaged.encode("latin-1"))
+    r = CliRunner().invoke(main, ["reproduce", "--out", str(tmp_path), "--controllers", "ctg",
+                                  "--max-leaders", "1", "--only", "training_curves"])
+    assert r.exit_code == 0, r.output
+    assert "two_vehicle" in r.output and "damaged" in r.output
+    summary = json.loads((tmp_path / "report.json").read_text())
+    assert {s["experiment"]: s["status"] for s in summary["status"]} == {"training_curves": "ok"}

@@ -87,6 +87,15 @@ def not_applied_note(name: str, dropped: dict) -> str | None:
     return f"{text}: does not apply to {name} (it does not take that option), not used there"
 
 
+def _read_earlier(path: Path) -> dict | None:
+    """An earlier run's metrics.json, or None if it is truncated or not a JSON object."""
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return data if isinstance(data, dict) and data else None
+
+
 def reproduce(out_dir: str | os.PathLike[str], *, quick: bool = False, engine: str = "internal",
               workers: int = 1,
               ray_address: str | None = None, controllers: Any = None,
@@ -147,7 +156,12 @@ def reproduce(out_dir: str | os.PathLike[str], *, quick: bool = False, engine: s
     for name in catalog.EXPERIMENTS:
         prev = out / name / "metrics.json"
         if name not in results and prev.is_file():
-            results[name] = json.loads(prev.read_text())
+            earlier = _read_earlier(prev)
+            if earlier is None:
+                bar.note(f"note: {prev} is damaged (not a JSON object); left off the page, "
+                         f"rerun it with --only {name.replace('_', '-')}")
+                continue
+            results[name] = earlier
             results[name].setdefault("notes", []).append(
                 "from an earlier run in this directory (not rerun by this command)")
             status.append({"experiment": name, "wall_s": results[name].get("wall_s"),
