@@ -128,7 +128,9 @@ def test_shipped_fits_are_consistent(model):
     pop = resolve_hdv(f"{model}:calibrated+drivers=1")
     n_drivers = len(train.pairs) if "rescored" not in data else len(
         data["population"]["driver_ids"])
-    assert pop.values.shape == (n_drivers, len(data["population"]["params"]))
+    # drivers without an equilibrium at the recorded speeds are not drawn (registry)
+    assert 0.5 * n_drivers < pop.values.shape[0] <= n_drivers
+    assert pop.values.shape[1] == len(data["population"]["params"])
     drawn = pop.draw(2, 3)
     assert np.asarray(getattr(drawn, pop.names[0])).shape == (2, 3)
 
@@ -145,3 +147,20 @@ def test_default_model_is_the_rule_choice():
     files = {m: calibrated_file(m) for m in MODEL_NAMES}
     assert DEFAULT_MODEL == choose_default(files, gate)
     assert res["models"][f"{DEFAULT_MODEL}:calibrated"]["long_platoon"]["collisions"] == 0
+
+
+def test_validation_section_and_sensitivity_table(tmp_path):
+    from mixedplatoon.experiments import hdv_sensitivity, hdv_validation
+    from mixedplatoon.physics.hdv.registry import DEFAULT_SPEC
+
+    res = hdv_validation.run(tmp_path)
+    models = [r["model"] for r in res["table"]]
+    assert models[0] == "field" and f"{DEFAULT_SPEC} (default)" in models
+    assert (tmp_path / "figures" / "hdv_dr_by_position.png").is_file()
+    assert (tmp_path / "metrics.json").is_file()
+    data = {"rows": [{"hdv": "idm:calibrated", "experiment": "e", "quantity": "q", "project": 1.5},
+                     {"hdv": "gipps:calibrated", "experiment": "e", "quantity": "q",
+                      "project": None}]}
+    lines = hdv_sensitivity.table_lines(data)
+    assert lines[0] == "| experiment | quantity | idm:calibrated | gipps:calibrated |"
+    assert lines[2] == "| e | q | 1.50 | - |"
