@@ -28,9 +28,11 @@ def _replay(lp: LeaderProfiles, k: int, weight: float):
     return plans, evaluate(simulate(lp, "0" * k, PlanReplay(plans), idm_preset("calibrated")))
 
 
-@pytest.mark.parametrize("k", [1, 3])
-def test_constant_speed_leader_at_equilibrium_costs_nothing(k):
-    lp = LeaderProfiles.from_speeds([np.full(150, 15.0)])
+@pytest.mark.parametrize("k, leader_length_m", [(1, VEHICLE_LENGTH_M), (3, VEHICLE_LENGTH_M),
+                                                (2, 6.5)])
+def test_constant_speed_leader_at_equilibrium_costs_nothing(k, leader_length_m):
+    # a longer leader shifts the CAV policy's spacing by l_pred - l_v: still zero cost
+    lp = LeaderProfiles.from_speeds([np.full(150, 15.0)], lengths_m=[leader_length_m])
     plans, m = _replay(lp, k, 3.0)
     assert abs(plans[0].objective_ft) < 1e-8
     assert np.max(np.abs(plans[0].accel_mps2)) < 1e-6
@@ -158,3 +160,15 @@ def test_pareto_and_budget_selection():
     grid[-1]["n_collided"] = 1  # infeasible: never selected
     sel = limits.select_linear(grid)
     assert sel["best"]["k_s"] == 2 and sel["n_feasible"] == 4
+
+
+def test_shipped_linear_laws_are_train_selected_and_feasible():
+    from mixedplatoon.evaluation.limits import linear_law
+
+    for k in range(1, 6):
+        law = linear_law(k)
+        assert law is not None, k
+        gains = np.array([law["k_s"], law["k_v"], law["k_a"]])
+        assert np.all(np.isfinite(gains)) and np.all(gains >= 0)
+        assert law["train"]["n_collided"] == 0 and law["train"]["share_below_0_6"] <= 0.01
+        assert "training leaders" in law["source"]

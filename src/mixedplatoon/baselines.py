@@ -35,15 +35,20 @@ from __future__ import annotations
 
 import itertools
 import json
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mixedplatoon.physics.rollout import LeaderProfiles, Observation
 from mixedplatoon.units import MIN_LEADER_DURATION_S
+
+if TYPE_CHECKING:
+    from mixedplatoon.physics.rollout import SimulationOptions
 
 DEFAULT_GAINS = {"ctg": (0.2, 0.6, 0.0), "ctg-ff": (0.2, 0.6, 0.4)}
 GRID_KS = (0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.6, 0.8, 1.0, 1.5)
@@ -67,7 +72,7 @@ class GainGrid:
     feedforward_gain: np.ndarray
     name: str = "ctg-grid"
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         if len(self.spacing_gain) != n_platoons:
             raise TuningError(f"{len(self.spacing_gain)} gain rows for {n_platoons} platoons")
         self._ks = np.asarray(self.spacing_gain, float)[:, None]
@@ -94,15 +99,17 @@ ROBUST_DELAY_STEPS = 2
 MAX_ROBUST_DR = 1.0
 
 
-def robust_options():
+def robust_options() -> SimulationOptions:
     from mixedplatoon.physics.rollout import SimulationOptions
 
     return SimulationOptions(actuator_lag_s=ROBUST_LAG_S, v2x_delay_steps=ROBUST_DELAY_STEPS)
 
 
 def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
-                n_cavs: int = N_CAVS, hdv=None, options=None) -> list[dict]:
-    """Metrics of each gain triple over all leaders of ``lp`` (one batched run per chunk)."""
+                n_cavs: int = N_CAVS, hdv: Any = None, options: Any = None,
+                bar: Any = None) -> list[dict]:
+    """Metrics of each gain triple over all leaders of ``lp`` (one batched run per chunk);
+    ``bar`` (a mixedplatoon.progress.Progress) advances by the gain triples scored."""
     from mixedplatoon.engines.internal import simulate
     from mixedplatoon.metrics import evaluate
     from mixedplatoon.physics.idm import idm_preset
@@ -116,6 +123,8 @@ def score_gains(lp: LeaderProfiles, gains: Sequence[tuple[float, float, float]],
         g = np.repeat(np.asarray(chunk, float), nb, axis=0)
         ctrl = GainGrid(g[:, 0], g[:, 1], g[:, 2])
         m = evaluate(simulate(tile_leaders(lp, len(chunk)), "0" * n_cavs, ctrl, hdv, options))
+        if bar is not None:
+            bar.update(len(chunk))
         plat, veh = m.platoons, m.vehicles
         for j, gain in enumerate(chunk):
             rows = slice(j * nb, (j + 1) * nb)
@@ -153,7 +162,8 @@ def objective(row: dict, ref: dict) -> float:
             / ref["fuel_ml_per_s"] + row["dr_last"] / ref["dr_last"])
 
 
-def grid(name: str, ks=GRID_KS, kv=GRID_KV, ka=GRID_KA) -> list[tuple[float, float, float]]:
+def grid(name: str, ks: Sequence[float] = GRID_KS, kv: Sequence[float] = GRID_KV,
+         ka: Sequence[float] = GRID_KA) -> list[tuple[float, float, float]]:
     if name == "ctg":
         return [(s, v, 0.0) for s, v in itertools.product(ks, kv)]
     if name == "ctg-ff":
@@ -169,26 +179,36 @@ def training_profiles(max_leaders: int | None = None) -> LeaderProfiles:
     return leader_profiles(plats[:max_leaders] if max_leaders else plats)
 
 
-def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
-         grids: dict | None = None, heldout_check: bool = True, robust: bool = True) -> dict:
+def tune(names: Sequence[str] = ("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
+         grids: dict | None = None, heldout_check: bool = True, robust: bool = True,
+         progress: bool | None = None) -> dict:
     """Grid-search each linear baseline's gains on ``leaders`` (default: the training split).
 
     Returns per name: the default's row, the best row (with J), and the whole grid; with
     ``heldout_check`` also both gains' metrics on the held-out split (reported, never used to
     choose)."""
     lp = leaders if leaders is not None else training_profiles()
-    result = {"objective": "J = RC/RC_def + E/E_def + DR5/DR5_def; constraints: 0 collisions, "
+    result: dict[str, Any] = {
+              "objective": "J = RC/RC_def + E/E_def + DR5/DR5_def; constraints: 0 collisions, "
                            "time gap >= 0.6 s in >= 99 % of CAV steps"
                            + (f"; with lag {ROBUST_LAG_S} s + delay {ROBUST_DELAY_STEPS} steps: "
                               f"0 collisions, DR5 <= {MAX_ROBUST_DR:g}" if robust else ""),
               "n_cavs": N_CAVS, "n_leaders": lp.n_platoons, "split": "train", "baselines": {}}
+    from mixedplatoon.progress import progress as progress_bar
+
+    cands = {name: (grids or {}).get(name) or grid(name) for name in names}
+    bar = progress_bar(total=sum((1 + len(c)) * (1 + robust) + 2 * heldout_check
+                                 for c in cands.values()),
+                       desc="tune-baselines", unit="gain set",
+                       quiet=None if progress is None else not progress)
     for name in names:
         t0 = time.perf_counter()
         default = DEFAULT_GAINS[name]
-        cand = (grids or {}).get(name) or grid(name)
-        rows = score_gains(lp, [default, *cand])
+        cand = cands[name]
+        rows = score_gains(lp, [default, *cand], bar=bar)
         if robust:
-            for r, rr in zip(rows, score_gains(lp, [default, *cand], options=robust_options()),
+            for r, rr in zip(rows, score_gains(lp, [default, *cand], options=robust_options(),
+                                               bar=bar),
                              strict=True):
                 r["robust"] = {key: rr[key] for key in ("n_collided", "running_cost",
                                                         "fuel_ml_per_s", "dr_last",
@@ -205,10 +225,11 @@ def tune(names=("ctg", "ctg-ff"), leaders: LeaderProfiles | None = None,
             from mixedplatoon.data import heldout_leaders, leader_profiles
 
             hp = leader_profiles(heldout_leaders(MIN_LEADER_DURATION_S))
-            d, b = score_gains(hp, [default, (best["k_s"], best["k_v"], best["k_a"])])
+            d, b = score_gains(hp, [default, (best["k_s"], best["k_v"], best["k_a"])], bar=bar)
             entry["heldout"] = {"default": d, "tuned": b,
                                 "note": "reported only; the gains were chosen on train"}
         result["baselines"][name] = entry
+    bar.close()
     return result
 
 
@@ -242,7 +263,8 @@ def format_tuning(result: dict) -> str:
 
 
 # ------------------------------------------------------------------------------ module file
-def write_linear_module(path, k: int, spacing_gain: float = 0.2, speed_gain: float = 0.6,
+def write_linear_module(path: str | os.PathLike[str], k: int, spacing_gain: float = 0.2,
+                        speed_gain: float = 0.6,
                         feedforward_gain: float = 0.0, hidden: int = 0, seed: int = 0
                         ) -> Path:
     """The ctg (/ ctg-ff) law as a module file M_k: one linear layer on the observation.

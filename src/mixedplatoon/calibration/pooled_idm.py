@@ -16,6 +16,7 @@ batched simulation: arrays (population, pairs), a loop over time only.
 from __future__ import annotations
 
 import json
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -89,7 +90,8 @@ def _as_columns(params: IDMParams | np.ndarray) -> IDMParams:
         x = x[:, None] if x.ndim == 1 else x  # (5, S)
         vals = list(x)
         delta = np.full(x.shape[1], DELTA)
-    return IDMParams(*[v[:, None] for v in vals], delta=delta[:, None])
+    v0, t_gap, s0, a_max, b_comf = (v[:, None] for v in vals)
+    return IDMParams(v0, t_gap, s0, a_max, b_comf, delta=delta[:, None])
 
 
 def simulate_gaps(batch: PairBatch, params: IDMParams | np.ndarray) -> np.ndarray:
@@ -115,7 +117,8 @@ def simulate_gaps(batch: PairBatch, params: IDMParams | np.ndarray) -> np.ndarra
     return out
 
 
-def gap_rmse(batch: PairBatch, params: IDMParams | np.ndarray, per_pair: bool = False):
+def gap_rmse(batch: PairBatch, params: IDMParams | np.ndarray,
+             per_pair: bool = False) -> np.ndarray:
     """Pooled gap RMSE (S,) (or per pair (S, B) with per_pair=True)."""
     err = simulate_gaps(batch, params) - batch.recorded_gap_m[None]
     sq = np.where(batch.mask[None], err, 0.0) ** 2
@@ -124,8 +127,9 @@ def gap_rmse(batch: PairBatch, params: IDMParams | np.ndarray, per_pair: bool = 
     return np.sqrt(sq.sum((-1, -2)) / batch.mask.sum())
 
 
-def params_from_vector(x) -> IDMParams:
-    return IDMParams(*[float(v) for v in x], delta=DELTA)
+def params_from_vector(x: Sequence[float] | np.ndarray) -> IDMParams:
+    v0, t_gap, s0, a_max, b_comf = (float(v) for v in x)
+    return IDMParams(v0, t_gap, s0, a_max, b_comf, delta=DELTA)
 
 
 @dataclass
@@ -201,7 +205,7 @@ def result_json(result: CalibrationResult, heldout_rmse_m: float | None,
     } | (extra or {})
 
 
-def write_calibrated(data: dict, path=None) -> Path:
+def write_calibrated(data: dict, path: str | os.PathLike[str] | None = None) -> Path:
     if path is None:
         path = Path(__file__).resolve().parent.parent / "resources" / "idm_calibrated.json"
     path = Path(path)

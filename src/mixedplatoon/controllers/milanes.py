@@ -50,7 +50,9 @@ every run starts in) instead of SUMO's minGap + t v + margin.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -141,17 +143,18 @@ class SumoACC:
 
     def __post_init__(self):
         self.spacing = _check_spacing(self.spacing)
-        self._gap_mode: np.ndarray | None = None
-        self._cav: np.ndarray | None = None
+        # hysteresis state and CAV columns, sized by reset (empty until then)
+        self._gap_mode: np.ndarray = np.zeros((0, 0), dtype=bool)
+        self._cav: np.ndarray = np.zeros(0, dtype=bool)
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         topo = parse_topology(topology)
         self._cav = np.array([False] + [t == CAV for t in topo])
         self._gap_mode = np.zeros((n_platoons, len(topo)), dtype=bool)  # SUMO starts in 0
 
     def _ensure(self, obs: Observation) -> None:
         b, v = obs.speed.shape
-        if self._gap_mode is None or self._gap_mode.shape != (b, v - 1):
+        if self._gap_mode.shape != (b, v - 1):
             self.reset(b, (CAV,) * (v - 1))
 
     def spacing_error(self, obs: Observation) -> np.ndarray:
@@ -164,7 +167,8 @@ class SumoACC:
             e = e - sumo_dynamic_margin(v)
         return e
 
-    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology=None) -> np.ndarray:
+    def equilibrium_gap_m(self, speed_mps: np.ndarray,
+                          topology: Sequence[int] | str | None = None) -> np.ndarray:
         """Bumper gap (B, N) where the spacing error e is 0 at a steady speed (a = 0)."""
         v = np.asarray(speed_mps, dtype=float)
         if self.spacing == "paper":  # e = dd + (tau* - t) v = 0
@@ -260,18 +264,19 @@ class SumoCACC:
             spacing=self.spacing,
             safe_speed_override=False,  # SUMO's CACC applies its own override to all modes
         )
-        self._gap_mode: np.ndarray | None = None
-        self._cav: np.ndarray | None = None
-        self._pred_cav: np.ndarray | None = None
+        # hysteresis state and CAV columns, sized by reset (empty until then)
+        self._gap_mode: np.ndarray = np.zeros((0, 0), dtype=bool)
+        self._cav: np.ndarray = np.zeros(0, dtype=bool)
+        self._pred_cav: np.ndarray = np.zeros(0, dtype=bool)
 
-    def reset(self, n_platoons: int, topology) -> None:
+    def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         topo = parse_topology(topology)
         self._cav = np.array([False] + [t == CAV for t in topo])
         self._pred_cav = self._cav[:-1].copy()  # predecessor of follower i is vehicle i-1
         self._gap_mode = np.zeros((n_platoons, len(topo)), dtype=bool)
         self.acc.reset(n_platoons, topology)
 
-    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology) -> np.ndarray:
+    def equilibrium_gap_m(self, speed_mps: np.ndarray, topology: Sequence[int] | str) -> np.ndarray:
         """Bumper gap (B, N) at a steady speed: the CACC law's behind a CAV, else the
         embedded ACC's."""
         v = np.asarray(speed_mps, dtype=float)
@@ -282,7 +287,7 @@ class SumoCACC:
     def law(self, obs: Observation) -> np.ndarray:
         """(B, N) CACC accelerations of all followers; updates the hysteresis state."""
         b, nv = obs.speed.shape
-        if self._gap_mode is None or self._gap_mode.shape != (b, nv - 1):
+        if self._gap_mode.shape != (b, nv - 1):
             self.reset(b, (CAV,) * (nv - 1))
         v = obs.speed[:, 1:]
         dv = obs.dv[:, 1:]
@@ -337,11 +342,11 @@ class SumoCACC:
         return a
 
 
-def make_acc(**options) -> SumoACC:
+def make_acc(**options: Any) -> SumoACC:
     """Registry factory for ``acc`` (SUMO-faithful; ``spacing="paper"`` for the aligned one)."""
     return SumoACC(**options)
 
 
-def make_cacc(**options) -> SumoCACC:
+def make_cacc(**options: Any) -> SumoCACC:
     """Registry factory for ``cacc``."""
     return SumoCACC(**options)

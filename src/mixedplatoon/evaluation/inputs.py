@@ -40,13 +40,14 @@ def strategy_sizes(strategy: str, k: int) -> tuple[int, ...]:
         raise EvaluationError(f"--strategy {strategy!r} for --module {k}: {exc}") from exc
 
 
-def load_leaders(spec: str, min_duration_s: float | None = DEFAULT_MIN_DURATION_S
-                 ) -> list[FieldPlatoon]:
-    """'heldout' (default), 'train', shipped ids, or a path in any supported format."""
+def load_leaders(spec: str, min_duration_s: float | None = DEFAULT_MIN_DURATION_S,
+                 units: str = "m") -> list[FieldPlatoon]:
+    """'heldout' (default), 'train', shipped ids, or a path in any supported format
+    (``units`` 'm' or 'ft' for a plain pair CSV)."""
     from mixedplatoon.data import resolve_leaders
 
     try:
-        platoons = list(resolve_leaders(spec, min_duration_s))
+        platoons = list(resolve_leaders(spec, min_duration_s, units))
     except FileNotFoundError as exc:
         raise EvaluationError(f"--leaders {spec!r}: {exc}") from exc
     except (DataError, KeyError, ValueError) as exc:
@@ -81,11 +82,13 @@ def module_controller(k: int, strategy: str = "cooperative", energy_weight: floa
     options = {"energy_weight": energy_weight, "strategy": strategy, "preset": preset,
                "modules_dir": modules_dir}
     if module_file is not None:
-        ctrl = FileModuleController(module_file, **options)
-        if ctrl.file_k not in sizes:
+        file_ctrl = FileModuleController(module_file, **options)
+        ctrl: ModuleController = file_ctrl
+        if file_ctrl.file_k not in sizes:
             need = ", ".join(f"M_{s}" for s in sorted(set(sizes)))
             raise ModuleError(
-                f"{module_file}: this module controls {ctrl.file_k} CAVs (M_{ctrl.file_k}), "
+                f"{module_file}: this module controls {file_ctrl.file_k} CAVs "
+                f"(M_{file_ctrl.file_k}), "
                 f"but --module {k} --strategy {strategy} needs {need}")
     else:
         ctrl = ModuleController(**options)

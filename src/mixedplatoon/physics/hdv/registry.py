@@ -13,20 +13,22 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from functools import cache
 from importlib import resources
+from typing import Any
 
 import numpy as np
 
 from mixedplatoon.physics.hdv import fvd, gipps, hdm
 from mixedplatoon.physics.hdv import idm as idm_model
 from mixedplatoon.physics.hdv.base import HDVModelError
+from mixedplatoon.physics.hdv.population import DriverPopulation
 from mixedplatoon.physics.idm import IDM_PRESETS, IDMParams, idm_preset
 
 # The default HDV of every experiment (chosen by docs/hdv_models.md's rule; `idm` stays
 # available as `idm:calibrated`).
-DEFAULT_MODEL = "idm"
+DEFAULT_MODEL = "gipps"
 DEFAULT_PRESET = "calibrated"
 DEFAULT_SPEC = f"{DEFAULT_MODEL}:{DEFAULT_PRESET}"
 
@@ -63,7 +65,9 @@ def get_model(name: str) -> HDVModel:
     return MODELS[key]
 
 
-def model_of(params) -> HDVModel:
+def model_of(params: Any) -> HDVModel:
+    if isinstance(params, DriverPopulation):
+        params = params.base
     for m in MODELS.values():
         if type(params) is m.params_type:
             return m
@@ -77,7 +81,7 @@ def preset_names(model: str) -> tuple[str, ...]:
     return ("calibrated", *m.literature)
 
 
-def params_from_dict(model: str, data, where: str = "parameter set"):
+def params_from_dict(model: str, data: Any, where: str = "parameter set") -> Any:
     """A model's parameter set from a JSON-like dict: exactly its fields, finite numbers."""
     m = get_model(model)
     if not isinstance(data, dict):
@@ -90,7 +94,7 @@ def params_from_dict(model: str, data, where: str = "parameter set"):
                             + (f"missing {', '.join(missing)}" if missing else "")
                             + ("; " if missing and unknown else "")
                             + (f"unknown {', '.join(unknown)}" if unknown else ""))
-    values = {}
+    values: dict[str, Any] = {}
     for n in names:
         v = data[n]
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -125,7 +129,7 @@ def calibrated_file(model: str) -> dict:
         raise HDVModelError(f"resources/hdv/{name}: not JSON ({exc})") from None
 
 
-def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET):
+def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET) -> Any:
     """A named parameter set of a model (HDVModelError if either is unknown or missing)."""
     m = get_model(model)
     key = str(preset).strip().lower().replace("_", "-")
@@ -141,19 +145,48 @@ def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET):
     if key == "calibrated":
         data = calibrated_file(m.name)
         return params_from_dict(m.name, data.get("params"), f"resources/hdv/{m.name}.json")
+    if key.startswith("tau="):  # the rule's global fit at another reaction time
+        return _candidate(m.name, key[4:], preset)
     raise HDVModelError(f"unknown {m.name} preset {preset!r}: use "
-                        f"{', '.join(preset_names(m.name))}")
+                        f"{', '.join(preset_names(m.name))} or tau=<s> (a fitted reaction time)")
 
 
-def resolve_hdv(spec=None):
+def _candidate(model: str, tau_text: str, preset: str):
+    """The global fit at reaction time tau among the shipped rule's candidates (for HDM: with
+    the chosen anticipation depth)."""
+    data = calibrated_file(model)
+    where = f"resources/hdv/{model}.json"
+    try:
+        tau = float(tau_text)
+    except ValueError:
+        raise HDVModelError(f"{model} preset {preset!r}: tau must be a number of seconds") from None
+    chosen = data.get("rule", {}).get("chosen", {})
+    for c in data.get("rule", {}).get("candidates", []):
+        setting = c.get("setting", {})
+        same = all(setting.get(k) == v for k, v in chosen.items() if k != "reaction_time_s")
+        if same and abs(setting.get("reaction_time_s", -1.0) - tau) < 1e-9:
+            return params_from_dict(model, c["params"], where)
+    taus = sorted({c["setting"].get("reaction_time_s") for c in
+                   data.get("rule", {}).get("candidates", []) if c.get("setting")})
+    raise HDVModelError(f"{where}: no fit at tau = {tau:g} s (fitted: {taus})")
+
+
+def resolve_hdv(spec: Any = None) -> Any:
     """A parameter object from a parameter object, None (the default HDV), 'model',
-    'model:preset' or an IDM preset name alone."""
+    'model:preset' or an IDM preset name alone; a suffix '+drivers' or '+drivers=SEED' makes
+    the HDVs heterogeneous (physics.hdv.population, seed 0 by default)."""
     if spec is None:
         return hdv_preset(DEFAULT_MODEL, DEFAULT_PRESET)
     if not isinstance(spec, str):
         model_of(spec)
         return spec
-    text = spec.strip()
+    text, _, suffix = spec.strip().partition("+")
+    if suffix:
+        key, _, seed = suffix.partition("=")
+        if key.strip().lower() != "drivers" or (seed and not seed.strip().isdigit()):
+            raise HDVModelError(f"HDV {spec!r}: the suffix must be +drivers or +drivers=SEED")
+        base = resolve_hdv(text)
+        return load_population(model_of(base).name, base, int(seed or 0))
     model, _, preset = text.partition(":")
     if model.lower() in MODELS:
         return hdv_preset(model, preset or "calibrated")
@@ -168,10 +201,11 @@ def hdv_spec(spec: str | None = None) -> str:
     if spec is None:
         return DEFAULT_SPEC
     resolve_hdv(spec)
-    model, _, preset = spec.strip().lower().partition(":")
+    text, plus, suffix = spec.strip().lower().partition("+")
+    model, _, preset = text.partition(":")
     if model not in MODELS:
-        return f"idm:{model}"
-    return f"{model}:{preset or 'calibrated'}"
+        return f"idm:{model}{plus}{suffix}"
+    return f"{model}:{preset or 'calibrated'}{plus}{suffix}"
 
 
 def hdv_spec_from_options(model: str | None, preset: str | None) -> str | None:
@@ -181,7 +215,7 @@ def hdv_spec_from_options(model: str | None, preset: str | None) -> str | None:
     return hdv_spec(f"{model or DEFAULT_MODEL}:{preset or DEFAULT_PRESET}")
 
 
-def describe(params) -> str:
+def describe(params: Any) -> str:
     """'model' and the parameter values, one line."""
     m = model_of(params)
     vals = ", ".join(f"{f.name}={np.round(np.asarray(getattr(params, f.name), float), 4)}"
@@ -189,9 +223,52 @@ def describe(params) -> str:
     return f"{m.name}({vals})"
 
 
-def make_stepper(params, b: int, n_followers: int, dt_s: float, seed: int = 0):
+def make_stepper(params: Any, b: int, n_followers: int, dt_s: float,
+                 seed: int | tuple[int, ...] = 0) -> Any:
     return model_of(params).stepper(params, b, n_followers, dt_s, seed)
 
 
-def equilibrium_gap(params, speed_mps):
+def equilibrium_gap(params: Any, speed_mps: float | np.ndarray) -> np.ndarray:
     return model_of(params).equilibrium_gap(speed_mps, params)
+
+
+def load_population(model: str, base: Any, seed: int = 0) -> DriverPopulation:
+    m = get_model(model)
+    data = calibrated_file(m.name).get("population")
+    where = f"resources/hdv/{m.name}.json"
+    if not isinstance(data, dict) or not isinstance(data.get("params"), dict):
+        raise HDVModelError(f"{where}: no per-driver population")
+    known = {f.name for f in fields(m.params_type)}
+    names = tuple(data["params"])
+    if not names or any(k not in known for k in names):
+        raise HDVModelError(f"{where}: population fields {names} are not {m.name} parameters")
+    try:
+        values = np.array([data["params"][k] for k in names], dtype=float).T
+    except (TypeError, ValueError):
+        raise HDVModelError(f"{where}: population values are not numbers") from None
+    if values.ndim != 2 or values.shape[0] == 0 or not np.all(np.isfinite(values)):
+        raise HDVModelError(f"{where}: population values must be finite numbers")
+    keep = [i for i in range(values.shape[0]) if _drivable(m, base, names, values[i])]
+    if not keep:
+        raise HDVModelError(f"{where}: no driver of the population has an equilibrium at "
+                            f"0-{POPULATION_CHECK_SPEED_MPS:g} m/s")
+    pop = DriverPopulation(base, names, values[keep], int(seed))
+    pop.draw(1, 1)  # validates the fields against the model's checks
+    return pop
+
+
+# Drivers are drawn only if they have a positive equilibrium gap at every speed up to this (or
+# their desired speed; the recorded speeds stay below it): some per-driver Gipps fits have
+# b_hat << b, whose equilibrium gap turns negative at higher speeds.
+POPULATION_CHECK_SPEED_MPS = 25.0
+
+
+def _drivable(m: HDVModel, base: Any, names: tuple[str, ...], row: np.ndarray) -> bool:
+    try:
+        p = replace(base, **{n: float(v) for n, v in zip(names, row, strict=True)})
+        top = min(POPULATION_CHECK_SPEED_MPS,  # below v0 (above it the start has a fallback)
+                  0.99 * float(getattr(p, "desired_speed_mps", POPULATION_CHECK_SPEED_MPS)))
+        gap = np.asarray(m.equilibrium_gap(np.linspace(0.0, top, 26), p))
+    except ValueError:
+        return False
+    return bool(np.all(np.isfinite(gap)) and np.all(gap > 0))
