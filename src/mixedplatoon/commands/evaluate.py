@@ -30,7 +30,7 @@ from mixedplatoon.units import MIN_LEADER_DURATION_S
 @click.option("--energy-weight", default=2.5, show_default=True, type=float,
               help="2.5: modules M_k; 0: modules M_k^0.")
 @click.option("--preset", default="default", show_default=True,
-              help="Shipped module set: default or paper.")
+              help="Shipped module set: default, paper or scratch.")
 @click.option("--module-file", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Use this module (<name>.safetensors + <name>.json) for the subsystems of its "
                    "size instead of the shipped one.")

@@ -22,7 +22,10 @@ from mixedplatoon.commands.options import out_option, ray_address_option
 @click.option("--energy-weight", "-F", type=float, default=2.5, show_default=True,
               help="F in the reward: 2.5 for models M_k, 0 for M_k^0.")
 @click.option("--preset", default="default",
-              show_default=True, help="'paper' = Table 1 exactly; 'default' = project's own.")
+              show_default=True,
+              help="'paper' = the paper's reward, state and action with the listed deviations "
+                   "that learn; 'paper-table1' = Table 1 exactly; 'default' = project's own; "
+                   "'scratch', 'anticipation', 'default-dr' (docs/training.md).")
 @out_option("Run directory (checkpoints, episodes.csv, module.safetensors, plot).")
 @click.option("--timesteps", type=click.IntRange(1), default=None,
               help="Environment steps (default: the preset's budget).")

@@ -1,10 +1,12 @@
 """Training presets of control modules M_k (dataclasses).
 
-``paper``: the paper exactly (Table 1, Sec. 3.3): reward and observation as written, lr 1e-5
-for actor and critic, minibatch 512, clip 0.2, gamma 0.99, GAE lambda 0.95 (docs/spec.md §3), 4
-parallel workers (= 4 sub-environments of the batched VecEnv, stepped by one process with the
-latest global policy; one global learner, SB3 PPO), 400 episodes of 218 steps for M_1 and
-230 for M_2..M_5, guided start for k >= 2 (first 80 episodes behind an under-trained M_1).
+``paper``: the paper's reward (eq. 15-19), state, action and Table-1 constants, with the
+smallest optimisation changes that learn (``PAPER_DEVIATIONS``: lr 3e-4, 64 workers x 64 steps,
+minibatch 1024, 5 epochs, observation normalisation, initial log std -1, 1.5 M steps, the
+braking-distance cap for M_2..M_5), each ablated in docs/training.md. ``paper-table1``: Table 1
+exactly (lr 1e-5, 4 workers, minibatch 512, 400 / 230 episodes, guided start): does not learn.
+``scratch``: from-scratch modules (action ``direct-capped``, behaviour-cloning warm start from
+ctg-ff). ``anticipation``: ``default`` + the module leader's history in the observation.
 
 ``default``: the project's own. Reward variant ``v3`` (excess fuel + non-saturating cost,
 dampening and time-gap barrier terms, env.reward), observation variant ``v2`` (+ module
