@@ -89,7 +89,7 @@ def test_field_baseline_m1_and_fallback(mods):
     # k = 5 behind a leader whose pair starts no 6-vehicle chain: IDM stands in, said so
     res5 = evaluate_module(5, "cooperative", LEADERS[:1], ["field"], modules_dir=mods)
     f5 = res5["baselines"]["field"]
-    assert f5["fallback"] == "idm" and f5["missing"] == [LEADERS[0].id]
+    assert f5["fallback"] == "hdv" and f5["missing"] == [LEADERS[0].id]
     assert any("stands in" in n for n in res5["notes"])
 
 
@@ -199,3 +199,22 @@ def test_limits_beside_the_module(mods, monkeypatch):
     assert any("no train-selected linear law" in n for n in res["notes"])
     assert "limits" not in evaluate_module(1, "cooperative", LEADERS[:1], [], modules_dir=mods,
                                            limits=False)
+
+
+def test_hdv_baseline_is_the_default_hdv_model_and_idm_the_calibrated_idm(mods):
+    """'hdv' = the all-HDV platoon of the harness's HDV model; 'idm' = calibrated IDM."""
+    from mixedplatoon.data.model import leader_profiles
+    from mixedplatoon.experiments import common as C
+    from mixedplatoon.metrics import evaluate
+
+    lp = leader_profiles(LEADERS)
+    expect = {}
+    for spec in ("gipps:calibrated", "idm:calibrated"):
+        m = evaluate(C.simulate(C.make_harness((), "internal", spec), lp, (1, 1), None))
+        expect[spec] = m.summary()["means"]["running_cost"]
+    assert expect["gipps:calibrated"] != pytest.approx(expect["idm:calibrated"], rel=1e-3)
+    res = evaluate_module(2, "cooperative", LEADERS, ["hdv", "idm"], modules_dir=mods,
+                          hdv="gipps:calibrated", limits=False)
+    got = {n: res["baselines"][n]["platoon"]["running_cost"] for n in ("hdv", "idm")}
+    assert got["hdv"] == pytest.approx(expect["gipps:calibrated"], rel=1e-12)
+    assert got["idm"] == pytest.approx(expect["idm:calibrated"], rel=1e-12)

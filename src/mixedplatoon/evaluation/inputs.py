@@ -14,7 +14,10 @@ from mixedplatoon.data.model import DataError, FieldPlatoon
 from mixedplatoon.topology import TopologyError, strategy_partition
 from mixedplatoon.units import MIN_LEADER_DURATION_S
 
-BASELINES = ("field", "idm", "ctg", "ctg-ff")
+# "hdv": the all-HDV platoon of the chosen (default: validated) HDV model; "idm": the calibrated
+# IDM platoon, whatever the HDV model.
+BASELINES = ("field", "hdv", "idm", "ctg", "ctg-ff")
+HDV_PLATOONS = ("hdv", "idm")
 DEFAULT_MIN_DURATION_S = MIN_LEADER_DURATION_S
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 from collections.abc import Sequence
 from pathlib import Path
 from typing import cast
@@ -9,6 +11,7 @@ from typing import cast
 from mixedplatoon.data.model import FieldPlatoon
 from mixedplatoon.evaluation.inputs import (
     BASELINES,
+    HDV_PLATOONS,
     DEFAULT_MIN_DURATION_S,
     EvaluationError,
     load_leaders,
@@ -51,6 +54,7 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
     if bad:
         raise EvaluationError(f"unknown baseline {bad[0]!r}: use {', '.join(BASELINES)}")
     h = harness(engine, hdv)
+    h_idm = functools.cache(lambda: harness(engine, "idm:calibrated"))
     if isinstance(leaders, str):
         spec = leaders
         platoons = load_leaders(leaders, min_duration_s, units)
@@ -66,7 +70,9 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
         if name == "module":
             c = module_controller(k, strategy, energy_weight, preset, module_file, modules_dir)
             return evaluate(C.simulate(h, lp, topo, c))
-        return evaluate(C.simulate(h, lp, topo, None if name == "idm" else name))
+        if name in HDV_PLATOONS:  # every follower an HDV
+            return evaluate(C.simulate(h if name == "hdv" else h_idm(), lp, (1,) * k, None))
+        return evaluate(C.simulate(h, lp, topo, name))
 
     needed = list(dict.fromkeys([*baselines, "ctg"]))  # ctg always: it is a target
     bar = progress_bar(total=1 + len(needed) + (k == 1 and "field" not in needed) + limits,
@@ -95,7 +101,7 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
             result["baselines"]["field"] = field_section(platoons, k, run, h.notes)
             bar.update()
             continue
-        sec = section(name, run(name, platoons), (1,) * k if name == "idm" else topo)
+        sec = section(name, run(name, platoons), (1,) * k if name in HDV_PLATOONS else topo)
         sec["requested"] = name in baselines
         result["baselines"][name] = sec
         bar.update()

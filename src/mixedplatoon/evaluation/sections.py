@@ -90,13 +90,13 @@ def field_platoons(leaders: Sequence[FieldPlatoon], k: int) -> tuple[list, list[
 
 
 def field_section(platoons, k: int, run, notes: list[str]) -> dict:
-    """The field baseline; ``run(name, platoons)`` gives the metrics of 'module' or 'idm'."""
+    """The field baseline; ``run(name, platoons)`` gives the metrics of 'module' or 'hdv'."""
     fields, missing = field_platoons(platoons, k)
     if not fields:
         notes.append(f"field: no leader of this set has {k} recorded followers (no chain of "
-                     f"{k + 1} vehicles): the calibrated IDM HDV platoon stands in")
-        m = run("idm", platoons)
-        return section("field", m, (1,) * k, fallback="idm", missing=missing,
+                     f"{k + 1} vehicles): the all-HDV platoon of the validated HDV model stands in")
+        m = run("hdv", platoons)
+        return section("field", m, (1,) * k, fallback="hdv", missing=missing,
                        requested=True, note=notes[-1])
     from mixedplatoon.experiments.field import field_rollout
 

@@ -16,7 +16,7 @@ def comparison_rows(result: dict) -> list[dict]:
     secs = [("module", result)]
     for name, sec in result["baselines"].items():
         if sec.get("requested", True) or name == "ctg":
-            secs.append((name + (" (idm fallback)" if sec.get("fallback") else ""), sec))
+            secs.append((name + (" (hdv fallback)" if sec.get("fallback") else ""), sec))
             if "module_on_field_leaders" in sec:
                 secs.append(("module on field leaders", sec["module_on_field_leaders"]))
     lim = result.get("limits") or {}

@@ -19,7 +19,7 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
     "generalisation": ("mixedplatoon.experiments.generalisation",
                        "Figs. 14-15: M_3, M_4, M_5 over all held-out leaders."),
     "long_platoon": ("mixedplatoon.experiments.long_platoon",
-                     "Figs. 16-17: 15-CAV platoon vs IDM HDV platoon."),
+                     "Figs. 16-17: 15-CAV platoon vs HDV platoon."),
     "penetration": ("mixedplatoon.experiments.penetration",
                     "Figs. 18-20: 0-100 % CAVs, random order, resumable sweep."),
     "orders": ("mixedplatoon.experiments.orders",

@@ -47,7 +47,7 @@ OPTIONAL_CONTROLLERS = {
 RL_CONTROLLERS = ("rl", "rl0")
 HDV = "idm"
 FIELD = "field"
-PAPER_LABELS = {"rl": "M_k", "rl0": "M_k^0", HDV: "IDM HDV", FIELD: "field (NGSIM)"}
+PAPER_LABELS = {"rl": "M_k", "rl0": "M_k^0", HDV: "HDV platoon", FIELD: "field (NGSIM)"}
 
 
 class ExperimentError(ValueError):

@@ -89,9 +89,9 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
                     ref_ids)), k=k) if len(idx) < len(field) else field_rows[C.FIELD]
             ref_label = f"field ({len(field)} held-out {k + 1}-vehicle chains)"
         else:
-            h.note(f"k = {k}: the held-out data has no {k + 1}-vehicle chain; the IDM HDV "
-                   "platoon (calibrated) stands in for the field")
-            ref_label = "IDM HDV platoon (no field chain)"
+            h.note(f"k = {k}: the held-out data has no {k + 1}-vehicle chain; the HDV "
+                   "platoon (default HDV model) stands in for the field")
+            ref_label = "HDV platoon of the default HDV model (no field chain)"
         main = f"{module}:cooperative" if aware else module
         red = {}
         for label, row in krows.items():

@@ -1,4 +1,4 @@
-"""Pure CAV platoon vs IDM HDV platoon, 15 followers (paper Figs. 16-17).
+"""Pure CAV platoon vs HDV platoon, 15 followers (paper Figs. 16-17).
 
 The rl controller decomposes 15 CAVs into M_5 x 3 (docs/spec.md §5). The figures use one held-out
 leader with frequent acceleration / deceleration (largest acceleration std; the paper picks a leader
@@ -21,7 +21,7 @@ from mixedplatoon.metrics import evaluate, improvement_ratios
 from mixedplatoon.units import LONG_PLATOON_FOLLOWERS
 
 NAME = "long_platoon"
-TITLE = "Pure CAV platoon vs IDM HDV platoon, 15 followers (Figs. 16-17)"
+TITLE = "Pure CAV platoon vs HDV platoon, 15 followers (Figs. 16-17)"
 N_FOLLOWERS = LONG_PLATOON_FOLLOWERS
 
 
@@ -73,10 +73,10 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
     by = {r["controller"]: r for r in rows}
     comps = []
     if "rl" in by:
-        comps.append(C.comparison("CAV platoon travel efficiency vs IDM platoon (M_k)", None,
+        comps.append(C.comparison("CAV platoon travel efficiency vs HDV platoon (M_k)", None,
                                   by["rl"]["travel_efficiency_pct"],
                                   note="paper Fig. 17: higher mean speed for the CAV platoon"))
-        comps.append(C.comparison("CAV platoon energy efficiency vs IDM platoon (M_k)", None,
+        comps.append(C.comparison("CAV platoon energy efficiency vs HDV platoon (M_k)", None,
                                   by["rl"]["energy_efficiency_pct"],
                                   note="paper Fig. 17: lower energy for the CAV platoon"))
         mins = by["rl"]["per_vehicle"].get("min_speed_mps", [])[1:]
@@ -86,8 +86,8 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
                                       100.0 * float(np.mean(np.diff(mins) >= 0)) if len(mins) > 1
                                       else None, note="paper: monotonic increase"))
     beats = C.classical_vs_rl(rows, "energy_efficiency_pct", lower_is_better=False,
-                              label="energy efficiency vs IDM") + C.classical_vs_rl(
-        rows, "travel_efficiency_pct", lower_is_better=False, label="travel efficiency vs IDM")
+                              label="energy efficiency vs HDVs") + C.classical_vs_rl(
+        rows, "travel_efficiency_pct", lower_is_better=False, label="travel efficiency vs HDVs")
     result = {
         "title": TITLE, "paper": {}, "comparisons": comps, "table": rows,
         "figures": [f"figures/{f}" for f in figs], "notes": h.notes + [

@@ -1,7 +1,7 @@
 """Orders of CAVs and HDVs at 20, 47 and 80 % (paper Figs. 21-22), 15 followers.
 
 Orders: random (several topology seeds), specific (eq. 26), CAV first, HDV first. Same
-resumable cell machinery as the penetration sweep; improvements against the all-IDM platoon
+resumable cell machinery as the penetration sweep; improvements against the all-HDV platoon
 behind the same leader, per leader averaged over seeds, 95 % t-interval over leaders. The
 paper's headline: at 47 % CAV first beats HDV first by 2.74 % travel efficiency and 7.38 %
 energy efficiency, computed here as 100 (v_cf - v_hf) / v_hf and 100 (e_hf - e_cf) / e_hf of
@@ -128,8 +128,8 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
                                          fig_dir / f"fig21_{int(round(100 * p))}.png",
                                          title=f"{100 * p:.0f} % CAVs, {main}: per vehicle "
                                                "by order (Fig. 21)").name)
-        for key, lab in (("travel_efficiency_pct", "travel efficiency vs all-IDM (%)"),
-                         ("energy_efficiency_pct", "energy efficiency vs all-IDM (%)")):
+        for key, lab in (("travel_efficiency_pct", "travel efficiency vs all-HDV (%)"),
+                         ("energy_efficiency_pct", "energy efficiency vs all-HDV (%)")):
             groups = {f"{100 * p:.0f} %": {r["order"]: r[key]["mean"] for r in rows
                                           if r["controller"] == main and r["penetration"] == p}
                       for p in rates}

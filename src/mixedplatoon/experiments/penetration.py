@@ -3,7 +3,7 @@
 Grid: penetration x topology seed x leader chunk x controller, as resumable cells
 (experiments.sweep). For each controller, rate and seed, the travel efficiency (% increase of
 the platoon's mean speed) and energy efficiency (% decrease of its mean fuel) against the 0 %
-(all-IDM) run behind the same leader; per leader averaged over the topology seeds, then a
+(all-HDV) run behind the same leader; per leader averaged over the topology seeds, then a
 95 % Student-t confidence interval over leaders. String stability: the cumulative dampening
 ratio of the last vehicle (mean, CI) and the share of runs where it is < 1.
 """

@@ -44,7 +44,7 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal",
         platoons = C.limit(heldout_leaders(MIN_LEADER_DURATION_S),
                            C.quick_sizes(quick, max_leaders, 4, 20))
         reference = C.HDV
-        ref_note = ("reference: IDM HDV platoon (calibrated): the held-out data has no "
+        ref_note = ("reference: HDV platoon (default HDV model): the held-out data has no "
                     "six-vehicle chain")
     h.note(ref_note)
     lp = leader_profiles(platoons)

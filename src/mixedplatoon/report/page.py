@@ -31,13 +31,14 @@ KNOWN_CAUSES = {
     "generalisation": "The paper validated on 260/224/191 field platoons; the project's held-out "
                       "split has far fewer chains (see the data counts), so the field "
                       "reductions rest on few platoons.",
-    "long_platoon": "The HDV platoon uses IDM calibrated on the training pairs, which on this "
-                    "data is strongly damped: a stable IDM platoon is a much harder baseline "
-                    "than the paper's, which amplified oscillations.",
-    "penetration": "Improvements are against an all-IDM platoon with the project's calibrated "
-                   "IDM; with a damped IDM, replacing HDVs by CAVs gains less (or loses) "
-                   "compared with the paper's oscillation-amplifying HDVs.",
-    "orders": "Same IDM caveat as the penetration sweep; with few held-out leaders of >= 50 s "
+    "long_platoon": "The HDV platoon uses the default HDV model, Gipps (1981) with a 1.3 s "
+                    "reaction time, chosen because it passes oscillations on like the recorded "
+                    "drivers (docs/hdv_models.md); the calibrated IDM, which damps them, is a "
+                    "named alternative (--hdv-model idm), and the sensitivity section compares.",
+    "penetration": "Improvements are against the all-HDV platoon of the default HDV model "
+                   "(Gipps, 1.3 s reaction time); the held-out split has few leaders of "
+                   ">= 50 s, so the intervals are wide.",
+    "orders": "Same HDV model as the penetration sweep; with few held-out leaders of >= 50 s "
               "the confidence intervals are wide.",
 }
 
