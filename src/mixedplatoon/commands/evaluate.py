@@ -37,8 +37,8 @@ from mixedplatoon.units import MIN_LEADER_DURATION_S
 @click.option("--modules-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Directory with M<k>[_0].safetensors/.json instead of the shipped modules.")
 @click.option("--controllers", default=None,
-              help="Comma list of baselines on the same leaders: field, hdv (all-HDV platoon of the "
-                   "default HDV model), idm (calibrated IDM platoon), ctg, ctg-ff. "
+              help="Comma list of baselines on the same leaders: field, hdv (all-HDV platoon "
+                   "of the default HDV model), idm (calibrated IDM platoon), ctg, ctg-ff. "
                    "ctg always runs (a target).")
 @engine_option()
 @click.option("--min-duration", "min_duration_s", default=MIN_LEADER_DURATION_S, show_default=True,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-
 from collections.abc import Sequence
 from pathlib import Path
 from typing import cast
@@ -11,8 +10,8 @@ from typing import cast
 from mixedplatoon.data.model import FieldPlatoon
 from mixedplatoon.evaluation.inputs import (
     BASELINES,
-    HDV_PLATOONS,
     DEFAULT_MIN_DURATION_S,
+    HDV_PLATOONS,
     EvaluationError,
     load_leaders,
     module_controller,
