@@ -21,7 +21,7 @@ from mixedplatoon.physics.rollout import (
     check_commands,
     finish_rollout,
     initial_positions,
-    mark_collisions,
+    observe_and_record,
 )
 from mixedplatoon.physics.rollout_types import (
     Controller,
@@ -96,16 +96,13 @@ def simulate(
     # the follower columns of the state, updated in place by the step
     step_out = (position[:, 1:], v_next, cmd)
 
+    recorded = (rec_x, rec_v, rec_a, rec_g) if record else None
     for t in range(horizon):
-        obs = ws.observe(position, speed, accel, t)
-        gap_now = obs.gap
-        mark_collisions(collision, gap_now, t, last_valid)
-        if record:
-            rec_x[:, t], rec_v[:, t], rec_g[:, t] = position, speed, gap_now
-        if t == horizon - 1 or (opts.stop_on_collision and np.all(collision >= 0)):
-            if record:
-                rec_a[:, t] = accel
+        obs, done = observe_and_record(ws, (position, speed, accel), t, horizon, collision,
+                                       last_valid, recorded, opts.stop_on_collision)
+        if done:
             break
+        gap_now = obs.gap
         fspeed = speed[:, 1:]
         if not all_cav:
             if hdv_step is None:

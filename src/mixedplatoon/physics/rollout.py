@@ -57,6 +57,26 @@ def mark_collisions(collision: np.ndarray, gap: np.ndarray, t: int,
         collision[hit] = t
 
 
+def observe_and_record(ws: Any, state: tuple[np.ndarray, np.ndarray, np.ndarray], t: int,
+                       horizon: int, collision: np.ndarray, last_valid: np.ndarray,
+                       recorded: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None,
+                       stop_on_collision: bool) -> tuple[Any, bool]:
+    """The head of every engine's step t: observe ``state`` (position, speed, accel), mark
+    collisions, record position / speed / gap (and, at the last step, accel) into ``recorded``
+    (rec_x, rec_v, rec_a, rec_g, indexed [:, t]; None: not recorded). Returns the observation
+    and whether the run ends at this step (last step, or every platoon collided)."""
+    position, speed, accel = state
+    obs = ws.observe(position, speed, accel, t)
+    mark_collisions(collision, obs.gap, t, last_valid)
+    if recorded is not None:
+        rec_x, rec_v, rec_a, rec_g = recorded
+        rec_x[:, t], rec_v[:, t], rec_g[:, t] = position, speed, obs.gap
+    done = t == horizon - 1 or (stop_on_collision and bool(np.all(collision >= 0)))
+    if done and recorded is not None:
+        recorded[2][:, t] = accel
+    return obs, done
+
+
 def finish_rollout(recorded: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
                    final_state: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None],
                    leaders: LeaderProfiles, collision: np.ndarray, topo: tuple[int, ...],
