@@ -15,7 +15,7 @@ from mixedplatoon.physics.channel import CavChannel
 from mixedplatoon.physics.equilibrium import initial_spacings, predecessor_lengths_m
 from mixedplatoon.physics.hdv.registry import make_stepper
 from mixedplatoon.physics.idm import IDMParams, idm_acceleration_into, idm_params_by_vehicle
-from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
+from mixedplatoon.physics.kinematics import bounded_ballistic_step
 from mixedplatoon.physics.observe import ObservationBuffers, vehicle_major
 from mixedplatoon.physics.rollout import (
     check_commands,
@@ -95,6 +95,7 @@ def simulate(
     cmd, tmp, v_next = (vehicle_major(b, n_f) for _ in range(3))
     # the follower columns of the state, updated in place by the step
     step_out = (position[:, 1:], v_next, cmd)
+    bounds = opts.bounds()
 
     recorded = (rec_x, rec_v, rec_a, rec_g) if record else None
     for t in range(horizon):
@@ -117,9 +118,7 @@ def simulate(
             else:
                 np.copyto(cmd, cav_cmd[:, 1:], where=cav_f)
             check_commands(cmd, cav_controller, t)
-        bound_acceleration(fspeed, cmd, dt, opts.a_min_mps2, opts.a_max_mps2,
-                           opts.max_speed_mps, out=cmd, work=tmp)
-        ballistic_step(position[:, 1:], fspeed, cmd, dt, out=step_out, work=tmp)
+        bounded_ballistic_step(position[:, 1:], fspeed, cmd, bounds, out=step_out, work=tmp)
         accel[:, 1:] = cmd  # the effective acceleration
         accel[:, 0] = leaders.accel_mps2[:, t]
         if record:

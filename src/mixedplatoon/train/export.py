@@ -9,6 +9,7 @@ is unpickled: weights come from safetensors, settings from JSON.
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -116,9 +117,9 @@ class ExportedPolicy:
     def obs_variant(self) -> str:
         return self.spec.observation.variant
 
-    @property
+    @functools.cached_property
     def spec(self):
-        """The module contract the card records (module.spec.ModuleSpec)."""
+        """The module contract the card records (module.spec.ModuleSpec), parsed once."""
         from mixedplatoon.module.spec import ModuleSpec
 
         return ModuleSpec.from_card(self.card)

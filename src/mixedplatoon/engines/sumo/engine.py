@@ -245,6 +245,7 @@ def _run(libsumo: Any, leaders: LeaderProfiles, platoons: SumoPlatoons,
     replay_tol = LEADER_REPLAY_TOL_M + 4.0 * np.spacing(np.abs(lane_x).max(axis=1))
     moves = 0
     leader_next = [row.tolist() for row in leaders.speed_mps[:, 1:].T]  # per step, per platoon
+    bounds = opts.bounds()
 
     recorded = (rec_x, rec_v, rec_a, rec_g) if record else None
     for t in range(horizon):
@@ -260,13 +261,13 @@ def _run(libsumo: Any, leaders: LeaderProfiles, platoons: SumoPlatoons,
             check_commands(cav_only[:, 1:], cav_controller, t)
             # the one bounded ballistic step; SUMO's own ballistic update then gives x'
             _, v_next, _ = bounded_ballistic_step(position[:, cav_cols], speed[:, cav_cols],
-                                                  cav_cmd[:, cav_cols], opts.bounds())
+                                                  cav_cmd[:, cav_cols], bounds)
             for vid, vn in zip(cav_ids, v_next.ravel().tolist(), strict=True):
                 set_speed(vid, vn)
         if hdv_step is not None and len(hdv_ids):
             hdv_cmd = hdv_step(speed, gap_now, obs.dv, accel, t)[:, hdv_cols - 1]
             _, v_next, _ = bounded_ballistic_step(position[:, hdv_cols], speed[:, hdv_cols],
-                                                  hdv_cmd, opts.bounds())
+                                                  hdv_cmd, bounds)
             for vid, vn in zip(hdv_ids, v_next.ravel().tolist(), strict=True):
                 set_speed(vid, vn)
         for vid, vn in zip(leader_ids, leader_next[t], strict=True):
