@@ -41,7 +41,8 @@ def score_run(run_dir: Path, split: str) -> dict:
     k = int(card["module_k"])
     res = evaluate_module(k, leaders=split, baselines=("ctg-ff",),
                           energy_weight=float(card["energy_weight"]),
-                          module_file=run_dir / "module.safetensors")
+                          module_file=run_dir / "module.safetensors", limits=False,
+                          progress=False)
     row = {"run": run_dir.name, "split": split, "k": k, "seed": card.get("seed"),
            "preset": card.get("preset"), "F": card["energy_weight"],
            "timesteps": card.get("timesteps"), "wall_time_s": card.get("wall_time_s"),

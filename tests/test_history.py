@@ -109,3 +109,45 @@ def test_training_with_history_and_warm_start_is_deterministic(tmp_path):
     assert card["obs_dim"] == 4 * 2 + 1 + 2 + 4  # v2 for k = 2 + 2 speeds + 2 accels
     assert card["action_variant"] == "direct-capped"
     assert card["warm_start"]["samples"] == 4 * 40 and card["warm_start"]["fit_rms_mps2"] < 1.0
+
+
+def test_resume_with_history_equals_uninterrupted(tmp_path):
+    """The leader-history buffers are part of a checkpoint: a run with the history observation
+    that is interrupted and resumed ends bit-identical to the uninterrupted run (episodes
+    shorter than the horizon would hide a lost buffer, so episodes are long)."""
+    from mixedplatoon.train.presets import ANTICIPATION
+    from mixedplatoon.train.trainer import TrainingInterrupted
+
+    leaders = synthetic_profiles(6, 300, seed=3)
+    tiny = ANTICIPATION.override(n_envs=4, n_steps=32, batch_size=64, n_epochs=2,
+                                 episode_steps=200, history_s=2.0)
+    budget = 128 * 4
+    train_module(1, tmp_path / "full", tiny, leaders=leaders, timesteps=budget, seed=2,
+                 progress=False, plot=False)
+    with pytest.raises(TrainingInterrupted):
+        train_module(1, tmp_path / "cut", tiny, leaders=leaders, timesteps=budget, seed=2,
+                     progress=False, plot=False, checkpoint_every=1, stop_after_updates=2)
+    train_module(1, tmp_path / "cut", tiny, leaders=leaders, timesteps=budget, seed=2,
+                 progress=False, plot=False, resume=True)
+    from safetensors.numpy import load_file
+
+    wa, wb = (load_file(str(tmp_path / n / "module.safetensors")) for n in ("full", "cut"))
+    for key in wa:
+        np.testing.assert_array_equal(wa[key], wb[key], err_msg=key)
+
+
+def test_history_state_round_trip():
+    """LeaderHistory's state restores the same future blocks (saved mid-episode)."""
+    spec = HistorySpec(1.0, 0.5)
+    a, b = LeaderHistory(spec, 2), LeaderHistory(spec, 2)
+    rng = np.random.default_rng(0)
+    for step in range(7):
+        a.observe(rng.uniform(5, 15, 2), rng.uniform(-1, 1, 2), step)
+    b.set_state(a.get_state())
+    for step in range(7, 20):
+        v, acc = rng.uniform(5, 15, 2), rng.uniform(-1, 1, 2)
+        a.observe(v, acc, step)
+        b.observe(v, acc, step)
+        np.testing.assert_array_equal(a.block(), b.block())
+    with pytest.raises(ValueError, match="speed"):
+        b.set_state({**a.get_state(), "speed": np.zeros((3, 3))})

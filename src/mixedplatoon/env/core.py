@@ -173,10 +173,18 @@ class ModuleCore:
             names += ["ring_cav", "ring_lead"]
         if self.randomization is not None:
             names += list(self._DR_STATE)
-        return {n: getattr(self, n).copy() for n in names}
+        state = {n: getattr(self, n).copy() for n in names}
+        # observation blocks with a memory (the leader history): resuming mid-episode needs it
+        state.update({f"obs.{key}": v for key, v in self._observe.get_state().items()})
+        return state
 
     def set_state(self, state: dict[str, np.ndarray]) -> None:
+        blocks = {key[4:]: v for key, v in state.items() if key.startswith("obs.")}
+        if blocks:
+            self._observe.set_state(blocks)
         for name, value in state.items():
+            if name.startswith("obs."):
+                continue
             cur = getattr(self, name)
             if cur.shape != np.shape(value):
                 raise ValueError(f"core state {name}: shape {np.shape(value)} != {cur.shape}")

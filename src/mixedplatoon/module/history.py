@@ -116,6 +116,20 @@ class LeaderHistory:
         self.lags = spec.stride * np.arange(spec.n_samples, 0, -1)  # oldest first
         self.rows = np.arange(b)
 
+    STATE = ("speed", "accel", "head", "last_step", "fresh")  # what a checkpoint must hold
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Copies of the buffers (a training checkpoint holds them: resuming mid-episode
+        continues with the same past)."""
+        return {name: getattr(self, name).copy() for name in self.STATE}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for name in self.STATE:
+            cur, new = getattr(self, name), np.asarray(state[name])
+            if cur.shape != new.shape:
+                raise ValueError(f"leader history {name}: shape {new.shape} != {cur.shape}")
+            cur[...] = new
+
     def mark_fresh(self, mask: np.ndarray) -> None:
         """These rows start a new episode: their next observation is their first."""
         self.fresh[np.asarray(mask, bool)] = True

@@ -75,6 +75,17 @@ class ObservationBuilder:
         self.blocks = [get_block(name) for name in spec.observation.extra]
         self.states = [blk.start(int(n_rows), spec.k) for blk in self.blocks]
 
+    def get_state(self) -> dict[str, np.ndarray]:
+        """The blocks' per-row state (``<block index>.<name>``) of blocks that keep one."""
+        return {f"{i}.{name}": arr for i, st in enumerate(self.states)
+                if hasattr(st, "get_state") for name, arr in st.get_state().items()}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for i, st in enumerate(self.states):
+            if hasattr(st, "set_state"):
+                st.set_state({key.split(".", 1)[1]: arr for key, arr in state.items()
+                              if key.split(".", 1)[0] == str(i)})
+
     def reset_rows(self, mask: np.ndarray) -> None:
         for blk, st in zip(self.blocks, self.states, strict=True):
             blk.reset_rows(st, mask)

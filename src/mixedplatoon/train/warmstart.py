@@ -35,8 +35,11 @@ def teacher_accel(core, gains) -> np.ndarray:
     return np.clip(ctgff_prior(dd, dv, a[:, :-1], spec), ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)
 
 
-def collect(core, gains, steps: int, noise_std: float, seed: int):
-    """(observations, teacher actions) of ``steps`` transitions of every sub-environment."""
+def collect(core, gains, steps: int, noise_std: float, seed: int, student=None):
+    """(observations, teacher actions) of ``steps`` transitions of every sub-environment.
+
+    The teacher drives (plus noise), or with ``student`` (observations (B, n) -> accelerations
+    (B, k)) the student does and the teacher only labels the states it reaches (DAgger)."""
     if steps < 1:
         raise WarmStartError(f"behaviour cloning needs >= 1 step per environment, got {steps}")
     rng = np.random.default_rng(seed)
@@ -47,7 +50,8 @@ def collect(core, gains, steps: int, noise_std: float, seed: int):
         target = teacher_accel(core, gains)
         obs.append(o.copy())
         act.append(target)
-        noisy = np.clip(target + rng.normal(0.0, noise_std, target.shape), ACCEL_MIN_MPS2,
+        drive = target if student is None else student(o)
+        noisy = np.clip(drive + rng.normal(0.0, noise_std, target.shape), ACCEL_MIN_MPS2,
                         ACCEL_MAX_MPS2)
         core.step(noisy)
         if core.finished.any():
@@ -55,26 +59,42 @@ def collect(core, gains, steps: int, noise_std: float, seed: int):
     return np.concatenate(obs).astype(np.float32), np.concatenate(act).astype(np.float32)
 
 
-def clone_into(model, obs: np.ndarray, target: np.ndarray, epochs: int, batch_size: int,
-               lr: float, seed: int, obs_normalizer=None) -> float:
-    """Fit the SB3 policy's mean action to ``target``; return the final RMS error (m/s^2)."""
-    import torch
-
+def ppo_mean_action(model):
+    """(parameters of the actor's mean, mean action of a float32 observation batch) of an SB3
+    PPO MlpPolicy."""
     pol = model.policy
-    gen = torch.Generator().manual_seed(seed)
-    x = obs if obs_normalizer is None else obs_normalizer(obs)
-    xt = torch.as_tensor(x, dtype=torch.float32)
-    yt = torch.as_tensor(target, dtype=torch.float32)
-    params = [*pol.features_extractor.parameters(), *pol.mlp_extractor.policy_net.parameters(),
-              *pol.action_net.parameters()]
-    opt = torch.optim.Adam(params, lr=lr)
-    n = xt.shape[0]
 
     def mean_action(batch):
         feats = pol.extract_features(batch, pol.pi_features_extractor)
         return pol.action_net(pol.mlp_extractor.forward_actor(feats))
 
-    for _ in range(int(epochs)):
+    params = [*pol.features_extractor.parameters(), *pol.mlp_extractor.policy_net.parameters(),
+              *pol.action_net.parameters()]
+    return params, mean_action
+
+
+def clone_into(model, obs: np.ndarray, target: np.ndarray, epochs: int, batch_size: int,
+               lr: float, seed: int, obs_normalizer=None, lr_final: float | None = None,
+               actor=ppo_mean_action) -> float:
+    """Fit the policy's mean action to ``target``; return the final RMS error (m/s^2).
+
+    ``lr_final``: the learning rate decays geometrically from ``lr`` to it over the epochs (a
+    smaller final fit error); None = constant. ``actor(model)`` gives (parameters, mean-action
+    function); the default is SB3 PPO's MlpPolicy."""
+    import torch
+
+    gen = torch.Generator().manual_seed(seed)
+    x = obs if obs_normalizer is None else obs_normalizer(obs)
+    xt = torch.as_tensor(x, dtype=torch.float32)
+    yt = torch.as_tensor(target, dtype=torch.float32)
+    params, mean_action = actor(model)
+    opt = torch.optim.Adam(params, lr=lr)
+    n = xt.shape[0]
+    decay = 1.0 if lr_final is None or epochs < 2 else (lr_final / lr) ** (1.0 / (epochs - 1))
+
+    for epoch in range(int(epochs)):
+        for group in opt.param_groups:
+            group["lr"] = lr * decay ** epoch
         perm = torch.randperm(n, generator=gen)
         for i in range(0, n, batch_size):
             idx = perm[i:i + batch_size]
@@ -99,15 +119,41 @@ def warm_start(model, venv, k: int, settings: dict, seed: int) -> dict:
     inner: Any = venv.venv if isinstance(venv, VecNormalize) else venv
     core = inner.core
     saved = core.get_state()
-    obs, target = collect(core, gains, int(settings.get("steps", 300)),
-                          float(settings.get("noise_std", 0.3)), seed)
-    core.set_state(saved)  # PPO starts from the state it would have had without the warm start
+    steps = int(settings.get("steps", 300))
+    obs, target = collect(core, gains, steps, float(settings.get("noise_std", 0.3)), seed)
     norm = None
     if isinstance(venv, VecNormalize) and venv.norm_obs:
         venv.obs_rms.update(obs)
         norm = venv.normalize_obs
-    rms = clone_into(model, obs, target, int(settings.get("epochs", 20)),
-                     int(settings.get("batch_size", 1024)), float(settings.get("lr", 1e-3)),
-                     seed, norm)
-    return {"teacher": "ctg-ff", "teacher_gains": list(gains), "samples": int(obs.shape[0]),
-            "noise_std": float(settings.get("noise_std", 0.3)), "fit_rms_mps2": round(rms, 5)}
+    fit = {"epochs": int(settings.get("epochs", 20)),
+           "batch_size": int(settings.get("batch_size", 1024)),
+           "lr": float(settings.get("lr", 1e-3)), "lr_final": settings.get("lr_final")}
+    rms = [clone_into(model, obs, target, seed=seed, obs_normalizer=norm, **fit)]
+    dagger = int(settings.get("dagger_iterations", 0))
+    for it in range(dagger):  # DAgger: the student drives, the teacher labels, refit on all
+        o2, t2 = collect(core, gains, steps, float(settings.get("dagger_noise_std", 0.0)),
+                         seed + 1 + it, student=_student(model, norm))
+        obs, target = np.concatenate([obs, o2]), np.concatenate([target, t2])
+        rms.append(clone_into(model, obs, target, seed=seed + 1 + it, obs_normalizer=norm,
+                              **fit))
+    core.set_state(saved)  # PPO starts from the state it would have had without the warm start
+    out = {"teacher": "ctg-ff", "teacher_gains": list(gains), "samples": int(obs.shape[0]),
+           "noise_std": float(settings.get("noise_std", 0.3)), "fit_rms_mps2": round(rms[-1], 5)}
+    if dagger:
+        out.update(dagger_iterations=dagger, fit_rms_per_iteration=[round(r, 5) for r in rms],
+                   dagger_noise_std=float(settings.get("dagger_noise_std", 0.0)))
+    return out
+
+
+def _student(model, norm):
+    """The policy's deterministic (mean) acceleration as a numpy function of observations."""
+    import torch
+
+    _, mean_action = ppo_mean_action(model)
+
+    def act(o: np.ndarray) -> np.ndarray:
+        x = o if norm is None else norm(o)
+        with torch.no_grad():
+            return mean_action(torch.as_tensor(x, dtype=torch.float32)).numpy().astype(float)
+
+    return act
