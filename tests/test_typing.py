@@ -18,9 +18,10 @@ PACKAGE = ROOT / "src" / "mixedplatoon"
 
 # Units whose every public function and method is annotated (parameters and return). The
 # README's "Typing" section names the same list; a unit joins it once it holds.
-ANNOTATED = ("arraytypes", "baselines", "calibration", "controllers", "data", "devtools",
-             "engines", "env", "fileio", "fuel", "metrics", "module", "physics", "plotting",
-             "runner", "seeding", "topology", "units")
+ANNOTATED = ("__init__", "__main__", "arraytypes", "baselines", "calibration", "cli",
+             "controllers", "data", "devtools", "engines", "env", "evaluation", "extras",
+             "fileio", "fuel", "metrics", "module", "physics", "plotting", "progress",
+             "report", "runner", "seeding", "topology", "units", "worker_lifetime")
 NOT_YET: tuple[str, ...] = ()  # inside an ANNOTATED unit, not annotated yet
 
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 import importlib
 import sys
 import warnings
+from collections.abc import Sequence
+from typing import Any
 
 import click
 
@@ -42,7 +44,9 @@ SYNONYMS: dict[str, str] = {
 
 
 class LazyGroup(click.Group):
-    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+    def main(self, args: Sequence[str] | None = None, prog_name: str | None = None,
+             complete_var: str | None = None, standalone_mode: bool = True,
+             **extra: Any) -> Any:
         """Every error a user can cause ends in one line `Error: ...` and exit code 2 (usage
         errors included, without the usage banner); bugs keep their traceback.
         MIXEDPLATOON_DEBUG=1 shows tracebacks for everything."""
@@ -74,10 +78,10 @@ class LazyGroup(click.Group):
             sys.exit(2)
         sys.exit(rv if isinstance(rv, int) else 0)
 
-    def list_commands(self, ctx):
+    def list_commands(self, ctx: click.Context) -> list[str]:
         return sorted(set(super().list_commands(ctx)) | set(COMMANDS) | set(SYNONYMS))
 
-    def get_command(self, ctx, name):
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
         if name in COMMANDS:
             module, attr, _ = COMMANDS[name]
             return getattr(importlib.import_module(module), attr)
@@ -87,7 +91,7 @@ class LazyGroup(click.Group):
             return experiment.commands[SYNONYMS[name]]
         return super().get_command(ctx, name)
 
-    def format_commands(self, ctx, formatter):
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
         rows = [(name, COMMANDS[name][2]) for name in sorted(COMMANDS)]
         rows += [(name, f"Same as `experiment {target}`.") for name, target in SYNONYMS.items()]
         rows.sort()
@@ -95,7 +99,8 @@ class LazyGroup(click.Group):
             formatter.write_dl(rows)
 
 
-def _format_note(message, category, filename, lineno, line=None) -> str:
+def _format_note(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                 line: str | None = None) -> str:
     """Documented fallbacks (physics.equilibrium.InitialStateNote) print as one 'note:' line."""
     if category.__name__ == "InitialStateNote":
         return f"note: {message}\n"
@@ -109,7 +114,7 @@ _FORMAT_WARNING = warnings.formatwarning
 @click.version_option(package_name="mixedplatoon")
 @click.option("-q", "--quiet", is_flag=True,
               help="No progress bars or progress lines (results and errors still print).")
-def main(quiet: bool = False):
+def main(quiet: bool = False) -> None:
     """mixedplatoon: cooperative CAV control in mixed platoons (Shi et al.), on NGSIM data."""
     warnings.formatwarning = _format_note
     from mixedplatoon.progress import set_quiet

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from mixedplatoon.controllers.rl import (
     ModuleController,
     ModuleError,
+    NumpyPolicy,
     check_module_size,
     load_numpy_policy,
 )
@@ -25,7 +27,7 @@ class EvaluationError(ValueError):
     """Evaluation settings that cannot be used (names the setting and the value)."""
 
 
-def parse_module_size(k) -> int:
+def parse_module_size(k: int | str) -> int:
     """1..5 from an int or a string; anything else raises ModuleError naming the value."""
     if isinstance(k, str):
         text = k.strip()
@@ -65,24 +67,24 @@ class FileModuleController(ModuleController):
     """ModuleController whose subsystems of the file's size use the module in ``module_file``
     (the other sizes come from the shipped modules or ``modules_dir``)."""
 
-    def __init__(self, module_file, **options):
+    def __init__(self, module_file: str | Path, **options: Any) -> None:
         super().__init__(**options)
         self.module_file = Path(module_file)
         self._file_policy = load_numpy_policy(self.module_file)
         self.file_k = self._file_policy.k
 
-    def policy_for(self, k: int):
+    def policy_for(self, k: int) -> NumpyPolicy:
         return self._file_policy if k == self.file_k else super().policy_for(k)
 
 
 def module_controller(k: int, strategy: str = "cooperative", energy_weight: float = 2.5,
-                      preset: str = "default", module_file=None, modules_dir=None
-                      ) -> ModuleController:
+                      preset: str = "default", module_file: str | Path | None = None,
+                      modules_dir: str | Path | None = None) -> ModuleController:
     """The module controller of an evaluation, with every module it needs loaded (errors now,
     naming the file, not at the first simulation step)."""
     k = parse_module_size(k)
     sizes = strategy_sizes(strategy, k)
-    options = {"energy_weight": energy_weight, "strategy": strategy, "preset": preset,
+    options: dict[str, Any] = {"energy_weight": energy_weight, "strategy": strategy, "preset": preset,
                "modules_dir": modules_dir}
     if module_file is not None:
         file_ctrl = FileModuleController(module_file, **options)

@@ -5,11 +5,13 @@ resources/limits/linear_gains.json), the full-preview QP limit and the fuel floo
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from importlib import resources
 
 from mixedplatoon.evaluation.sections import section
 from mixedplatoon.experiments import common as C
 from mixedplatoon.metrics import evaluate
+from mixedplatoon.physics.rollout import LeaderProfiles
 
 # Acceleration weights of the preview sweep run by evaluate (on every CAV), as multiples of
 # the comfort weight M = 0.5 (controllers.preview.acceleration_weights).
@@ -31,8 +33,10 @@ def linear_law(k: int) -> dict | None:
     return {**law, "source": data.get("source", "")}
 
 
-def limit_sections(h: C.Harness, leaders, k: int, module_running_cost: float | None,
-                   weights=EVALUATE_WEIGHTS, last_weights=EVALUATE_WEIGHTS_LAST) -> dict:
+def limit_sections(h: C.Harness, leaders: LeaderProfiles, k: int,
+                   module_running_cost: float | None,
+                   weights: Sequence[float] = EVALUATE_WEIGHTS,
+                   last_weights: Sequence[float] = EVALUATE_WEIGHTS_LAST) -> dict:
     """Sections 'linear' (or None) and 'preview' (the QP point with the lowest DR at no more
     running cost than the module), the whole preview sweep, and the fuel floor."""
     from mixedplatoon.controllers.linear import ConstantTimeGap

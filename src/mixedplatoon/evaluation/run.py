@@ -5,7 +5,7 @@ from __future__ import annotations
 import functools
 from collections.abc import Sequence
 from pathlib import Path
-from typing import cast
+from typing import Any, cast
 
 from mixedplatoon.data.model import FieldPlatoon
 from mixedplatoon.evaluation.inputs import (
@@ -24,7 +24,7 @@ from mixedplatoon.experiments import common as C
 from mixedplatoon.metrics import evaluate
 
 
-def harness(engine: str, hdv=None) -> C.Harness:
+def harness(engine: str, hdv: Any = None) -> C.Harness:
     """The experiments' harness for an evaluation (engine and HDV model checked here)."""
     try:
         return C.make_harness((), engine, hdv)
@@ -32,11 +32,12 @@ def harness(engine: str, hdv=None) -> C.Harness:
         raise EvaluationError(f"--engine: {exc}") from exc
 
 
-def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = "heldout",
+def evaluate_module(k: int | str, strategy: str = "cooperative", leaders: str | Sequence = "heldout",
                     baselines: Sequence[str] = (), energy_weight: float = 2.5,
-                    preset: str = "default", module_file=None, modules_dir=None,
+                    preset: str = "default", module_file: str | Path | None = None,
+                    modules_dir: str | Path | None = None,
                     engine: str = "internal", min_duration_s: float | None =
-                    DEFAULT_MIN_DURATION_S, hdv=None, limits: bool = True,
+                    DEFAULT_MIN_DURATION_S, hdv: Any = None, limits: bool = True,
                     progress: bool | None = None, units: str = "m") -> dict:
     """The whole evaluation as a JSON-ready dict (see the package doc). With ``limits`` the
     best linear law, the preview-QP limit and the fuel floor on the same leaders are added.
@@ -80,7 +81,7 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
     lp = leader_profiles(platoons)
     module_metrics = evaluate(C.simulate(h, lp, topo, ctrl))
     bar.update()
-    result = {
+    result: dict[str, Any] = {
         "module": {"k": k, "strategy": strategy, "sizes": list(sizes),
                    "energy_weight": float(energy_weight), "preset": preset,
                    "module_file": str(module_file) if module_file else None,
@@ -123,7 +124,7 @@ def evaluate_module(k, strategy: str = "cooperative", leaders: str | Sequence = 
     return result
 
 
-def write_result(out_dir, result: dict) -> Path:
+def write_result(out_dir: str | Path, result: dict) -> Path:
     """DIR/metrics.json (module + all sections) and DIR/baseline_<name>.json, atomically."""
     from mixedplatoon.fileio import atomic_write_json, json_safe
 

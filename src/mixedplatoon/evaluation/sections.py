@@ -3,8 +3,9 @@ and the field baseline (recorded followers, or the chains that start with a lead
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import Any
 
 from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
 from mixedplatoon.experiments.common import pooled_share_below
@@ -13,7 +14,7 @@ from mixedplatoon.topology import vehicle_roles
 from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 
-def _records(metrics: RunMetrics, topology) -> list[dict]:
+def _records(metrics: RunMetrics, topology: Sequence[int]) -> list[dict]:
     s = metrics.summary()
     role = vehicle_roles(topology)
     veh = metrics.vehicles
@@ -30,7 +31,7 @@ def _records(metrics: RunMetrics, topology) -> list[dict]:
     return out
 
 
-def section(label: str, metrics: RunMetrics, topology, **extra) -> dict:
+def section(label: str, metrics: RunMetrics, topology: Sequence[int], **extra: Any) -> dict:
     """One result section: vehicles (averaged over non-collided leaders), platoon, per_leader."""
     s = metrics.summary()
     platoon = {k: v for k, v in s["means"].items()}
@@ -48,7 +49,7 @@ def section(label: str, metrics: RunMetrics, topology, **extra) -> dict:
     return out
 
 
-def last_vehicle(sec: dict, key: str):
+def last_vehicle(sec: dict, key: str) -> Any:
     """``key`` of the last vehicle of a section (the last CAV of a pure-CAV run)."""
     return sec["vehicles"][-1].get(key) if sec.get("vehicles") else None
 
@@ -89,7 +90,9 @@ def field_platoons(leaders: Sequence[FieldPlatoon], k: int) -> tuple[list, list[
     return found, missing
 
 
-def field_section(platoons, k: int, run, notes: list[str]) -> dict:
+def field_section(platoons: Sequence[FieldPlatoon], k: int,
+                  run: Callable[[str, Sequence[FieldPlatoon]], RunMetrics],
+                  notes: list[str]) -> dict:
     """The field baseline; ``run(name, platoons)`` gives the metrics of 'module' or 'hdv'."""
     fields, missing = field_platoons(platoons, k)
     if not fields:

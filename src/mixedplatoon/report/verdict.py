@@ -38,21 +38,24 @@ HEADLINES = (
 )
 
 
-def _ok(x) -> bool:
-    return x is not None and isinstance(x, (int, float)) and math.isfinite(x)
+def _finite(x: object) -> float | None:
+    """``x`` when it is a finite number, else None."""
+    return x if isinstance(x, (int, float)) and math.isfinite(x) else None
 
 
 def reaches(value: float, paper: float, higher_is_better: bool) -> bool:
     return value >= paper if higher_is_better else value <= paper
 
 
-def status(paper, project, limit=None, higher_is_better: bool = True, unit: str = "") -> str:
+def status(paper: float | None, project: float | None, limit: float | None = None,
+           higher_is_better: bool = True, unit: str = "") -> str:
     """The status word of one headline (see the module doc)."""
-    if not _ok(project) or not _ok(paper):
+    paper, project, limit = _finite(paper), _finite(project), _finite(limit)
+    if project is None or paper is None:
         return NOT_MEASURED
     if reaches(project, paper, higher_is_better):
         return MET
-    if _ok(limit) and not reaches(limit, paper, higher_is_better):
+    if limit is not None and not reaches(limit, paper, higher_is_better):
         return BEYOND
     gap = abs(project - paper)
     return f"missed by {gap:.3g} {'pp' if unit == '%' else unit}".rstrip()
