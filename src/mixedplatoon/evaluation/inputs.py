@@ -84,8 +84,8 @@ def module_controller(k: int, strategy: str = "cooperative", energy_weight: floa
     naming the file, not at the first simulation step)."""
     k = parse_module_size(k)
     sizes = strategy_sizes(strategy, k)
-    options: dict[str, Any] = {"energy_weight": energy_weight, "strategy": strategy, "preset": preset,
-               "modules_dir": modules_dir}
+    options: dict[str, Any] = {"energy_weight": energy_weight, "strategy": strategy,
+                               "preset": preset, "modules_dir": modules_dir}
     if module_file is not None:
         file_ctrl = FileModuleController(module_file, **options)
         ctrl: ModuleController = file_ctrl

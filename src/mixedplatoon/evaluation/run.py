@@ -32,7 +32,8 @@ def harness(engine: str, hdv: Any = None) -> C.Harness:
         raise EvaluationError(f"--engine: {exc}") from exc
 
 
-def evaluate_module(k: int | str, strategy: str = "cooperative", leaders: str | Sequence = "heldout",
+def evaluate_module(k: int | str, strategy: str = "cooperative",
+                    leaders: str | Sequence = "heldout",
                     baselines: Sequence[str] = (), energy_weight: float = 2.5,
                     preset: str = "default", module_file: str | Path | None = None,
                     modules_dir: str | Path | None = None,
