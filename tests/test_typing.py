@@ -18,7 +18,7 @@ PACKAGE = ROOT / "src" / "mixedplatoon"
 
 # Units whose every public function and method is annotated (parameters and return). The
 # README's "Typing" section names the same list; a unit joins it once it holds.
-ANNOTATED = ("__init__", "__main__", "arraytypes", "baselines", "calibration", "cli",
+ANNOTATED = ("__init__", "__main__", "arraytypes", "baselines", "calibration", "cli", "commands",
              "controllers", "data", "devtools", "engines", "env", "evaluation", "extras",
              "fileio", "fuel", "metrics", "module", "physics", "plotting", "progress",
              "report", "runner", "seeding", "topology", "units", "worker_lifetime")

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import click
 
@@ -26,7 +27,8 @@ from mixedplatoon.commands.options import OUT_DIR, OUT_FILE
                    "idm_calibrated.json, read by idm_preset('calibrated')).")
 @click.option("--dry-run", is_flag=True, help="Fit and print, do not write the JSON.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def command(source, seed, maxiter, popsize, tol, no_polish, out, dry_run, as_json):
+def command(source: str, seed: int, maxiter: int, popsize: int, tol: float, no_polish: bool,
+            out: Path | None, dry_run: bool, as_json: bool) -> None:
     """Fit IDM (delta = 4) to the recorded followers of the training split (gap RMSE, seeded
     differential evolution), report train / held-out errors beside the named presets."""
     from mixedplatoon.calibration import calibrate, evaluate, result_json, write_calibrated
@@ -72,7 +74,7 @@ MODEL_CHOICES = ("idm", "gipps", "hdm", "fvd")
 
 
 @click.group("calibrate", cls=Group)
-def group():
+def group() -> None:
     """HDV car-following models: fit on the training pairs, validate on the held-out split."""
 
 
@@ -86,11 +88,10 @@ def group():
 @click.option("--no-drivers", is_flag=True, help="Skip the per-driver population fits.")
 @click.option("--out", "--out-dir", "out_dir", type=OUT_DIR, default=None,
               help="Where to write <model>.json (default: the package's resources/hdv/).")
-def fit_command(models, generations, members, seed, no_drivers, out_dir):
+def fit_command(models: tuple[str, ...], generations: int, members: int, seed: int,
+                no_drivers: bool, out_dir: Path | None) -> None:
     """Global and per-driver fits of each model on the training pairs (set A), the reaction
     time chosen by the training rule (docs/hdv_models.md); writes resources/hdv/<model>.json."""
-    from pathlib import Path
-
     from mixedplatoon.calibration.rule import calibrate_model, split_data
     from mixedplatoon.fileio import atomic_write_json
 
@@ -110,12 +111,10 @@ def fit_command(models, generations, members, seed, no_drivers, out_dir):
 @click.option("--out", "--out-dir", "out_dir", type=OUT_DIR, default=None,
               help="Write validation.json and dr_by_position.png here.")
 @click.option("--json", "as_json", is_flag=True, help="Print the result as JSON.")
-def validate_command(specs, out_dir, as_json):
+def validate_command(specs: tuple[str, ...], out_dir: Path | None, as_json: bool) -> None:
     """Held-out pairs and chains (set A, trimmed at load), one row per model: per-link
     DR, cumulative DR by chain position beside the field (chains per position), stop-and-go
     band power ratio, gap/speed RMSE, and 15-HDV platoons behind every held-out leader."""
-    from pathlib import Path
-
     from mixedplatoon.calibration.validate import plot_dr_by_position, table_lines, validate
     from mixedplatoon.fileio import atomic_write_json
 
@@ -143,7 +142,7 @@ group.add_command(command, "idm")
               help="model[:preset] to compare (default: every calibrated model, Gipps at "
                    "tau 0.9 / 1.2 / 1.5 s).")
 @click.option("--full", is_flag=True, help="Full experiments instead of --quick ones.")
-def sensitivity_command(out_dir, specs, full):
+def sensitivity_command(out_dir: str, specs: tuple[str, ...], full: bool) -> None:
     """Long-platoon, penetration and orders headline numbers under each HDV model."""
     from mixedplatoon.experiments.hdv_sensitivity import DEFAULT_SPECS, run, table_lines
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import click
 
@@ -56,13 +57,13 @@ def summary_data() -> dict:
 
 
 @click.group("data", cls=Group)
-def command():
+def command() -> None:
     """Field data: summary, list, export, check, build-slice."""
 
 
 @command.command("summary")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON.")
-def summary(as_json):
+def summary(as_json: bool) -> None:
     """Counts per split and source beside the paper's (Sec. 4.2.2)."""
     data = summary_data()
     if as_json:
@@ -94,7 +95,7 @@ def summary(as_json):
 @click.option("--source", type=click.Choice(["A", "B", "all"]), default="all")
 @click.option("--chains", "show_chains", is_flag=True, help="List chains instead of pairs.")
 @click.option("--min-duration", type=float, default=0.0, help="Minimum duration (s).")
-def list_ids(split, source, show_chains, min_duration):
+def list_ids(split: str, source: str, show_chains: bool, min_duration: float) -> None:
     """Ids of the shipped pairs (or chains), with split, lane, start frame and duration."""
     from mixedplatoon.data.shipped import shipped_chains, shipped_records, split_of
 
@@ -122,7 +123,7 @@ def export_file_name(platoon_id: str) -> str:
 @command.command("export")
 @click.argument("spec")
 @click.argument("out_dir", type=OUT_DIR)
-def export(spec, out_dir):
+def export(spec: str, out_dir: Path) -> None:
     """Write the leaders of SPEC (a shipped id, train/heldout, a synthetic spec, a path) as plain
     pair CSVs in OUT_DIR."""
     from mixedplatoon.data.loaders import write_plain
@@ -142,7 +143,7 @@ def export(spec, out_dir):
 @click.argument("shared_dir", type=click.Path(exists=True, file_okay=False))
 @click.option("--out", "out_dir", type=OUT_DIR, default=None,
               help="Output folder [default: the package's resources/].")
-def build_slice(shared_dir, out_dir):
+def build_slice(shared_dir: str, out_dir: Path | None) -> None:
     """Rebuild the shipped data slice and split from an NGSIM folder (SHARED_DIR, its data/ or
     its data/ngsim/ folder): writes ngsim_slice.npz and split.json."""
     from mixedplatoon.data.build_slice import build
@@ -154,7 +155,7 @@ def build_slice(shared_dir, out_dir):
 @click.argument("path", type=click.Path(exists=True))
 @click.option("--units", type=click.Choice(["m", "ft"]), default="m", show_default=True,
               help="Units of a plain pair CSV (ft: ft, ft/s, ft/s^2).")
-def check(path, units):
+def check(path: str, units: str) -> None:
     """Load PATH in any supported format, validate it and report what it gives."""
     from mixedplatoon.data.loaders import detect_format, load_records
 

@@ -9,6 +9,7 @@ own try/except. ``MIXEDPLATOON_DEBUG=1`` shows tracebacks for everything.
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import click
 
@@ -49,7 +50,7 @@ def debug() -> bool:
 
 
 class Command(click.Command):
-    def invoke(self, ctx):
+    def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except (click.ClickException, click.exceptions.Exit, click.Abort):

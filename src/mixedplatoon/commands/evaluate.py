@@ -48,8 +48,10 @@ from mixedplatoon.units import MIN_LEADER_DURATION_S
                    "full-preview QP limit and the fuel floor on the same leaders.")
 @click.option("--units", type=click.Choice(["m", "ft"]), default="m", show_default=True,
               help="Units of a plain pair CSV given as --leaders (ft: ft, ft/s, ft/s^2).")
-def command(module_k, strategy, leaders_spec, out_dir, energy_weight, preset, module_file,
-            modules_dir, controllers, engine, min_duration_s, limits, units):
+def command(module_k: str, strategy: str, leaders_spec: str, out_dir: Path,
+            energy_weight: float, preset: str, module_file: Path | None,
+            modules_dir: Path | None, controllers: str | None, engine: str,
+            min_duration_s: float, limits: bool, units: str) -> None:
     """Evaluate M_k on a pure-CAV subsystem behind every leader of a set."""
     from mixedplatoon.controllers.rl import ModuleError
     from mixedplatoon.evaluation import (

@@ -9,12 +9,16 @@ DIR/figures/*.png, and prints the paper-vs-project lines.
 from __future__ import annotations
 
 import inspect
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import click
 
 from mixedplatoon.commands.errors import Command, Group
 from mixedplatoon.commands.options import (
     INT_RANGE,
+    OptionDecorator,
     engine_option,
     out_option,
     ray_address_option,
@@ -26,7 +30,7 @@ from mixedplatoon.physics.idm import IDM_PRESETS
 NOISE_SEED = ("robustness",)
 
 
-def _seed_option(name: str):
+def _seed_option(name: str) -> OptionDecorator:
     if name in NOISE_SEED:
         return click.option("--noise-seed", "seed", type=int, default=0, show_default=True,
                             help="Seed of the sensor-noise and packet-loss draws.")
@@ -35,17 +39,18 @@ def _seed_option(name: str):
                              "2 seeds from it, else 5), unless --topology-seeds is given.")
 
 
-def _float(flag: str, param: str, help_text: str, min_open: bool = True):
-    def make(name: str):
+def _float(flag: str, param: str, help_text: str, min_open: bool = True
+           ) -> Callable[[str], OptionDecorator]:
+    def make(name: str) -> OptionDecorator:
         return click.option(flag, param, type=click.FloatRange(min=0.0, min_open=min_open),
                             default=None, help=help_text + " [default: the study's]")
     return make
 
 
-def _hdv_options(name: str):
+def _hdv_options(name: str) -> OptionDecorator:
     """--idm PRESET (IDM HDVs), and except for robustness (whose HDV-shift conditions are
     defined on IDM's parameters) --hdv-model / --hdv-params (any physics.hdv model)."""
-    def deco(f):
+    def deco(f: Callable[..., Any]) -> Callable[..., Any]:
         if name != "robustness":
             f = click.option("--hdv-params", default=None,
                              help="Named parameter set of the HDV model [default: "
@@ -172,7 +177,7 @@ def _format_robustness(result: dict) -> str:
 FORMATTERS = {"string_stability": _format_string_stability, "robustness": _format_robustness}
 
 
-def _echo(name: str, result: dict, out_dir) -> None:
+def _echo(name: str, result: dict, out_dir: Path) -> None:
     from mixedplatoon.report.page import explain
 
     click.echo(f"{result.get('title', result.get('experiment'))}  ({result.get('wall_s')} s)")
@@ -187,7 +192,7 @@ def _echo(name: str, result: dict, out_dir) -> None:
     click.echo(f"wrote {out_dir}/metrics.json and {len(result.get('figures', []))} figures")
 
 
-def _run(name: str, out_dir, kw: dict) -> None:
+def _run(name: str, out_dir: Path, kw: dict) -> None:
     from mixedplatoon.experiments.catalog import run
     from mixedplatoon.progress import is_quiet
 
@@ -212,7 +217,7 @@ def make_command(name: str, help_text: str, cli_name: str | None = None) -> clic
     """The click command of experiment ``name``, with one option per run() parameter."""
     params = run_parameters(name)
 
-    def callback(out_dir, **kw):
+    def callback(out_dir: Path, **kw: Any) -> None:
         _run(name, out_dir, kw)
 
     f = callback
@@ -226,7 +231,7 @@ def make_command(name: str, help_text: str, cli_name: str | None = None) -> clic
 
 
 @click.group(name="experiment", cls=Group)
-def command():
+def command() -> None:
     """Run one study: the paper's experiments (Sec. 4, Figs. 9-22) and the robustness and
     string-stability studies."""
 

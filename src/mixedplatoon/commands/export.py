@@ -24,12 +24,20 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 import numpy as np
 
-from mixedplatoon.commands.errors import Command
+from mixedplatoon.commands.errors import Command, InputError
 from mixedplatoon.commands.options import OUT_FILE
+
+if TYPE_CHECKING:  # torch loads only when a module is exported
+    import torch
+
+    from mixedplatoon.module.policy import NumpyPolicy
+    from mixedplatoon.module.spec import ModuleSpec
+    from mixedplatoon.train.export import ExportedPolicy
 
 ONNX_OPSET = 17
 
@@ -52,7 +60,7 @@ def prior_matrix(card: dict) -> np.ndarray | None:
     return p
 
 
-def _torch_guard(cmd64, obs64, spec):
+def _torch_guard(cmd64: torch.Tensor, obs64: torch.Tensor, spec: ModuleSpec) -> torch.Tensor:
     """The module's safety cap (module.cap.capped_command, the same definition as numpy) on
     torch float64 tensors, with gap, speed and the predecessor's speed v + dv read back from
     the observation through the layout's column map."""
@@ -62,7 +70,7 @@ def _torch_guard(cmd64, obs64, spec):
 
     lay, k = spec.observation, spec.k
 
-    def col(quantity):
+    def col(quantity: str) -> torch.Tensor:
         idx = torch.tensor([lay.column(quantity, i, k) for i in range(k)])
         return obs64[:, idx] * lay.scale_of(quantity)
 
@@ -71,7 +79,8 @@ def _torch_guard(cmd64, obs64, spec):
                                            spec.action.guard_margin_m)
 
 
-def torch_actor(path, include_prior: bool = True):
+def torch_actor(path: str | Path, include_prior: bool = True
+                ) -> tuple[torch.nn.Module, ExportedPolicy]:
     """torch.nn.Module: raw obs -> (action[, command]) of the module at ``path``."""
     import torch
 
@@ -121,7 +130,8 @@ def torch_actor(path, include_prior: bool = True):
     return Actor().eval(), pol
 
 
-def export_onnx(module_path, out, opset: int = ONNX_OPSET, include_prior: bool = True) -> dict:
+def export_onnx(module_path: str | Path, out: str | Path, opset: int = ONNX_OPSET,
+                include_prior: bool = True) -> dict:
     """Write ``out`` (.onnx) for the module at ``module_path``; returns a description.
     ``include_prior=False`` exports the policy output ``action`` only (prior outside)."""
     import onnx
@@ -176,8 +186,8 @@ def export_onnx(module_path, out, opset: int = ONNX_OPSET, include_prior: bool =
                    "(ctg-ff prior + residual, with the card's safety guard).")
 @click.option("--check/--no-check", default=True, show_default=True,
               help="Compare onnxruntime with the numpy policy on 1000 random observations.")
-def command(module_k, energy_weight, preset, module_file, fmt, out_file, include_prior,
-            check):
+def command(module_k: str | None, energy_weight: float, preset: str, module_file: Path | None,
+            fmt: str, out_file: Path, include_prior: bool, check: bool) -> None:
     """Export a module's actor (with its observation normalisation) for deployment."""
     from mixedplatoon.controllers.rl import ModuleError, load_numpy_policy, module_path
     from mixedplatoon.evaluation import parse_module_size
@@ -189,22 +199,24 @@ def command(module_k, energy_weight, preset, module_file, fmt, out_file, include
     require("torch", "onnx", "onnxruntime", what="export")
     try:
         k = parse_module_size(module_k) if module_k is not None else None
-        path = module_file if module_file is not None else module_path(k, energy_weight, preset)
+        if module_file is not None:
+            path = module_file
+        else:
+            assert k is not None  # --module given (checked above)
+            path = module_path(k, energy_weight, preset)
         ref = load_numpy_policy(path, expect_k=k)  # clear errors: missing, corrupt, other k
     except ModuleError as exc:  # a module file that cannot control: bad input, exit 2
-        err = click.ClickException(f"module: {exc}")
-        err.exit_code = 2
-        raise err from exc
+        raise InputError(f"module: {exc}") from exc
     info = export_onnx(path, out_file, include_prior=include_prior)
     click.echo(f"wrote {info['path']}: M_{info['k']}, obs_dim {info['obs_dim']}, outputs "
                f"{', '.join(info['outputs'])}, action variant {info['action_variant']} "
                f"(prior: {info['prior']}), opset {info['opset']}")
     if check:
-        err = max_abs_difference(out_file, ref)
-        click.echo(f"check: max |onnxruntime - NumpyPolicy.act| = {err:.3g} m/s^2 over 1000 "
+        diff = max_abs_difference(out_file, ref)
+        click.echo(f"check: max |onnxruntime - NumpyPolicy.act| = {diff:.3g} m/s^2 over 1000 "
                    "random observations")
-        if not err <= 1e-5:
-            raise click.ClickException(f"ONNX model differs from the module by {err:.3g}")
+        if not diff <= 1e-5:
+            raise click.ClickException(f"ONNX model differs from the module by {diff:.3g}")
 
 
 def random_observations(n_obs: int, obs_dim: int, seed: int = 0) -> np.ndarray:
@@ -213,7 +225,8 @@ def random_observations(n_obs: int, obs_dim: int, seed: int = 0) -> np.ndarray:
     return rng.normal(0.0, 1.5, (n_obs, obs_dim)).astype(np.float32)
 
 
-def max_abs_difference(onnx_file, policy, n_obs: int = 1000, seed: int = 0) -> float:
+def max_abs_difference(onnx_file: str | Path, policy: NumpyPolicy, n_obs: int = 1000,
+                       seed: int = 0) -> float:
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(onnx_file), providers=["CPUExecutionProvider"])

@@ -6,9 +6,15 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, TypeVar
 
 import click
+
+# a click command callback (or command) that an option decorator returns unchanged
+_Decorated = TypeVar("_Decorated", bound=Callable[..., Any])
+OptionDecorator = Callable[[_Decorated], _Decorated]
 
 
 def output_problem(path: Path, kind: str = "dir") -> str | None:
@@ -48,7 +54,8 @@ class OutputPath(click.Path):
         super().__init__(file_okay=kind == "file", dir_okay=kind == "dir", path_type=Path)
         self.kind = kind
 
-    def convert(self, value, param, ctx):
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> Path:
         path = Path(value)
         problem = output_problem(path, self.kind)
         if problem:
@@ -61,12 +68,12 @@ OUT_FILE = OutputPath("file")
 
 
 def out_option(help_text: str = "Output directory (created).", required: bool = True,
-               kind: str = "dir", name: str = "out_dir"):
+               kind: str = "dir", name: str = "out_dir") -> OptionDecorator:
     return click.option("--out", name, required=required,
                         type=OUT_DIR if kind == "dir" else OUT_FILE, help=help_text)
 
 
-def _check_engine(ctx, param, value):
+def _check_engine(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
     if value is None:
         return value
     from mixedplatoon.engines import check_engine
@@ -76,7 +83,7 @@ def _check_engine(ctx, param, value):
 
 
 def engine_option(help_text: str = "Simulator: the internal batched engine or Eclipse SUMO "
-                                   "(extra `sumo`)."):
+                                   "(extra `sumo`).") -> OptionDecorator:
     return click.option("--engine", default="internal", show_default=True,
                         type=click.Choice(["internal", "sumo"], case_sensitive=False),
                         callback=_check_engine, help=help_text)
@@ -87,7 +94,8 @@ class IntegerRange(click.ParamType):
 
     name = "range"
 
-    def convert(self, value, param, ctx):
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> list[int]:
         if isinstance(value, list):
             return value
         from mixedplatoon.runner import parse_range
@@ -106,7 +114,8 @@ class Topology(click.ParamType):
 
     name = "topology"
 
-    def convert(self, value, param, ctx):
+    def convert(self, value: Any, param: click.Parameter | None,
+                ctx: click.Context | None) -> tuple[int, ...]:
         if isinstance(value, tuple):
             return value
         from mixedplatoon.topology import TopologyError, parse_topology
@@ -125,7 +134,7 @@ class Topology(click.ParamType):
 TOPOLOGY = Topology()
 
 
-def _check_ray(ctx, param, value):
+def _check_ray(ctx: click.Context, param: click.Parameter, value: str | None) -> str | None:
     if value:
         from mixedplatoon.extras import require
 
@@ -135,7 +144,7 @@ def _check_ray(ctx, param, value):
 
 def ray_address_option(help_text: str = "Run the cells as Ray tasks on this cluster ('auto', "
                                         "'ray://host:port', or 'local' to start one here); "
-                                        "needs the `ray` extra."):
+                                        "needs the `ray` extra.") -> OptionDecorator:
     return click.option("--ray-address", default=None, callback=_check_ray, help=help_text)
 
 
@@ -145,7 +154,7 @@ def controllers_list(text: str | None) -> list[str] | None:
     return [c.strip() for c in text.split(",") if c.strip()]
 
 
-def skip_missing_option():
+def skip_missing_option() -> OptionDecorator:
     return click.option("--skip-missing", is_flag=True,
                         help="Skip a controller that cannot be built (missing or corrupt module "
                              "file) with a note, instead of stopping with an error.")

@@ -5,6 +5,8 @@ See docs/experiments.md for the sections, the timings and how to resume an inter
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from mixedplatoon.commands.errors import Command
@@ -37,8 +39,10 @@ from mixedplatoon.commands.options import (
                    "the validated default, docs/hdv_models.md).")
 @click.option("--hdv-params", default=None,
               help="Named parameter set of the HDV model (default: calibrated).")
-def command(out_dir, quick, engine, ray_address, workers, controllers, only, latency_json,
-            max_leaders, skip_missing, hdv_model, hdv_params):
+def command(out_dir: Path, quick: bool, engine: str, ray_address: str | None, workers: int,
+            controllers: str | None, only: str | None, latency_json: str | None,
+            max_leaders: int | None, skip_missing: bool, hdv_model: str | None,
+            hdv_params: str | None) -> None:
     """Run the paper's experiments (Sec. 4) and write one self-contained HTML page.
 
     Options that an experiment does not take (e.g. --engine sumo for the string-stability

@@ -7,6 +7,8 @@ atomically) and prints a per-vehicle table. See docs/simulate.md.
 from __future__ import annotations
 
 import json
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
@@ -14,6 +16,11 @@ from mixedplatoon.commands.errors import Command
 from mixedplatoon.commands.options import TOPOLOGY, engine_option, out_option
 from mixedplatoon.controllers.registry import controller_names
 from mixedplatoon.physics.idm import IDM_PRESETS
+
+if TYPE_CHECKING:  # pandas loads when a run writes its table
+    import pandas as pd
+
+    from mixedplatoon.physics.rollout import Rollout
 
 FALLBACK_IDM = "seta-lane2-quickfit"
 
@@ -93,7 +100,7 @@ def _idm(preset: str):
         return idm_preset(FALLBACK_IDM), FALLBACK_IDM, note
 
 
-def trajectories_frame(rollout, platoon: int = 0):
+def trajectories_frame(rollout: Rollout, platoon: int = 0) -> pd.DataFrame:
     """Long table of one platoon: time_s, vehicle, role, position_m, speed_mps, accel_mps2,
     gap_m (leader gap empty; accel at the last sample is the leader's data value / 0)."""
     import numpy as np
@@ -178,8 +185,10 @@ def format_table(records: list[dict]) -> str:
 @click.option("--units", type=click.Choice(["m", "ft"]), default="m", show_default=True,
               help="Units of a plain pair CSV given as --leader (ft: ft, ft/s, ft/s^2).")
 @click.option("--no-figures", is_flag=True, help="Skip the PNG figures.")
-def command(topology, leader_spec, controller, idm_name, hdv_model, hdv_params, out_dir, seed,
-            duration_s, lag_s, delay_s, noise_mps, position_noise_m, engine, units, no_figures):
+def command(topology: tuple[int, ...], leader_spec: str, controller: str, idm_name: str | None,
+            hdv_model: str | None, hdv_params: str, out_dir: Path, seed: int,
+            duration_s: float | None, lag_s: float, delay_s: float, noise_mps: float,
+            position_noise_m: float, engine: str, units: str, no_figures: bool) -> None:
     """Simulate a mixed platoon behind a leader and score it (docs/spec.md §8 indexes)."""
     from mixedplatoon.controllers.registry import UnknownControllerError, make_controller
     from mixedplatoon.data.model import leader_profiles

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
-from mixedplatoon.commands.errors import Command
+from mixedplatoon.commands.errors import Command, InputError
 from mixedplatoon.commands.options import out_option, ray_address_option
 
 
@@ -46,8 +48,11 @@ from mixedplatoon.commands.options import out_option, ray_address_option
               help="Checkpoint every N PPO updates (default: about every 40k steps).")
 @click.option("--progress/--no-progress", default=None,
               help="Progress bar / lines [default: on, unless `mixedplatoon --quiet`].")
-def command(k, modules, seeds, workers, ray_address, energy_weight, preset, out_dir, timesteps,
-            seed, resume, n_envs, guided, guide_policy, leader_src, checkpoint_every, progress):
+def command(k: int | None, modules: str | None, seeds: str | None, workers: int,
+            ray_address: str | None, energy_weight: float, preset: str, out_dir: Path,
+            timesteps: int | None, seed: int, resume: bool, n_envs: int | None,
+            guided: bool | None, guide_policy: str | None, leader_src: str,
+            checkpoint_every: int | None, progress: bool | None) -> None:
     """Train M_k with distributed PPO (SB3 over the batched module environment).
 
     One training with --module K; a grid of trainings with --modules 1-5 and/or --train-seeds 0-9
@@ -101,9 +106,7 @@ def command(k, modules, seeds, workers, ray_address, energy_weight, preset, out_
                            seed=seed, resume=resume, progress=progress,
                            guide_policy=guide_policy, checkpoint_every=checkpoint_every)
     except ResumeError as exc:
-        err = click.ClickException(str(exc))
-        err.exit_code = 2  # bad input: one line, no usage banner
-        raise err from exc
+        raise InputError(str(exc)) from exc  # bad input: one line, exit 2, no usage banner
     click.echo(
         f"M_{k} (F={energy_weight:g}, preset {p.name}, seed {seed}): {res.timesteps} steps, "
         f"{res.episodes} episodes, {_reward_text(res.final_reward)}, "

@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from mixedplatoon.commands.errors import Command
@@ -20,7 +22,8 @@ from mixedplatoon.commands.options import OUT_FILE
               help="Do not report the tuned gains on the held-out split.")
 @click.option("--no-robust", is_flag=True,
               help="Drop the lag 0.5 s + delay 0.2 s robustness constraint.")
-def command(controllers, out_file, max_leaders, no_heldout_check, no_robust):
+def command(controllers: str, out_file: Path | None, max_leaders: int | None,
+            no_heldout_check: bool, no_robust: bool) -> None:
     """Tune the ctg / ctg-ff gains on the training split (never on the held-out split)."""
     from mixedplatoon.baselines import format_tuning, training_profiles, tune
 
