@@ -21,7 +21,7 @@ PACKAGE = ROOT / "src" / "mixedplatoon"
 ANNOTATED = ("__init__", "__main__", "arraytypes", "baselines", "calibration", "cli", "commands",
              "controllers", "data", "devtools", "engines", "env", "evaluation", "extras",
              "fileio", "fuel", "metrics", "module", "physics", "plotting", "progress",
-             "report", "runner", "seeding", "topology", "units", "worker_lifetime")
+             "report", "runner", "seeding", "topology", "train", "units", "worker_lifetime")
 NOT_YET: tuple[str, ...] = ()  # inside an ANNOTATED unit, not annotated yet
 
 

@@ -48,24 +48,25 @@ class EpisodeLog:
     def wall_s(self) -> float:
         return time.perf_counter() - self.t0
 
-    def episode(self, timesteps, env, reward, length, collision):
+    def episode(self, timesteps: int, env: int, reward: float, length: int,
+                collision: bool) -> None:
         self.episodes += 1
         self.writer.writerow({"episode": self.episodes, "timesteps": timesteps, "env": env,
                               "reward": f"{reward:.6g}", "length": length,
                               "collision": int(collision), "wall_s": f"{self.wall_s():.3f}"})
         self.recent = (self.recent + [reward])[-100:]
 
-    def flush(self):
+    def flush(self) -> None:
         self.fh.flush()
         os.fsync(self.fh.fileno())
 
-    def close(self):
+    def close(self) -> None:
         self.flush()
         self.fh.close()
         self.bar.close()
 
 
-def make_callback(run: dict):
+def make_callback(run: dict) -> Any:  # an SB3 BaseCallback (SB3 is imported lazily)
     """The SB3 callback of a run; ``run`` holds iteration counters, the log and hooks."""
     from stable_baselines3.common.callbacks import BaseCallback
 

@@ -13,7 +13,7 @@ import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,12 +21,15 @@ from mixedplatoon.fileio import atomic_write_bytes
 from mixedplatoon.module.card import ACTIVATIONS as _ACTIVATIONS
 from mixedplatoon.module.spec import MODULE_FORMAT as FORMAT
 
+if TYPE_CHECKING:
+    from mixedplatoon.module.spec import ActionSpec, ModuleSpec
+
 
 class ExportError(ValueError):
     """A module file that is missing, malformed or of another format."""
 
 
-def _paths(path) -> tuple[Path, Path]:
+def _paths(path: str | Path) -> tuple[Path, Path]:
     p = Path(path)
     base = p.with_suffix("") if p.suffix in (".safetensors", ".json") else p
     return base.with_suffix(".safetensors"), base.with_suffix(".json")
@@ -36,7 +39,7 @@ def _atomic_write_bytes(target: Path, data: bytes) -> None:
     atomic_write_bytes(target, data)
 
 
-def _env_contract(venv) -> dict:
+def _env_contract(venv: Any) -> dict:
     """The module contract (ModuleSpec.to_card) of the env a model trained in, when it is one
     of ours (a ModuleVecEnv, possibly under VecNormalize); {} otherwise."""
     while venv is not None and not hasattr(venv, "core"):
@@ -44,8 +47,13 @@ def _env_contract(venv) -> dict:
     return venv.core.spec.to_card() if venv is not None else {}
 
 
-def save_module(model, path, card: dict, vec_normalize=None) -> tuple[Path, Path]:
-    """Export an SB3 PPO MlpPolicy actor (deterministic mean) and its obs normalisation."""
+def save_module(model: Any, path: str | Path, card: dict, vec_normalize: Any = None
+                ) -> tuple[Path, Path]:
+    """Export an SB3 PPO MlpPolicy actor (deterministic mean) and its obs normalisation.
+
+    ``model`` (a PPO of train.build.make_model) and ``vec_normalize`` (its VecNormalize or
+    None) are Any as in train.build: SB3 declares their parts broader (Space, a dict or a
+    RunningMeanStd) than the Box spaces and vector statistics of the envs trained here."""
     import torch
     from safetensors.torch import save
 
@@ -118,14 +126,14 @@ class ExportedPolicy:
         return self.spec.observation.variant
 
     @functools.cached_property
-    def spec(self):
+    def spec(self) -> ModuleSpec:
         """The module contract the card records (module.spec.ModuleSpec), parsed once."""
         from mixedplatoon.module.spec import ModuleSpec
 
         return ModuleSpec.from_card(self.card)
 
     @property
-    def action(self):
+    def action(self) -> ActionSpec:
         """The action law of the card (module.spec.ActionSpec)."""
         return self.spec.action
 
@@ -136,7 +144,8 @@ class ExportedPolicy:
         z = (obs - self.obs_mean) / np.sqrt(self.obs_var + (self.card.get("obs_epsilon") or 0.0))
         return np.clip(z, -clip, clip)
 
-    def act(self, obs_batch, deterministic: bool = True, rng=None) -> np.ndarray:
+    def act(self, obs_batch: np.ndarray, deterministic: bool = True,
+            rng: np.random.Generator | None = None) -> np.ndarray:
         """Deterministic mean action (or a Gaussian sample with the trained std), clipped."""
         import torch
 
@@ -155,7 +164,7 @@ class ExportedPolicy:
         return np.clip(mean, self.low, self.high)
 
 
-def load_policy(path) -> ExportedPolicy:
+def load_policy(path: str | Path) -> ExportedPolicy:
     """Load ``save_module``'s files (no pickle: safetensors + JSON), validated as on every
     load (module.card: schema, tensor shapes, finite values)."""
     import torch

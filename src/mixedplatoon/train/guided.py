@@ -7,6 +7,9 @@ random disturbances", paper Fig. 7), becomes a leader for the first guided episo
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import Any
+
 import numpy as np
 
 from mixedplatoon.engines.internal import simulate
@@ -14,23 +17,24 @@ from mixedplatoon.env.action import command_from_platoon
 from mixedplatoon.env.leaders import LeaderPool
 from mixedplatoon.env.observation import observation_from_platoon
 from mixedplatoon.physics.idm import IDMParams
-from mixedplatoon.physics.rollout import LeaderProfiles
+from mixedplatoon.physics.rollout import LeaderProfiles, Observation
 from mixedplatoon.topology import Subsystem
+from mixedplatoon.train.export import ExportedPolicy
 
 
 class PolicyController:
     """physics.rollout Controller that drives the CAVs of one subsystem with a module policy."""
 
-    def __init__(self, policy, subsystem: Subsystem, obs_variant: str, stochastic: bool = False,
-                 seed: int = 0):
+    def __init__(self, policy: ExportedPolicy, subsystem: Subsystem, obs_variant: str,
+                 stochastic: bool = False, seed: int = 0) -> None:
         self.policy, self.subsystem, self.obs_variant = policy, subsystem, obs_variant
         self.stochastic = stochastic
         self.rng = np.random.default_rng(seed)
 
-    def reset(self, n_platoons, topology) -> None:
+    def reset(self, n_platoons: int, topology: Sequence[int]) -> None:
         return None
 
-    def __call__(self, obs):
+    def __call__(self, obs: Observation) -> np.ndarray:
         x = observation_from_platoon(obs, self.subsystem, self.obs_variant)
         acts = self.policy.act(x, deterministic=not self.stochastic, rng=self.rng)
         out = np.zeros_like(obs.speed)
@@ -39,7 +43,8 @@ class PolicyController:
         return out
 
 
-def guided_profiles(policy, leaders, seed: int = 0, stochastic: bool = True) -> LeaderProfiles:
+def guided_profiles(policy: ExportedPolicy, leaders: Any, seed: int = 0, stochastic: bool = True
+                    ) -> LeaderProfiles:
     """M_1's trajectories behind every leader (cut at a collision), as new leader profiles."""
     pool = LeaderPool.coerce(leaders)
     profiles = pool.to_profiles()

@@ -6,9 +6,10 @@ import csv
 from pathlib import Path
 
 import numpy as np
+import numpy.typing as npt
 
 
-def moving_average(rewards, weight: float = 0.9) -> np.ndarray:
+def moving_average(rewards: npt.ArrayLike, weight: float = 0.9) -> np.ndarray:
     """R'_i = 0.9 R'_{i-1} + 0.1 R_i, R'_0 = R_0 (eq. 25; the paper prints R_{i-1}, a typo)."""
     r = np.asarray(rewards, dtype=float)
     out = np.empty_like(r)
@@ -19,7 +20,7 @@ def moving_average(rewards, weight: float = 0.9) -> np.ndarray:
     return out
 
 
-def read_episodes(path) -> dict[str, np.ndarray]:
+def read_episodes(path: str | Path) -> dict[str, np.ndarray]:
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
     if not rows:
@@ -27,8 +28,9 @@ def read_episodes(path) -> dict[str, np.ndarray]:
     return {key: np.array([float(r[key]) for r in rows]) for key in rows[0]}
 
 
-def plot_training_curves(runs: dict[str, str | Path], out_path, title: str | None = None,
-                         per_cav: dict[str, int] | None = None):
+def plot_training_curves(runs: dict[str, str | Path], out_path: str | Path,
+                         title: str | None = None, per_cav: dict[str, int] | None = None
+                         ) -> Path:
     """One panel: each run's episode rewards (faint) and eq. 25 moving average (bold).
 
     ``per_cav`` maps a label to its module size k to plot reward per CAV (runs of different k

@@ -22,6 +22,11 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the specs load lazily (presets is read by the CLI's help)
+    from mixedplatoon.module.history import HistorySpec
+    from mixedplatoon.module.spec import ActionSpec, ModuleSpec
 
 PAPER_EPISODES = {1: 400, 2: 230, 3: 230, 4: 230, 5: 230}
 
@@ -88,7 +93,7 @@ class TrainPreset:
             raise PresetError(f"preset {self.name}: give episodes or timesteps")
         return int(self.timesteps)
 
-    def action_spec(self, k: int):
+    def action_spec(self, k: int) -> ActionSpec:
         from mixedplatoon.env.action import ActionSpec
 
         g = self.residual_gains
@@ -99,14 +104,14 @@ class TrainPreset:
             variant = "direct-capped"
         return ActionSpec(variant, ks, kv, ka, self.residual_bound, self.safety_guard)
 
-    def history_spec(self):
+    def history_spec(self) -> HistorySpec | None:
         if self.history_s is None:
             return None
         from mixedplatoon.module.history import HistorySpec
 
         return HistorySpec(self.history_s, self.history_sample_s)
 
-    def module_spec(self, k: int):
+    def module_spec(self, k: int) -> ModuleSpec:
         """The module contract (module.spec) of M_k trained with this preset."""
         from mixedplatoon.module.spec import ModuleSpec, ObservationLayout
 
@@ -115,7 +120,7 @@ class TrainPreset:
         return ModuleSpec(int(k), ObservationLayout(self.obs_variant, extra=extra),
                           self.action_spec(k))
 
-    def override(self, **changes) -> TrainPreset:
+    def override(self, **changes: Any) -> TrainPreset:
         changes = {k: v for k, v in changes.items() if v is not None}
         names = {f.name for f in dataclasses.fields(self)}
         bad = sorted(set(changes) - names)

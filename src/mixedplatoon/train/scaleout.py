@@ -6,6 +6,7 @@ last checkpoint."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 
@@ -38,7 +39,8 @@ def train_task(k: int, seed: int, energy_weight: float, preset: str, out_root: s
             "module_path": str(res.module_path) if res.module_path else None}
 
 
-def train_grid(modules, seeds, out_root, *, energy_weight: float = 2.5, preset: str = "default",
+def train_grid(modules: Sequence[int], seeds: Sequence[int], out_root: str | Path, *,
+               energy_weight: float = 2.5, preset: str = "default",
                timesteps: int | None = None, n_envs: int | None = None, leaders: str = "train",
                workers: int = 1, ray_address: str | None = None, progress: bool = True
                ) -> list[dict]:
@@ -53,7 +55,7 @@ def train_grid(modules, seeds, out_root, *, energy_weight: float = 2.5, preset: 
                      desc="trainings", progress=progress, unit="training")
 
 
-def training_problem(result) -> str | None:
+def training_problem(result: object) -> str | None:
     """Why a stored training cell cannot be used (None: it can)."""
     if not isinstance(result, dict) or not {"k", "seed", "module_path"} <= set(result):
         return "it is not a training result"

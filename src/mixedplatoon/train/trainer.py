@@ -135,10 +135,10 @@ def _open_run(out: Path, config: dict, resume: bool, notes: list[str]) -> Path |
     return ckpt
 
 
-def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
-                 energy_weight: float = 2.5, leaders=None, timesteps: int | None = None,
+def train_module(k: int, out_dir: str | Path, preset: str | TrainPreset = "default",
+                 energy_weight: float = 2.5, leaders: Any = None, timesteps: int | None = None,
                  seed: int = 0, resume: bool = False, progress: bool = True,
-                 guide_policy=None, checkpoint_every: int | None = None,
+                 guide_policy: str | Path | None = None, checkpoint_every: int | None = None,
                  stop_after_updates: int | None = None, export: bool = True,
                  plot: bool = True) -> TrainResult:
     """Train M_k (F = energy_weight) with a preset; write checkpoints, logs, the module, Fig. 9.

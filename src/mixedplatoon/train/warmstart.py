@@ -13,7 +13,8 @@ bound when the action variant says so.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,12 +22,15 @@ from mixedplatoon.module.ops import ctgff_prior
 from mixedplatoon.module.spec import ActionSpec
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2
 
+if TYPE_CHECKING:
+    from mixedplatoon.env.core import ModuleCore
+
 
 class WarmStartError(ValueError):
     """Warm-start settings that cannot be used."""
 
 
-def teacher_accel(core, gains) -> np.ndarray:
+def teacher_accel(core: ModuleCore, gains: Sequence[float]) -> np.ndarray:
     """The teacher's bounded command (B, k) for the core's current (seen) state."""
     ks, kv, ka = gains
     x, v, a = core.seen_state()
@@ -35,7 +39,8 @@ def teacher_accel(core, gains) -> np.ndarray:
     return np.clip(ctgff_prior(dd, dv, a[:, :-1], spec), ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)
 
 
-def collect(core, gains, steps: int, noise_std: float, seed: int):
+def collect(core: ModuleCore, gains: Sequence[float], steps: int, noise_std: float, seed: int
+            ) -> tuple[np.ndarray, np.ndarray]:
     """(observations, teacher actions) of ``steps`` transitions of every sub-environment."""
     if steps < 1:
         raise WarmStartError(f"behaviour cloning needs >= 1 step per environment, got {steps}")
@@ -55,9 +60,11 @@ def collect(core, gains, steps: int, noise_std: float, seed: int):
     return np.concatenate(obs).astype(np.float32), np.concatenate(act).astype(np.float32)
 
 
-def clone_into(model, obs: np.ndarray, target: np.ndarray, epochs: int, batch_size: int,
-               lr: float, seed: int, obs_normalizer=None) -> float:
-    """Fit the SB3 policy's mean action to ``target``; return the final RMS error (m/s^2)."""
+def clone_into(model: Any, obs: np.ndarray, target: np.ndarray, epochs: int, batch_size: int,
+               lr: float, seed: int,
+               obs_normalizer: Callable[[np.ndarray], Any] | None = None) -> float:
+    """Fit the SB3 policy's mean action to ``target``; return the final RMS error (m/s^2).
+    ``obs_normalizer``: VecNormalize.normalize_obs (an array for the array observations here)."""
     import torch
 
     pol = model.policy
@@ -86,7 +93,7 @@ def clone_into(model, obs: np.ndarray, target: np.ndarray, epochs: int, batch_si
         return float(torch.sqrt(torch.mean((mean_action(xt) - yt) ** 2)))
 
 
-def warm_start(model, venv, k: int, settings: dict, seed: int) -> dict:
+def warm_start(model: Any, venv: Any, k: int, settings: dict, seed: int) -> dict:
     """Behaviour-clone the model's actor from the teacher in ``settings`` (preset.extra['bc']).
 
     settings: gains {k: (k_s, k_v, k_a)} or one triple, steps per environment, noise_std
