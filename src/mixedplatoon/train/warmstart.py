@@ -13,7 +13,8 @@ bound when the action variant says so.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -21,12 +22,15 @@ from mixedplatoon.module.ops import ctgff_prior
 from mixedplatoon.module.spec import ActionSpec
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2
 
+if TYPE_CHECKING:
+    from mixedplatoon.env.core import ModuleCore
+
 
 class WarmStartError(ValueError):
     """Warm-start settings that cannot be used."""
 
 
-def teacher_accel(core, gains) -> np.ndarray:
+def teacher_accel(core: ModuleCore, gains: Sequence[float]) -> np.ndarray:
     """The teacher's bounded command (B, k) for the core's current (seen) state."""
     ks, kv, ka = gains
     x, v, a = core.seen_state()
@@ -35,7 +39,9 @@ def teacher_accel(core, gains) -> np.ndarray:
     return np.clip(ctgff_prior(dd, dv, a[:, :-1], spec), ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)
 
 
-def collect(core, gains, steps: int, noise_std: float, seed: int, student=None):
+def collect(core: ModuleCore, gains: Sequence[float], steps: int, noise_std: float, seed: int,
+            student: Callable[[np.ndarray], np.ndarray] | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
     """(observations, teacher actions) of ``steps`` transitions of every sub-environment.
 
     The teacher drives (plus noise), or with ``student`` (observations (B, n) -> accelerations
@@ -59,7 +65,7 @@ def collect(core, gains, steps: int, noise_std: float, seed: int, student=None):
     return np.concatenate(obs).astype(np.float32), np.concatenate(act).astype(np.float32)
 
 
-def ppo_mean_action(model):
+def ppo_mean_action(model: Any) -> tuple[list[Any], Callable[[Any], Any]]:
     """(parameters of the actor's mean, mean action of a float32 observation batch) of an SB3
     PPO MlpPolicy."""
     pol = model.policy
@@ -73,10 +79,14 @@ def ppo_mean_action(model):
     return params, mean_action
 
 
-def clone_into(model, obs: np.ndarray, target: np.ndarray, epochs: int, batch_size: int,
-               lr: float, seed: int, obs_normalizer=None, lr_final: float | None = None,
-               actor=ppo_mean_action) -> float:
+def clone_into(model: Any, obs: np.ndarray, target: np.ndarray, epochs: int, batch_size: int,
+               lr: float, seed: int,
+               obs_normalizer: Callable[[np.ndarray], Any] | None = None,
+               lr_final: float | None = None,
+               actor: Callable[[Any], tuple[list[Any], Callable[[Any], Any]]] = ppo_mean_action
+               ) -> float:
     """Fit the policy's mean action to ``target``; return the final RMS error (m/s^2).
+    ``obs_normalizer``: VecNormalize.normalize_obs (an array for the array observations here).
 
     ``lr_final``: the learning rate decays geometrically from ``lr`` to it over the epochs (a
     smaller final fit error); None = constant. ``actor(model)`` gives (parameters, mean-action
@@ -106,11 +116,14 @@ def clone_into(model, obs: np.ndarray, target: np.ndarray, epochs: int, batch_si
         return float(torch.sqrt(torch.mean((mean_action(xt) - yt) ** 2)))
 
 
-def warm_start(model, venv, k: int, settings: dict, seed: int) -> dict:
+def warm_start(model: Any, venv: Any, k: int, settings: dict, seed: int) -> dict:
     """Behaviour-clone the model's actor from the teacher in ``settings`` (preset.extra['bc']).
 
     settings: gains {k: (k_s, k_v, k_a)} or one triple, steps per environment, noise_std
-    (m/s^2), epochs, batch_size, lr. Returns what was done (for the card).
+    (m/s^2), epochs, batch_size, lr, lr_final (None: constant lr), dagger_iterations (after
+    the first fit, each iteration lets the student drive ``steps`` more steps per environment,
+    with dagger_noise_std (m/s^2) of noise, the teacher labels them and the actor is refitted
+    on all samples so far). Returns what was done (for the card).
     """
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -125,17 +138,20 @@ def warm_start(model, venv, k: int, settings: dict, seed: int) -> dict:
     if isinstance(venv, VecNormalize) and venv.norm_obs:
         venv.obs_rms.update(obs)
         norm = venv.normalize_obs
-    fit = {"epochs": int(settings.get("epochs", 20)),
-           "batch_size": int(settings.get("batch_size", 1024)),
-           "lr": float(settings.get("lr", 1e-3)), "lr_final": settings.get("lr_final")}
-    rms = [clone_into(model, obs, target, seed=seed, obs_normalizer=norm, **fit)]
+    lr_final = settings.get("lr_final")
+
+    def fit(x: np.ndarray, y: np.ndarray, fit_seed: int) -> float:
+        return clone_into(model, x, y, int(settings.get("epochs", 20)),
+                          int(settings.get("batch_size", 1024)), float(settings.get("lr", 1e-3)),
+                          fit_seed, norm, None if lr_final is None else float(lr_final))
+
+    rms = [fit(obs, target, seed)]
     dagger = int(settings.get("dagger_iterations", 0))
     for it in range(dagger):  # DAgger: the student drives, the teacher labels, refit on all
         o2, t2 = collect(core, gains, steps, float(settings.get("dagger_noise_std", 0.0)),
                          seed + 1 + it, student=_student(model, norm))
         obs, target = np.concatenate([obs, o2]), np.concatenate([target, t2])
-        rms.append(clone_into(model, obs, target, seed=seed + 1 + it, obs_normalizer=norm,
-                              **fit))
+        rms.append(fit(obs, target, seed + 1 + it))
     core.set_state(saved)  # PPO starts from the state it would have had without the warm start
     out = {"teacher": "ctg-ff", "teacher_gains": list(gains), "samples": int(obs.shape[0]),
            "noise_std": float(settings.get("noise_std", 0.3)), "fit_rms_mps2": round(rms[-1], 5)}
@@ -145,7 +161,8 @@ def warm_start(model, venv, k: int, settings: dict, seed: int) -> dict:
     return out
 
 
-def _student(model, norm):
+def _student(model: Any, norm: Callable[[np.ndarray], Any] | None
+             ) -> Callable[[np.ndarray], np.ndarray]:
     """The policy's deterministic (mean) acceleration as a numpy function of observations."""
     import torch
 
