@@ -6,11 +6,12 @@
 Same environment as the `scratch` preset (reward v3 with reward normalisation, observation v2,
 action ``direct-capped``: the policy's acceleration, only the braking-distance cap may lower it;
 training leaders), same behaviour-cloning warm start from ctg-ff (train.warmstart, the preset's
-settings) unless --no-bc, then the critic alone for --critic-warmup steps (actor frozen), then
-SAC on both. SAC's deterministic action is ``low + (tanh(mu) + 1) (high - low) / 2``: exported
-exactly as the module format's MLP (the mean layer mu, a tanh, and a diagonal affine layer as the
-action layer), so the module is scored like every other (benchmarks/score_runs.py). Writes
-``module.safetensors`` / ``module.json`` (wall time in the card) into --out.
+settings, DAgger included) unless --no-bc, then the critic alone for --critic-warmup steps
+(actor frozen), then SAC on both. SAC's deterministic action is
+``low + (tanh(mu) + 1) (high - low) / 2``: exported exactly as the module format's MLP (the
+mean layer mu, a tanh, and a diagonal affine layer as the action layer), so the module is
+scored like every other (benchmarks/score_runs.py). Writes ``module.safetensors`` /
+``module.json`` (wall time in the card) into --out.
 """
 
 from __future__ import annotations
@@ -96,23 +97,38 @@ def main(argv=None):
         actor.log_std.weight.zero_()
         actor.log_std.bias.fill_(args.log_std)
     info: dict = {"learner": "SAC (stable-baselines3)", "bc": None}
-    if not args.no_bc:
+    if not args.no_bc:  # the preset's warm start (train.warmstart), on SAC's squashed actor
         bc = p.extra["bc"]
         core = core_of(venv)
         saved = core.get_state()
+        lo, hi = model.action_space.low, model.action_space.high
+        params = (list(actor.latent_pi.parameters()) + list(actor.mu.parameters()),
+                  sac_mean_action(model)[1])
+
+        def fit(x, y, fit_seed):
+            scaled = np.clip(2 * (y - lo) / (hi - lo) - 1, -0.999, 0.999).astype(np.float32)
+            return clone_into(model, x, scaled, int(bc["epochs"]), int(bc["batch_size"]),
+                              float(bc["lr"]), fit_seed, lr_final=bc.get("lr_final"),
+                              actor=lambda m: params)
+
+        def student(o):
+            with torch.no_grad():
+                u = actor(torch.as_tensor(o, dtype=torch.float32), deterministic=True).numpy()
+            return lo + (u + 1) * (hi - lo) / 2
+
         obs, target = collect(core, tuple(bc["gains"]), int(bc["steps"]),
                               float(bc["noise_std"]), args.seed)
+        rms = [fit(obs, target, args.seed)]
+        for it in range(int(bc.get("dagger_iterations", 0))):
+            o2, t2 = collect(core, tuple(bc["gains"]), int(bc["steps"]),
+                             float(bc.get("dagger_noise_std", 0.0)), args.seed + 1 + it,
+                             student=student)
+            obs, target = np.concatenate([obs, o2]), np.concatenate([target, t2])
+            rms.append(fit(obs, target, args.seed + 1 + it))
         core.set_state(saved)
-        lo, hi = model.action_space.low, model.action_space.high
-        scaled = np.clip(2 * (target - lo) / (hi - lo) - 1, -0.999, 0.999).astype(np.float32)
-        rms = clone_into(model, obs, scaled, int(bc["epochs"]), int(bc["batch_size"]),
-                         float(bc["lr"]), args.seed, lr_final=bc.get("lr_final"),
-                         actor=lambda m: (list(m.policy.actor.latent_pi.parameters())
-                                          + list(m.policy.actor.mu.parameters()),
-                                          sac_mean_action(m)[1]))
-        info["bc"] = {"samples": int(obs.shape[0]),
-                      "fit_rms_scaled": round(rms, 5),
-                      "fit_rms_mps2": round(rms * float(np.max(hi - lo)) / 2, 5)}
+        info["bc"] = {"samples": int(obs.shape[0]), "dagger_iterations":
+                      int(bc.get("dagger_iterations", 0)),
+                      "fit_rms_scaled_per_iteration": [round(r, 5) for r in rms]}
     if args.critic_warmup > 0:
         for prm in actor.parameters():
             prm.requires_grad_(False)

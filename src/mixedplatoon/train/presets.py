@@ -217,21 +217,26 @@ DEFAULT_DR = dataclasses.replace(
 )
 
 # From-scratch modules (issue 11 item 3): the policy outputs the acceleration ('direct'), only
-# the braking-distance safety cap may clip it; no classical law at run time. PPO starts from a
-# behaviour-cloned copy of the registry's ctg-ff law (0.2, 0.6, 0.4; train.warmstart), the
-# critic is trained first with the actor frozen, then PPO fine-tunes
-# with the v3 reward at a small learning rate.
+# the braking-distance safety cap may clip it; no classical law at run time. The actor is
+# behaviour-cloned from the registry's ctg-ff law (0.2, 0.6, 0.4; train.warmstart) with DAgger
+# (3 iterations: the student drives, ctg-ff labels) and a decaying fit learning rate. The PPO
+# budget was chosen on the training split (docs/training.md): PPO fine-tuning at lr 1e-5 made
+# every index worse (M_5, 400 k steps: running cost +31 %), so the budget is one rollout whose
+# update trains the critic only (policy_warmup_updates): the shipped actor is the clone.
 SCRATCH = dataclasses.replace(
     DEFAULT,
     name="scratch",
     action_variant="direct-capped",
     log_std_init=-2.0,
     policy_warmup_updates=10,
+    timesteps=4096,
     extra={"bc": {"gains": (0.2, 0.6, 0.4), "steps": 300, "noise_std": 0.3,
-                  "epochs": 30, "batch_size": 1024, "lr": 1e-3}},
+                  "epochs": 60, "batch_size": 1024, "lr": 1e-3, "lr_final": 1e-5,
+                  "dagger_iterations": 3, "dagger_noise_std": 0.0}},
     notes="from scratch: action direct-capped (policy acceleration, safety cap only), "
-    "behaviour-cloning warm start from ctg-ff (teacher not used at run time), reward v3, "
-    "observation v2",
+    "behaviour cloning with DAgger from ctg-ff (teacher not used at run time), reward v3, "
+    "observation v2; PPO budget chosen on the training split: one critic-only update (PPO "
+    "fine-tuning made the modules worse)",
 )
 
 # Learned anticipation (issue 11 item 4): the `default` preset (residual on the tuned ctg-ff

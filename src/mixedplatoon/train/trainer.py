@@ -26,6 +26,7 @@ import dataclasses
 import json
 import math
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -147,6 +148,7 @@ def train_module(k: int, out_dir: str | Path, preset: str | TrainPreset = "defau
     ``resume`` the run continues from the newest intact checkpoint in ``out_dir`` and reaches
     the same final state as an uninterrupted run with the same seed.
     """
+    started = time.perf_counter()  # the wall time includes the setup (guide M_1, warm start)
     torch_single_thread()
     from stable_baselines3.common.logger import configure
 
@@ -186,6 +188,7 @@ def train_module(k: int, out_dir: str | Path, preset: str | TrainPreset = "defau
             raise ResumeError(f"--resume: {exc}") from exc
     if resume:  # time spent after the last checkpoint (or before the first) counts too
         meta0["wall_s"] = max(float(meta0["wall_s"]), _read_wall(wall_file))
+    meta0["wall_s"] = float(meta0["wall_s"]) + (time.perf_counter() - started)
     fmt = ["csv"]
     try:
         import tensorboard  # noqa: F401
