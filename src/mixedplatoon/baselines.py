@@ -265,14 +265,16 @@ def format_tuning(result: dict) -> str:
 # ------------------------------------------------------------------------------ module file
 def write_linear_module(path: str | os.PathLike[str], k: int, spacing_gain: float = 0.2,
                         speed_gain: float = 0.6,
-                        feedforward_gain: float = 0.0, hidden: int = 0, seed: int = 0
-                        ) -> Path:
+                        feedforward_gain: float = 0.0, hidden: int = 0, seed: int = 0,
+                        ahead_gain: float | None = None) -> Path:
     """The ctg (/ ctg-ff) law as a module file M_k: one linear layer on the observation.
 
     feedforward_gain > 0 needs the predecessor's acceleration, so the card uses obs variant
     'accels' (leader acceleration + each CAV's latest acceleration). ``hidden`` > 0 prepends a
     random tanh layer (weights ~ N(0, 0.3), seeded) for export tests; the law then no longer
-    holds. Returns the base path (without suffix)."""
+    holds. ``ahead_gain`` (not None) adds the V2X block (module.v2x) and ``ahead_gain`` times
+    the latest acceleration of the connected vehicle ahead of the module leader to every
+    CAV's command (layout 'accels' + 'v2x_ahead'). Returns the base path (without suffix)."""
     import torch
     from safetensors.torch import save
 
@@ -282,7 +284,9 @@ def write_linear_module(path: str | os.PathLike[str], k: int, spacing_gain: floa
     from mixedplatoon.units import ACCEL_MAX_MPS2
 
     k = check_module_size(k)
-    spec = ModuleSpec(k, ObservationLayout("accels" if feedforward_gain else "paper"))
+    v2x = ahead_gain is not None
+    spec = ModuleSpec(k, ObservationLayout("accels" if feedforward_gain or v2x else "paper",
+                                           extra=("v2x_ahead",) if v2x else ()))
     lay, n = spec.observation, spec.obs_dim
     w = np.zeros((k, n), np.float32)
     for i in range(k):
@@ -290,6 +294,8 @@ def write_linear_module(path: str | os.PathLike[str], k: int, spacing_gain: floa
         for quantity, gain in gains.items():
             if gain:
                 w[i, lay.column(quantity, i, k)] = gain * lay.scale_of(quantity)
+        if v2x:  # the block's columns: speed / 30, latest acceleration / a_max, spacing / 30
+            w[i, lay.base_size(k) + 1] = float(ahead_gain) * ACCEL_MAX_MPS2
     tensors = {}
     if hidden:
         rng = np.random.default_rng(seed)
@@ -307,7 +313,7 @@ def write_linear_module(path: str | os.PathLike[str], k: int, spacing_gain: floa
             "obs_epsilon": None,
             "model_name": f"M_{k} (linear ctg{'-ff' if feedforward_gain else ''} reference)",
             "reference_law": {"k_s": spacing_gain, "k_v": speed_gain, "k_a": feedforward_gain,
-                              "hidden": hidden}}
+                              "hidden": hidden, **({"k_ahead": ahead_gain} if v2x else {})}}
     base = Path(path)
     base = base.with_suffix("") if base.suffix in (".safetensors", ".json") else base
     atomic_write_bytes(base.with_suffix(".safetensors"), save(tensors))

@@ -28,7 +28,14 @@ from mixedplatoon.module.shipped import (
     modules_root,
 )
 from mixedplatoon.module.spec import MODULE_FORMAT, ModuleError
-from mixedplatoon.physics.rollout import Observation
+from mixedplatoon.module.v2x import (
+    RecordedAhead,
+    V2XError,
+    connected_vehicle_ahead,
+    no_vehicle_ahead,
+    uses_v2x,
+)
+from mixedplatoon.physics.rollout import LeaderProfiles, Observation
 from mixedplatoon.topology import Subsystem, decompose
 
 __all__ = ["MODULE_FORMAT", "ModuleController", "ModuleError", "NonFiniteCommandError",
@@ -59,10 +66,19 @@ class ModuleController:
 
     strategy: None/'cooperative' (runs cut into M_5 + remainder), 'non-cooperative' (all M_1),
     or a partition like '2-2-1' applied to every CAV run (must sum to the run's length).
+
+    A module with the V2X option (module.v2x, block ``v2x_ahead``) observes the nearest CAV
+    in front of its subsystem's leader; a subsystem without one raises V2XError at reset,
+    naming it, unless ``leader_ahead`` (a module.v2x.RecordedAhead, or LeaderProfiles, of one
+    recorded vehicle ahead of each platoon leader) gives the first subsystem its broadcast, or
+    ``fallback_preset`` names the shipped module set (e.g. 'default') that drives such
+    subsystems instead (an explicit choice: nothing falls back by default).
     """
 
     def __init__(self, energy_weight: float = 2.5, strategy: str | None = None,
-                 preset: str = "default", modules_dir: str | Path | None = None):
+                 preset: str = "default", modules_dir: str | Path | None = None,
+                 leader_ahead: RecordedAhead | LeaderProfiles | None = None,
+                 fallback_preset: str | None = None):
         self.energy_weight = float(energy_weight)
         self.strategy = strategy
         self.preset = preset
@@ -71,12 +87,39 @@ class ModuleController:
         self.subsystems: list[Subsystem] = []
         self.policies: list[NumpyPolicy] = []
         self.decisions: list[CompiledDecision] = []
+        self.fallback_preset = fallback_preset
+        self.leader_ahead = (leader_ahead if leader_ahead is None
+                             or isinstance(leader_ahead, RecordedAhead)
+                             else RecordedAhead.from_profiles(leader_ahead))
 
     def reset(self, n_platoons: int, topology: tuple[int, ...]) -> None:
         self.subsystems = decompose(topology, strategy=self.strategy)
         self.policies = [self.policy_for(s.size) for s in self.subsystems]
-        self.decisions = [compile_decision(p, s, n_platoons, self.name)
-                          for s, p in zip(self.subsystems, self.policies, strict=True)]
+        sources = []
+        for i, (sub, policy) in enumerate(zip(self.subsystems, self.policies, strict=True)):
+            try:
+                sources.append(self._ahead_of(i, sub, policy, topology))
+            except V2XError:
+                if self.fallback_preset is None:
+                    raise
+                self.policies[i] = load_module(sub.size, self.energy_weight,
+                                               self.fallback_preset, self.modules_dir)
+                sources.append(self._ahead_of(i, sub, self.policies[i], topology))
+        self.decisions = [compile_decision(p, s, n_platoons, self.name, src)
+                          for s, p, src in zip(self.subsystems, self.policies, sources,
+                                               strict=True)]
+
+    def _ahead_of(self, i: int, sub: Subsystem, policy: NumpyPolicy,
+                  topology: tuple[int, ...]) -> int | RecordedAhead | None:
+        """The V2X block's source of subsystem ``i`` (None: its module has no V2X option)."""
+        if not uses_v2x(policy.spec):
+            return None
+        vehicle = connected_vehicle_ahead(topology, sub.leader)
+        if vehicle is not None:
+            return vehicle
+        if sub.leader == 0 and self.leader_ahead is not None:
+            return self.leader_ahead
+        raise no_vehicle_ahead(i, sub.leader, sub.cavs, topology)
 
     def policy_for(self, k: int) -> NumpyPolicy:
         """The module that drives subsystems of k CAVs."""

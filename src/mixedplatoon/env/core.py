@@ -37,6 +37,7 @@ from mixedplatoon.env.randomization import DomainRandomization, get_randomizatio
 from mixedplatoon.env.reward import RewardConfig, module_reward
 from mixedplatoon.module.ops import ObservationBuilder
 from mixedplatoon.module.spec import ActionSpec, ModuleSpec, ObservationLayout
+from mixedplatoon.module.v2x import RecordedAhead, V2XError, ahead_inputs, uses_v2x
 from mixedplatoon.physics.channel import receive
 from mixedplatoon.physics.equilibrium import spacing_error_m
 from mixedplatoon.physics.kinematics import bounded_ballistic_step, lag_factor, lagged_command
@@ -95,6 +96,16 @@ class ModuleCore:
         else:
             self.n_guided = 0
             self.pool = main
+        # the V2X option (module.v2x): the recorded vehicle ahead of every leader, one extra
+        # column (k + 1) of the CAVs' message when the channel is randomised
+        self.v2x = uses_v2x(spec)
+        if self.v2x and self.pool.ahead is None:
+            ids = ", ".join(self.pool.ids[:3]) if self.pool.ids else f"{self.pool.size} leaders"
+            raise V2XError(f"observation block 'v2x_ahead' needs a recorded connected vehicle "
+                           f"ahead of every module leader, and leaders {ids} have none: use "
+                           "env.leaders.connected_pool (recorded pairs) or "
+                           "training_pool(connected_ahead=True)")
+        self.ahead = RecordedAhead.from_profiles(self.pool.ahead) if self.v2x else None
         dr = get_randomization(randomization)
         self.randomization = dr if dr is not None and dr.active else None
         self._alloc()
@@ -109,10 +120,7 @@ class ModuleCore:
             )
         if ok.all():
             return pool
-        idx = np.flatnonzero(ok)
-        return LeaderPool(pool.position_m[idx], pool.speed_mps[idx], pool.accel_mps2[idx],
-                          pool.length_m[idx], pool.n_samples[idx],
-                          tuple(pool.ids[i] for i in idx) if pool.ids else ())
+        return pool.take(np.flatnonzero(ok))
 
     def _alloc(self):
         b, k = self.num_envs, self.k
@@ -141,6 +149,7 @@ class ModuleCore:
             n_t = (self.episode_steps if self.episode_steps is not None
                    else int(self.pool.n_samples.max()) - 1) + 1
             m = dr.max_delay + 1
+            v = k + 1 + self.v2x  # message columns: leader, CAVs (and the vehicle ahead)
             self.dr_lag = np.zeros(b)
             self.dr_alpha = np.ones((b, 1))
             self.dr_delay = np.zeros(b, np.int64)
@@ -148,15 +157,15 @@ class ModuleCore:
             self.dr_pos_std = np.zeros(b)
             self.dr_loss = np.zeros(b)
             self.dr_seed = np.zeros(b, np.int64)
-            self.noise_x = np.zeros((b, n_t, k + 1))
-            self.noise_v = np.zeros((b, n_t, k + 1))
+            self.noise_x = np.zeros((b, n_t, v))
+            self.noise_v = np.zeros((b, n_t, v))
             self.loss_u = np.ones((b, n_t))
-            self.hist_x = np.zeros((b, m, k + 1))
-            self.hist_v = np.zeros((b, m, k + 1))
-            self.hist_a = np.zeros((b, m, k + 1))
-            self.seen_x = np.zeros((b, k + 1))
-            self.seen_v = np.zeros((b, k + 1))
-            self.seen_a = np.zeros((b, k + 1))
+            self.hist_x = np.zeros((b, m, v))
+            self.hist_v = np.zeros((b, m, v))
+            self.hist_a = np.zeros((b, m, v))
+            self.seen_x = np.zeros((b, v))
+            self.seen_v = np.zeros((b, v))
+            self.seen_a = np.zeros((b, v))
             self.actual = np.zeros((b, k))
 
     # -- state that must survive a checkpoint -------------------------------------------------
@@ -264,7 +273,7 @@ class ModuleCore:
         self.dr_loss[rows] = d["packet_loss"]
         self.dr_seed[rows] = d["seed"]
         self.actual[rows] = 0.0
-        n_t, v = self.noise_x.shape[1], self.k + 1
+        n_t, v = self.noise_x.shape[1], self.noise_x.shape[2]
         for i, r in enumerate(rows):  # per episode, at reset only
             sp, sv, p = float(d["position_noise_std"][i]), float(d["speed_noise_std"][i]), \
                 float(d["packet_loss"][i])
@@ -293,9 +302,21 @@ class ModuleCore:
         """The message the CAVs of ``rows`` hold at their current step (noise, delay, loss)."""
         t = self.t[rows]
         arrived = (t == 0) | (self.loss_u[rows, t] >= self.dr_loss[rows])
+        x, v, a = self.x[rows], self.v[rows], self.a[rows]
+        if self.v2x:  # the vehicle ahead's broadcast: the same message (delay, loss, noise)
+            ax, av, aa = self.ahead_state(rows)
+            x, v, a = (np.concatenate([m, e[:, None]], axis=1)
+                       for m, e in ((x, ax), (v, av), (a, aa)))
         receive((self.hist_x, self.hist_v, self.hist_a), (self.seen_x, self.seen_v, self.seen_a),
-                rows, t, self.x[rows], self.v[rows], self.a[rows], self.noise_x[rows, t],
+                rows, t, x, v, a, self.noise_x[rows, t],
                 self.noise_v[rows, t], self.dr_delay[rows], arrived)
+
+    def ahead_state(self, rows: np.ndarray | slice = slice(None)
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position, speed, latest acceleration) of the recorded vehicle ahead of each row's
+        leader at the current step (module.v2x: no future sample)."""
+        assert self.ahead is not None  # with the V2X option only
+        return self.ahead.state(self.leader[rows], self.offset[rows] + self.t[rows])
 
     def episode_options(self, row: int = 0) -> SimulationOptions:
         """The current episode's condition of sub-environment ``row`` as SimulationOptions."""
@@ -326,12 +347,22 @@ class ModuleCore:
         """(x, v, a) that the CAVs observe: the true state, or the randomised message."""
         if self.randomization is None:
             return self.x, self.v, self.a
+        if self.v2x:
+            n = self.k + 1
+            return self.seen_x[:, :n], self.seen_v[:, :n], self.seen_a[:, :n]
         return self.seen_x, self.seen_v, self.seen_a
 
     def observe(self) -> np.ndarray:
         x, v, a = self.seen_state()
         gap, dv, dd = self.relative_state(x, v)
-        return self._observe(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:], step=self.t)
+        if not self.v2x:
+            return self._observe(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:], step=self.t)
+        if self.randomization is None:
+            ax, av, aa = self.ahead_state()
+        else:
+            ax, av, aa = self.seen_x[:, -1], self.seen_v[:, -1], self.seen_a[:, -1]
+        return self._observe(v[:, 1:], gap, dv, dd, a[:, 0], a[:, 1:], step=self.t,
+                             v2x_ahead=ahead_inputs(ax, av, aa, x[:, 0]))
 
     # -- one transition for all B subsystems ----------------------------------------------------
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,

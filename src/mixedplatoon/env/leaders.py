@@ -2,7 +2,10 @@
 
 The pool is built from physics.rollout.LeaderProfiles (position, speed, accel with accel[t]
 taking speed[t] to speed[t+1]); training code gets it from the training split only
-(``training_pool``), tests and benchmarks from ``synthetic_profiles``.
+(``training_pool``), tests and benchmarks from ``synthetic_profiles``. A pool may carry, per
+leader, the recorded vehicle ahead of it (``ahead``, same shape), the connected vehicle of the
+V2X option (module.v2x): ``connected_pool`` builds it from recorded pairs, the pair's follower
+as the module leader and the pair's leader as the connected vehicle ahead.
 """
 
 from __future__ import annotations
@@ -30,10 +33,18 @@ class LeaderPool:
     length_m: np.ndarray
     n_samples: np.ndarray
     ids: tuple[str, ...] = ()
+    ahead: LeaderPool | None = None  # recorded vehicle ahead of each leader (module.v2x)
 
     @property
     def size(self) -> int:
         return int(self.speed_mps.shape[0])
+
+    def take(self, idx: np.ndarray) -> LeaderPool:
+        """The leaders ``idx`` (and their vehicles ahead)."""
+        return LeaderPool(self.position_m[idx], self.speed_mps[idx], self.accel_mps2[idx],
+                          self.length_m[idx], self.n_samples[idx],
+                          tuple(self.ids[i] for i in idx) if self.ids else (),
+                          None if self.ahead is None else self.ahead.take(idx))
 
     @classmethod
     def from_profiles(cls, profiles: LeaderProfiles) -> LeaderPool:
@@ -75,10 +86,13 @@ class LeaderPool:
         pos = np.concatenate(
             [_pad_position(self, t), _pad_position(other, t)], axis=0
         )
+        ahead = (self.ahead.concat(other.ahead)
+                 if self.ahead is not None and other.ahead is not None else None)
         return LeaderPool(
             pos, pad(self.speed_mps, other.speed_mps), pad(self.accel_mps2, other.accel_mps2),
             np.concatenate([self.length_m, other.length_m]),
             np.concatenate([self.n_samples, other.n_samples]), self.ids + other.ids,
+            ahead,
         )
 
 
@@ -110,8 +124,33 @@ def synthetic_profiles(n_leaders: int, n_samples: int, seed: int = 0,
                                                    range(n_leaders)])
 
 
-def training_pool(min_duration_s: float = 21.8) -> LeaderPool:
-    """Leaders of the training split only (mixedplatoon.data.training_leaders), as a pool."""
+def connected_pool(platoons: Any) -> LeaderPool:
+    """Module leaders with a recorded connected vehicle ahead, from recorded pairs or chains
+    (data.model.FieldPlatoon, >= 2 vehicles): the module leader is vehicle 1 (the recorded
+    follower), its ``ahead`` the vehicle in front of it (vehicle 0), over the same frames."""
+    from mixedplatoon.data.model import FieldPlatoon
+    from mixedplatoon.module.v2x import V2XError
+
+    platoons = list(platoons)
+    if not platoons:
+        raise LeaderError("no recorded pairs given for leaders with a vehicle ahead")
+    alone = [p.id for p in platoons if len(p.vehicles) < 2]
+    if alone:
+        raise V2XError(f"recorded leader(s) {', '.join(alone[:5])} have no recorded vehicle "
+                       "ahead (a pair or chain of >= 2 vehicles is needed)")
+    lead = [FieldPlatoon(p.id, p.source, p.vehicles[1:], p.lane, p.start_frame, p.dt_s)
+            for p in platoons]
+    ahead = [FieldPlatoon(p.id, p.source, p.vehicles[:1], p.lane, p.start_frame, p.dt_s)
+             for p in platoons]
+    pool = LeaderPool.coerce(lead)
+    return LeaderPool(pool.position_m, pool.speed_mps, pool.accel_mps2, pool.length_m,
+                      pool.n_samples, pool.ids, LeaderPool.coerce(ahead))
+
+
+def training_pool(min_duration_s: float = 21.8, connected_ahead: bool = False) -> LeaderPool:
+    """Leaders of the training split only (mixedplatoon.data.training_leaders), as a pool.
+    ``connected_ahead``: the V2X option's pool (``connected_pool``) of the same training pairs:
+    their recorded followers lead, their recorded leaders are the connected vehicles ahead."""
     try:
         from mixedplatoon.data import training_leaders
     except ImportError as exc:  # the data API is written by another part of the project
@@ -122,4 +161,4 @@ def training_pool(min_duration_s: float = 21.8) -> LeaderPool:
     platoons = training_leaders(min_duration_s=min_duration_s)
     if not platoons:
         raise LeaderError(f"the training split has no leader of at least {min_duration_s} s")
-    return LeaderPool.coerce(platoons)
+    return connected_pool(platoons) if connected_ahead else LeaderPool.coerce(platoons)

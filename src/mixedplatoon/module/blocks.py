@@ -7,8 +7,9 @@ acceleration): ``start(n_rows, k)`` returns its state at reset, ``fill(state, ou
 writes its columns of one step into ``out`` (n_rows, size(k)), and ``reset_rows(state, mask)``
 clears the rows of episodes that restart. ``quantities`` is a dict of (B, k) float arrays
 'speed', 'gap', 'dv', 'dd', 'prev_accel' (each CAV's latest acceleration) and (B,)
-'leader_accel', SI units, and 'step' (steps since the episode / run start: scalar, per row
-or None when unknown).
+'leader_accel', SI units, 'step' (steps since the episode / run start: scalar, per row
+or None when unknown) and 'v2x_ahead' (module.v2x: the connected vehicle ahead's speed,
+latest acceleration and spacing to the subsystem leader, (B,) each, or None).
 """
 
 from __future__ import annotations
@@ -46,6 +47,10 @@ def get_block(name: str) -> ObservationBlock:
         from mixedplatoon.module.history import HistorySpec  # parametrised: H and spacing
 
         return register_block(ObservationBlock(**HistorySpec.from_block_name(name).block_parts()))
+    if name == "v2x_ahead" and name not in BLOCKS:
+        from mixedplatoon.module.v2x import block_parts  # the V2X option (module.v2x)
+
+        return register_block(ObservationBlock(**block_parts()))
     try:
         return BLOCKS[name]
     except (KeyError, TypeError):

@@ -23,6 +23,13 @@ from mixedplatoon.module.ops import ObservationBuilder
 from mixedplatoon.module.ops import command as vector_command
 from mixedplatoon.module.policy import NumpyPolicy
 from mixedplatoon.module.spec import ModuleError
+from mixedplatoon.module.v2x import (
+    AheadInputs,
+    RecordedAhead,
+    V2XError,
+    ahead_inputs,
+    uses_v2x,
+)
 from mixedplatoon.physics.rollout import NonFiniteCommandError as _RolloutNonFinite
 from mixedplatoon.physics.rollout import Observation
 from mixedplatoon.topology import Subsystem
@@ -43,7 +50,7 @@ class CompiledDecision:
     """Commands of one subsystem's k CAVs into the platoon's command array, per step."""
 
     def __init__(self, policy: NumpyPolicy, leader: int, cavs: tuple[int, ...], n_rows: int,
-                 name: str = "module"):
+                 name: str = "module", ahead: int | RecordedAhead | None = None):
         spec = policy.spec
         k = spec.k
         if len(cavs) != k or tuple(cavs) != tuple(range(leader + 1, leader + 1 + k)):
@@ -68,6 +75,12 @@ class CompiledDecision:
         if lay.extra:
             self.extra = ObservationBuilder(spec, self.n_rows)
             self.extra_cols = slice(base, spec.obs_dim)
+        # the V2X block's source (module.v2x): the vehicle index of the nearest connected
+        # vehicle ahead of the leader, or the recorded broadcast ahead of the platoon leader
+        self.ahead = ahead if uses_v2x(spec) else None
+        if isinstance(self.ahead, RecordedAhead) and self.ahead.n_rows != self.n_rows:
+            raise V2XError(f"controller {name}: recorded vehicles ahead for "
+                           f"{self.ahead.n_rows} platoons, reset() was called for {self.n_rows}")
         self.work = policy.buffers(self.n_rows)
         law = spec.action
         self.residual = law.uses_state  # a prior and/or the cap: not the raw output
@@ -96,8 +109,19 @@ class CompiledDecision:
             s, c = obs.speed[:, cav], obs.accel
             self.buf[:, self.extra_cols] = self.extra(
                 s, obs.gap[:, cav], obs.dv[:, cav], obs.dd[:, cav], c[:, self.leader],
-                c[:, cav], step=obs.step)[:, self.extra_cols]
+                c[:, cav], step=obs.step, v2x_ahead=self.v2x_inputs(obs))[:, self.extra_cols]
         return self.buf
+
+    def v2x_inputs(self, obs: Observation) -> AheadInputs | None:
+        """The V2X block's quantities of this step (None without the V2X option)."""
+        src = self.ahead
+        if src is None:
+            return None
+        if isinstance(src, RecordedAhead):  # at the message's step (obs.step: delay included)
+            x, v, a = src.state(slice(None), obs.step)
+        else:
+            x, v, a = obs.position[:, src], obs.speed[:, src], obs.accel[:, src]
+        return ahead_inputs(x, v, a, obs.position[:, self.leader])
 
     def __call__(self, obs: Observation, out: np.ndarray) -> None:
         """Write the k commands of every row into ``out[:, cavs]`` (m/s^2, before the
@@ -128,5 +152,7 @@ class CompiledDecision:
 
 
 def compile_decision(policy: NumpyPolicy, subsystem: Subsystem, n_rows: int,
-                     name: str = "module") -> CompiledDecision:
-    return CompiledDecision(policy, subsystem.leader, tuple(subsystem.cavs), n_rows, name)
+                     name: str = "module", ahead: int | RecordedAhead | None = None
+                     ) -> CompiledDecision:
+    return CompiledDecision(policy, subsystem.leader, tuple(subsystem.cavs), n_rows, name,
+                            ahead)

@@ -81,7 +81,9 @@ class ObservationBuilder:
 
     def __call__(self, speed: ArrayLike, gap: ArrayLike, dv: ArrayLike, dd: ArrayLike,
                  leader_accel: ArrayLike | None = None, prev_action: ArrayLike | None = None,
-                 step: ArrayLike | None = None) -> np.ndarray:
+                 step: ArrayLike | None = None, v2x_ahead: Any = None) -> np.ndarray:
+        """``v2x_ahead``: the (speed, latest accel, spacing) arrays (B,) of the connected
+        vehicle ahead of the subsystem leader (module.v2x.ahead_inputs), for its block."""
         base = observe_base(self.spec, speed, gap, dv, dd, leader_accel, prev_action)
         if not self.blocks:
             return base
@@ -89,7 +91,7 @@ class ObservationBuilder:
              "dv": np.asarray(dv, float), "dd": np.asarray(dd, float),
              "leader_accel": None if leader_accel is None else np.asarray(leader_accel, float),
              "prev_accel": None if prev_action is None else np.asarray(prev_action, float),
-             "step": step}
+             "step": step, "v2x_ahead": v2x_ahead}
         parts = [base]
         for blk, st in zip(self.blocks, self.states, strict=True):
             out = np.zeros((base.shape[0], blk.size(self.spec.k)), np.float32)

@@ -74,6 +74,9 @@ class TrainPreset:
     # (samples every history_sample_s) appended to the observation; None = off
     history_s: float | None = None
     history_sample_s: float = 0.5
+    # module.v2x: the V2X broadcast of the connected vehicle ahead of the module leader in the
+    # observation (block 'v2x_ahead'); trains on recorded pairs (env.leaders.connected_pool)
+    v2x_ahead: bool = False
     notes: str = ""
     extra: dict = field(default_factory=dict)
 
@@ -111,7 +114,9 @@ class TrainPreset:
         from mixedplatoon.module.spec import ModuleSpec, ObservationLayout
 
         hist = self.history_spec()
-        extra = (hist.block_name,) if hist is not None else ()
+        extra: tuple[str, ...] = (hist.block_name,) if hist is not None else ()
+        if self.v2x_ahead:
+            extra += ("v2x_ahead",)
         return ModuleSpec(int(k), ObservationLayout(self.obs_variant, extra=extra),
                           self.action_spec(k))
 
@@ -241,9 +246,21 @@ ANTICIPATION = dataclasses.replace(
     "(every 0.5 s) in the observation (env.history)",
 )
 
+# The V2X option of issue 11 item 4 (module.v2x): `anticipation` + the broadcast (speed,
+# latest acceleration, spacing) of the connected vehicle ahead of the module leader. Trains on
+# the training split's recorded pairs: the pair's follower leads the module, the pair's leader
+# is the connected vehicle ahead (env.leaders.connected_pool).
+ANTICIPATION_V2X = dataclasses.replace(
+    ANTICIPATION,
+    name="anticipation-v2x",
+    v2x_ahead=True,
+    notes=ANTICIPATION.notes + "; + the V2X broadcast of the connected vehicle ahead of the "
+    "module leader (module.v2x; training: recorded pairs, the follower leads)",
+)
+
 PRESETS = {"paper": PAPER, "paper-table1": PAPER_TABLE1, "default": DEFAULT,
            "default-dr": DEFAULT_DR, "scratch": SCRATCH,
-           "anticipation": ANTICIPATION}
+           "anticipation": ANTICIPATION, "anticipation-v2x": ANTICIPATION_V2X}
 
 
 def get_preset(name: str) -> TrainPreset:

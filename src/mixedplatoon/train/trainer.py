@@ -161,7 +161,8 @@ def train_module(k: int, out_dir, preset: str | TrainPreset = "default",
               "seed": int(seed), "timesteps": budget, "max_episodes": max_episodes}
     notes: list[str] = []
     ckpt = _open_run(out, config, resume, notes)
-    pool = training_pool(p.episode_steps * DT_S) if leaders is None else LeaderPool.coerce(leaders)
+    pool = (training_pool(p.episode_steps * DT_S, connected_ahead=p.v2x_ahead) if leaders is None
+            else LeaderPool.coerce(leaders))
 
     guided, guided_per_env = None, 0
     if p.guided_start and k >= 2:

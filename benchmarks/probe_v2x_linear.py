@@ -1,0 +1,45 @@
+"""How much a linear law gains from the V2X broadcast (module.v2x), on the training split.
+
+    python benchmarks/probe_v2x_linear.py --split train [--gains 0,0.1,0.2,0.3] [--json OUT]
+
+M_1 = the registry's ctg-ff (k_s 0.2, k_v 0.6, k_a 0.4) + k_ahead * the latest acceleration of
+the connected vehicle ahead of the module leader, written as a linear module file
+(baselines.write_linear_module) and scored by benchmarks/score_v2x.py behind the split's
+recorded pairs (the pair's follower leads, its leader broadcasts). k_ahead = 0 is ctg-ff itself
+(a check: it must give ctg-ff's numbers). Choose k_ahead on ``--split train`` only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+from score_v2x import score
+
+from mixedplatoon.baselines import write_linear_module
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--split", choices=("train", "heldout"), required=True)
+    ap.add_argument("--gains", default="0,0.1,0.2,0.3,0.4", help="k_ahead values, comma-separated")
+    ap.add_argument("--json", type=Path, default=None, help="append JSON lines here")
+    args = ap.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        bases = [write_linear_module(Path(tmp) / f"ctgff_ahead_{i}", 1, 0.2, 0.6, 0.4,
+                                     ahead_gain=float(g))
+                 for i, g in enumerate(args.gains.split(","))]
+        for row in score(bases, args.split):
+            row["run"] = Path(row["run"]).name
+            line = json.dumps(row)
+            print(line, flush=True)
+            if args.json:
+                with open(args.json, "a") as fh:
+                    fh.write(line + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
