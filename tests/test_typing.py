@@ -16,13 +16,11 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "src" / "mixedplatoon"
 
-# Units whose every public function and method is annotated (parameters and return). The
-# README's "Typing" section names the same list; a unit joins it once it holds.
-ANNOTATED = ("__init__", "__main__", "arraytypes", "baselines", "calibration", "cli", "commands",
-             "controllers", "data", "devtools", "engines", "env", "evaluation", "extras",
-             "fileio", "fuel", "metrics", "module", "physics", "plotting", "progress",
-             "report", "runner", "seeding", "topology", "train", "units", "worker_lifetime")
-NOT_YET: tuple[str, ...] = ()  # inside an ANNOTATED unit, not annotated yet
+# Every unit of the package: its top-level modules and subpackages, found on disk, so a new
+# file is checked the day it is added. Each must have every public function and method
+# annotated (parameters and return); README's "Typing" section says the same.
+UNITS = sorted(p.stem if p.is_file() else p.name for p in PACKAGE.iterdir()
+               if (p.is_file() and p.suffix == ".py") or (p / "__init__.py").is_file())
 
 
 def _unannotated(path: Path) -> list[str]:
@@ -57,11 +55,16 @@ def test_package_ships_py_typed():
     assert '"py.typed"' in (ROOT / "pyproject.toml").read_text(encoding="utf-8")
 
 
-@pytest.mark.parametrize("unit", ANNOTATED)
+def test_units_cover_the_package():
+    found = {f.relative_to(PACKAGE).parts[0].removesuffix(".py") for f in PACKAGE.rglob("*.py")}
+    assert found == set(UNITS)
+    assert {"cli", "commands", "experiments", "train", "physics"} <= set(UNITS)
+
+
+@pytest.mark.parametrize("unit", UNITS)
 def test_public_functions_are_annotated(unit):
     target = PACKAGE / unit
     files = sorted(target.rglob("*.py")) if target.is_dir() else [target.with_suffix(".py")]
-    files = [f for f in files if not any(f.is_relative_to(PACKAGE / n) for n in NOT_YET)]
     assert files and all(f.is_file() for f in files)
     assert [m for f in files for m in _unannotated(f)] == []
 

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import importlib
 import inspect
+from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 EXPERIMENTS: dict[str, tuple[str, str]] = {
     "hdv_validation": ("mixedplatoon.experiments.hdv_validation",
@@ -40,7 +43,7 @@ class UnknownExperimentError(KeyError, ValueError):
         return str(self.args[0])
 
 
-def get(name: str):
+def get(name: str) -> ModuleType:
     """The module of experiment ``name`` (it has ``run(out_dir, **options) -> dict``)."""
     key = name.strip().lower().replace("-", "_")
     if key not in EXPERIMENTS:
@@ -69,7 +72,7 @@ def split_options(name: str, options: dict) -> tuple[dict, dict]:
             {k: v for k, v in options.items() if k not in known})
 
 
-def run(name: str, out_dir, **options) -> dict:
+def run(name: str, out_dir: str | Path, **options: Any) -> dict:
     """Run experiment ``name``; an option it does not take is an UnknownOptionError.
 
     Progress: one line (or a bar on a terminal) per batched run of the harness, i.e. per

@@ -12,9 +12,11 @@ from __future__ import annotations
 import contextvars
 import inspect
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, SupportsFloat, TypeAlias
 
 import numpy as np
 import pandas as pd
@@ -35,6 +37,10 @@ from mixedplatoon.physics.hdv.registry import resolve_hdv
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
 from mixedplatoon.units import MODULE_SIZES
 
+if TYPE_CHECKING:
+    from mixedplatoon.physics.rollout import Controller
+    from mixedplatoon.progress import Progress
+
 # Controllers every experiment tries, in table order ("idm": all followers HDV by IDM).
 DEFAULT_CONTROLLERS = ("rl", "rl0", "ctg", "ctg-ff", "acc", "cacc", "mpc")
 # Names the project defines in other modules; when not registered they are skipped with a note.
@@ -45,6 +51,8 @@ OPTIONAL_CONTROLLERS = {
     "mpc": "OSQP MPC (controllers/mpc.py)",
 }
 RL_CONTROLLERS = ("rl", "rl0")
+# controller names as a run() takes them: a sequence, a comma string, or None (the defaults)
+ControllerNames: TypeAlias = Sequence[str] | str | None
 HDV = "idm"
 FIELD = "field"
 PAPER_LABELS = {"rl": "M_k", "rl0": "M_k^0", HDV: "HDV platoon", FIELD: "field (NGSIM)"}
@@ -70,7 +78,7 @@ class Harness:
             self.notes.append(text)
 
 
-def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
+def check_controllers(names: ControllerNames) -> tuple[str, ...]:
     """Validate controller names (comma string or sequence); unknown names raise."""
     if names is None:
         return DEFAULT_CONTROLLERS
@@ -93,7 +101,8 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def make_harness(controllers=None, engine: str = "internal", hdv=None,
+def make_harness(controllers: ControllerNames = None, engine: str = "internal",
+                 hdv: Any = None,
                  *, skip_missing: bool = False) -> Harness:
     """A Harness: validates names, probes each controller once.
 
@@ -151,7 +160,7 @@ def _signature_accepts(name: str, option: str) -> bool:
     return option in sig.parameters
 
 
-def build(name: str, strategy: str | None = None):
+def build(name: str, strategy: str | None = None) -> Controller:
     """A fresh controller; ``strategy`` only for controllers that take it."""
     if strategy is not None and accepts_option(name, "strategy"):
         return make_controller(name, strategy=strategy)
@@ -159,10 +168,12 @@ def build(name: str, strategy: str | None = None):
 
 
 # The progress of the experiment being run (set by catalog.run): one step per batched run.
-RUN_PROGRESS: contextvars.ContextVar = contextvars.ContextVar("run_progress", default=None)
+RUN_PROGRESS: contextvars.ContextVar[Progress | None] = contextvars.ContextVar(
+    "run_progress", default=None)
 
 
-def simulate(h: Harness, leaders: LeaderProfiles, topology, name,
+def simulate(h: Harness, leaders: LeaderProfiles, topology: Sequence[int] | str | int,
+             name: str | Controller | None,
              strategy: str | None = None) -> Rollout:
     """One batched run on the harness's engine; ``name`` None or 'idm' -> all HDV; a registry
     name, or a controller object (reset + __call__) that is used as given."""
@@ -196,12 +207,12 @@ def subset(leaders: LeaderProfiles, idx: Sequence[int]) -> LeaderProfiles:
 
 
 # ------------------------------------------------------------------------------ numbers
-def fnum(x) -> float | None:
+def fnum(x: SupportsFloat | None) -> float | None:
     """JSON-safe float (NaN/inf -> None)."""
     return None if x is None else json_safe(float(x))
 
 
-def t_interval(values, level: float = 0.95) -> dict:
+def t_interval(values: Iterable[float | None], level: float = 0.95) -> dict:
     """Mean and two-sided Student-t confidence interval of the mean."""
     from scipy.special import stdtrit  # Student-t quantile (scipy ships with osqp / SB3)
 
@@ -216,7 +227,7 @@ def t_interval(values, level: float = 0.95) -> dict:
     return {"mean": m, "lo": m - half, "hi": m + half, "n": int(n), "method": "t"}
 
 
-def summary_row(label: str, metrics: RunMetrics, **extra) -> dict:
+def summary_row(label: str, metrics: RunMetrics, **extra: Any) -> dict:
     """One table row: platoon means over non-collided runs, collided count beside."""
     s = metrics.summary()
     means = s["means"]
@@ -231,7 +242,8 @@ def summary_row(label: str, metrics: RunMetrics, **extra) -> dict:
     return row
 
 
-def pooled_share_below(metrics: RunMetrics, roles_kept=("cav", "hdv")) -> float | None:
+def pooled_share_below(metrics: RunMetrics, roles_kept: Sequence[str] = ("cav", "hdv")
+                       ) -> float | None:
     """Share of all follower steps (non-collided leaders) with a time gap < g_t = 0.6 s:
     per-vehicle shares weighted by their valid steps (steps below v = 0.1 m/s count as safe,
     as in metrics)."""
@@ -245,7 +257,7 @@ def pooled_share_below(metrics: RunMetrics, roles_kept=("cav", "hdv")) -> float 
     return float((share[ok] * steps[ok]).sum() / steps[ok].sum())
 
 
-def vehicles_frame(label: str, metrics: RunMetrics, **columns) -> pd.DataFrame:
+def vehicles_frame(label: str, metrics: RunMetrics, **columns: Any) -> pd.DataFrame:
     df = metrics.vehicles.copy()
     df.insert(0, "controller", label)
     for k, v in columns.items():
@@ -253,10 +265,9 @@ def vehicles_frame(label: str, metrics: RunMetrics, **columns) -> pd.DataFrame:
     return df
 
 
-def write_outputs(out_dir, name: str, result: dict, vehicles: pd.DataFrame | None) -> dict:
+def write_outputs(out_dir: str | Path, name: str, result: dict, vehicles: pd.DataFrame | None
+                  ) -> dict:
     """out_dir/metrics.json and out_dir/<name>_vehicles.csv, atomically; returns ``result``."""
-    from pathlib import Path
-
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if vehicles is not None:
@@ -268,7 +279,7 @@ def write_outputs(out_dir, name: str, result: dict, vehicles: pd.DataFrame | Non
     return result
 
 
-def comparison(quantity: str, paper, project, unit: str = "%",
+def comparison(quantity: str, paper: float | None, project: float | None, unit: str = "%",
                higher_is_better: bool | None = True,
                note: str = "") -> dict:
     """One 'paper vs project' line of an experiment's result (rendered by the report)."""
@@ -345,7 +356,7 @@ def seeds_for(name: str, seeds: Sequence[int], quick: bool, h: Harness) -> tuple
     return seeds[:n]
 
 
-def paper_lines(quantity: str, paper, values: dict, unit: str = "%",
+def paper_lines(quantity: str, paper: float | None, values: dict, unit: str = "%",
                 higher_is_better: bool = True, main: str = "rl") -> list[dict]:
     """Comparison lines for one paper number: the RL module's value (None when it did not
     run) and the best of the other controllers, named."""

@@ -12,6 +12,7 @@ dampening ratio and energy of the cooperative module (Fig. 15).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -35,9 +36,10 @@ PAPER = {"dr_cav5": 0.32, "energy_leader_ml_s": 1.23, "energy_cav5_ml_s": 0.88,
          "min_control_reduction_vs_strategies_pct": 13.63}
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal",
-        controllers=None, max_leaders: int | None = None, module_controller: str = "rl",
-        sizes=SIZES, hdv=None, skip_missing: bool = False) -> dict:
+def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
+        controllers: C.ControllerNames = None, max_leaders: int | None = None,
+        module_controller: str = "rl", sizes: Sequence[int] = SIZES, hdv: Any = None,
+        skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
     (module,) = C.check_controllers([module_controller]) or ("rl",)

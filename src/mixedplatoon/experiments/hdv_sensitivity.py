@@ -4,6 +4,7 @@ comparison lines side by side. Held-out leaders, as in the experiments; nothing 
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 EXPERIMENTS = ("long_platoon", "penetration", "orders")
@@ -11,8 +12,9 @@ DEFAULT_SPECS = ("idm:calibrated", "gipps:calibrated", "gipps:tau=0.9", "gipps:t
                  "hdm:calibrated", "fvd:calibrated")
 
 
-def run(out_dir, specs=DEFAULT_SPECS, experiments=EXPERIMENTS, quick: bool = True,
-        log=None) -> dict:
+def run(out_dir: str | Path, specs: Sequence[str] = DEFAULT_SPECS,
+        experiments: Sequence[str] = EXPERIMENTS, quick: bool = True,
+        log: Callable[[str], object] | None = None) -> dict:
     from mixedplatoon.experiments import catalog
     from mixedplatoon.fileio import atomic_write_json
     from mixedplatoon.physics.hdv.registry import hdv_spec

@@ -27,7 +27,7 @@ def _row(name: str, r: dict, chain: dict) -> dict:
     return row
 
 
-def run(out_dir, *, quick: bool = False, figures: bool = True) -> dict:
+def run(out_dir: str | Path, *, quick: bool = False, figures: bool = True) -> dict:
     from mixedplatoon.calibration.validate import (
         TOL_DR_CHAIN,
         TOL_DR_LINK,

@@ -27,11 +27,16 @@ import itertools
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mixedplatoon.experiments import common as C
 from mixedplatoon.units import MIN_LEADER_DURATION_S
+
+if TYPE_CHECKING:
+    from mixedplatoon.metrics import RunMetrics
+    from mixedplatoon.physics.rollout import LeaderProfiles
 
 NAME = "limits"
 TITLE = "Control limits: full-preview QP, fuel floor, train-selected linear frontier"
@@ -63,7 +68,7 @@ FIELD_KEYS = tuple(PAPER_FIELD_REDUCTIONS_PCT)
 
 
 # ------------------------------------------------------------------------------ scoring
-def score_metrics(metrics) -> dict:
+def score_metrics(metrics: RunMetrics) -> dict:
     """The numbers a frontier point carries: means over the non-collided leaders."""
     row = C.summary_row("", metrics)
     fuel = row["per_vehicle"].get("fuel_ml_per_s", [])
@@ -188,7 +193,7 @@ def linear_grid(quick: bool) -> list[tuple[float, float, float]]:
 
 
 # ------------------------------------------------------------------------------ fuel floor
-def fuel_floor(leaders) -> dict:
+def fuel_floor(leaders: LeaderProfiles) -> dict:
     """Cruise floor over LeaderProfiles: mean over leaders of e(vbar, 0), vbar the leader's
     mean speed over the steps the indexes cover (t = 0..n-2), beside the leaders' own fuel
     over the same steps."""
@@ -208,10 +213,11 @@ def fuel_floor(leaders) -> dict:
 
 
 # ------------------------------------------------------------------------------ run
-def run(out_dir, *, quick: bool = False, engine: str = "internal", controllers=None,
-        max_leaders: int | None = None, sizes=SIZES, workers: int = 1,
+def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
+        controllers: C.ControllerNames = None, max_leaders: int | None = None,
+        sizes: Sequence[int] = SIZES, workers: int = 1,
         ray_address: str | None = None, hdv: str | None = None, progress: bool = False,
-        weights=None, skip_missing: bool = False) -> dict:
+        weights: Sequence[float] | None = None, skip_missing: bool = False) -> dict:
     from mixedplatoon.data import heldout_leaders, leader_profiles, training_leaders
     from mixedplatoon.runner import CellStore, run_tasks
 
@@ -258,11 +264,12 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", controllers=N
     front_gains = {k: list(dict.fromkeys(
         [_gains(r) for r in selection[k]["front"]]
         + ([_gains(selection[k]["best"])] if selection[k]["best"] else []))) for k in sizes}
-    hl_tasks = [{"v": CELL_VERSION, "k": k, "gains": list(g), "leaders": ids_k[k],
-                 "engine": engine} for k in sizes for g in front_gains[k]]
+    hl_tasks: list[dict[str, Any]] = [
+        {"v": CELL_VERSION, "k": k, "gains": list(g), "leaders": ids_k[k], "engine": engine}
+        for k in sizes for g in front_gains[k]]
     hl_out = cells(linear_cell, hl_tasks, "limits: linear front (held-out)")
     names = [C.HDV, *[n for n in h.available]]
-    ctrl_tasks = []
+    ctrl_tasks: list[dict[str, Any]] = []
     for k in sizes:
         for name in names:
             idx = C.leaders_for(name, range(len(ids_k[k])), quick, h)
@@ -340,7 +347,8 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", controllers=N
     return C.write_outputs(out, NAME, result, None)
 
 
-def linear_gains_payload(per_k: dict, grid, quick: bool) -> dict:
+def linear_gains_payload(per_k: dict, grid: Sequence[tuple[float, float, float]], quick: bool
+                         ) -> dict:
     """The train-selected best linear law per k, as evaluate reads it (the shipped copy is
     resources/limits/linear_gains.json, written from a full run)."""
     laws = {}

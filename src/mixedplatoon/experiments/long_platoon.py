@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -25,8 +26,8 @@ TITLE = "Pure CAV platoon vs HDV platoon, 15 followers (Figs. 16-17)"
 N_FOLLOWERS = LONG_PLATOON_FOLLOWERS
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal",
-        controllers=None, max_leaders: int | None = None, hdv=None,
+def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
+        controllers: C.ControllerNames = None, max_leaders: int | None = None, hdv: Any = None,
         skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)

@@ -11,7 +11,9 @@ the platoon means, per leader, then averaged.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -30,9 +32,10 @@ PAPER = {"cav_first_vs_hdv_first_travel_pct_at_47": 2.74,
          "cav_first_vs_hdv_first_energy_pct_at_47": 7.38}
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
-        controllers=None, max_leaders: int | None = None, rates=RATES, orders=ORDERS,
-        seeds=None, workers: int = 1, ray_address: str | None = None,
+def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal", seed: int = 0,
+        controllers: C.ControllerNames = None, max_leaders: int | None = None,
+        rates: Sequence[float] = RATES, orders: Sequence[str] = ORDERS,
+        seeds: Sequence[int] | None = None, workers: int = 1, ray_address: str | None = None,
         leaders_per_cell: int = 16, hdv: str | None = None, figures: bool = True,
         skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
@@ -62,7 +65,8 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
                   for ch in chunked[name]]
     results = S.run_cells(out, cells, workers=workers, ray_address=ray_address)
     ref = S.per_leader(results, C.HDV, "1" * LONG_PLATOON_FOLLOWERS, chunked[C.HDV], engine, hdv)
-    rows, per_leader_means = [], {}
+    rows: list[dict[str, Any]] = []
+    per_leader_means: dict[tuple[str, float, str], dict[str, tuple[float, float]]] = {}
     for name in h.available:
         for p in rates:
             for o in orders:

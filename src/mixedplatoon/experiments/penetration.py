@@ -11,12 +11,14 @@ ratio of the last vehicle (mean, CI) and the share of runs where it is < 1.
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from mixedplatoon.data import heldout_leaders, leader_profiles
+from mixedplatoon.data.model import FieldPlatoon
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments import sweep as S
 from mixedplatoon.physics.hdv.registry import hdv_spec
@@ -30,7 +32,8 @@ N_FOLLOWERS = LONG_PLATOON_FOLLOWERS
 PAPER = {"travel_efficiency_pct_at_100": 3.87, "energy_efficiency_pct_at_100": 8.14}
 
 
-def grid_topologies(rates, seeds, order: str, n_followers: int, topologies=None
+def grid_topologies(rates: Sequence[float], seeds: Sequence[int], order: str, n_followers: int,
+                    topologies: Mapping[float, str | Sequence[int]] | None = None
                     ) -> dict[tuple[float, int], str]:
     """(rate, seed) -> topology; explicit ``topologies`` {rate: topology} are checked against
     their rate (TopologyError when they disagree)."""
@@ -48,8 +51,9 @@ def grid_topologies(rates, seeds, order: str, n_followers: int, topologies=None
     return out
 
 
-def sweep(out_dir, h: C.Harness, leaders, grid: dict, chunk: int, quick: bool, hdv: str,
-          workers: int, ray_address: str | None):
+def sweep(out_dir: str | Path, h: C.Harness, leaders: Sequence[FieldPlatoon], grid: dict,
+          chunk: int, quick: bool, hdv: str, workers: int, ray_address: str | None
+          ) -> tuple[dict[str, dict], dict[str, list[list[str]]]]:
     """Build and run every cell; returns (results, chunks per controller)."""
     ids = [p.id for p in leaders]
     chunked = {}
@@ -69,7 +73,10 @@ def sweep(out_dir, h: C.Harness, leaders, grid: dict, chunk: int, quick: bool, h
     return results, chunked
 
 
-def summarise(results, chunked, grid, rates, seeds, h: C.Harness, hdv: str, quick: bool = False):
+def summarise(results: dict[str, dict], chunked: dict[str, list[list[str]]],
+              grid: dict[tuple[float, int], str], rates: Sequence[float], seeds: Sequence[int],
+              h: C.Harness, hdv: str, quick: bool = False
+              ) -> tuple[list[dict], dict[str, dict]]:
     """Table rows per (controller, rate) with t-intervals over leaders."""
     ref_topo = "1" * N_FOLLOWERS
     ref = S.per_leader(results, C.HDV, ref_topo, chunked[C.HDV], h.engine, hdv)
@@ -104,9 +111,11 @@ def summarise(results, chunked, grid, rates, seeds, h: C.Harness, hdv: str, quic
     return rows, ref
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0,
-        controllers=None, max_leaders: int | None = None, rates=RATES, seeds=None,
-        topologies=None, workers: int = 1, ray_address: str | None = None,
+def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal", seed: int = 0,
+        controllers: C.ControllerNames = None, max_leaders: int | None = None,
+        rates: Sequence[float] = RATES, seeds: Sequence[int] | None = None,
+        topologies: Mapping[float, str | Sequence[int]] | None = None, workers: int = 1,
+        ray_address: str | None = None,
         leaders_per_cell: int = 16, hdv: str | None = None, figures: bool = True,
         skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
@@ -161,12 +170,12 @@ def run(out_dir, *, quick: bool = False, engine: str = "internal", seed: int = 0
         vals = {n: by[(n, 1.0)][key]["mean"] for n in h.available if (n, 1.0) in by}
         comps += C.paper_lines(lab, PAPER[f"{key}_at_100"], vals)
     beats = []
-    for (name, p), r in by.items():
+    for (name, p), row in by.items():
         rl = by.get(("rl", p))
         if name in C.RL_CONTROLLERS or not rl or p == 0:
             continue
         for key in ("travel_efficiency_pct", "energy_efficiency_pct"):
-            a, b = r[key]["mean"], rl[key]["mean"]
+            a, b = row[key]["mean"], rl[key]["mean"]
             if a is not None and b is not None and a > b:
                 beats.append(f"{name} beats M_k on {key} at {100 * p:.0f} %: {a:.3g} vs {b:.3g}.")
     table = pd.DataFrame([{**{k: v for k, v in r.items() if not isinstance(v, dict)},

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -28,8 +29,8 @@ N_FOLLOWERS = 5
 PAPER = {"dd_range_ft_rl": [-4.5, 5.0], "dd_range_ft_rl0": [-2.5, 2.0]}
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal",
-        controllers=None, max_leaders: int | None = None, hdv=None,
+def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
+        controllers: C.ControllerNames = None, max_leaders: int | None = None, hdv: Any = None,
         skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)

@@ -10,7 +10,9 @@ in Fig. 13 (vehicle 0 = the leader).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -29,7 +31,7 @@ KEYS = ("dampening_ratio", "control_efficiency_cost", "comfort_cost", "running_c
         "fuel_ml_per_s")
 
 
-def check_strategies(strategies, n_cavs: int) -> tuple[str, ...]:
+def check_strategies(strategies: Sequence[str] | str, n_cavs: int) -> tuple[str, ...]:
     """Validate strategy names / partitions for a run of n_cavs CAVs (TopologyError if bad)."""
     if isinstance(strategies, str):
         strategies = [s for s in strategies.split(",") if s.strip()]
@@ -41,9 +43,11 @@ def check_strategies(strategies, n_cavs: int) -> tuple[str, ...]:
     return out
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal",
-        controllers=None, max_leaders: int | None = None, module_controllers=C.RL_CONTROLLERS,
-        strategies=STRATEGIES, hdv=None, skip_missing: bool = False) -> dict:
+def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
+        controllers: C.ControllerNames = None, max_leaders: int | None = None,
+        module_controllers: Sequence[str] = C.RL_CONTROLLERS,
+        strategies: Sequence[str] | str = STRATEGIES, hdv: Any = None,
+        skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
     strategies = check_strategies(strategies, N_CAVS)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -80,7 +81,7 @@ CELL_FIELDS = ("mean_speed_mps", "min_speed_mps", "fuel_ml_per_s", "last_dampeni
                "collided")
 
 
-def cell_problem(result) -> str | None:
+def cell_problem(result: object) -> str | None:
     """Why a stored sweep cell cannot be used (None: it can): the fields per_leader and
     per_vehicle read, one value per leader."""
     if not isinstance(result, dict):
@@ -95,12 +96,10 @@ def cell_problem(result) -> str | None:
     return None
 
 
-def run_cells(out_dir, cells: Sequence[dict], *, workers: int = 1, ray_address: str | None = None,
-              progress: bool = True) -> dict[str, dict]:
+def run_cells(out_dir: str | Path, cells: Sequence[dict], *, workers: int = 1,
+              ray_address: str | None = None, progress: bool = True) -> dict[str, dict]:
     """Run (or load) every cell; returns {key text: result}. A stored cell that is damaged
     (truncated, empty, wrong fields) is named in a note, discarded and computed again."""
-    from pathlib import Path
-
     store = CellStore(Path(out_dir) / "cells", validate=cell_problem)
     uniq = list({CellStore.key_text(c): c for c in cells}.values())
     results = run_tasks(sweep_cell, uniq, workers=workers, ray_address=ray_address, store=store,
@@ -121,7 +120,8 @@ def per_leader(results: dict[str, dict], controller: str, topology: str,
     return out
 
 
-def per_vehicle(results, controller, topology, chunked, engine, hdv) -> dict[str, list]:
+def per_vehicle(results: dict[str, dict], controller: str, topology: str,
+                chunked: Sequence[Sequence[str]], engine: str, hdv: str) -> dict[str, list]:
     """Per-vehicle means over the cells' non-collided platoons, weighted by chunk size."""
     acc: dict[str, np.ndarray] = {}
     total = 0

@@ -32,7 +32,7 @@ def default_modules_dir() -> Path | None:
     return p if p.is_dir() else None
 
 
-def find_logs(modules_dir) -> list[dict]:
+def find_logs(modules_dir: str | Path) -> list[dict]:
     """[{label, card, csv}] for every card with an episode log, sorted by (F, k)."""
     root = Path(modules_dir)
     found = []
@@ -56,7 +56,8 @@ def find_logs(modules_dir) -> list[dict]:
     return sorted(found, key=lambda d: (-(d["energy_weight"] or 0), d["k"], d["label"]))
 
 
-def run(out_dir, *, quick: bool = False, modules_dir=None) -> dict:
+def run(out_dir: str | Path, *, quick: bool = False, modules_dir: str | Path | None = None
+        ) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
     from mixedplatoon.train.plot import moving_average, read_episodes

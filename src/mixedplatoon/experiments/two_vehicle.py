@@ -29,10 +29,10 @@ PAPER = {"dampening_ratio": 36.3, "comfort_cost": 53.9, "fuel_ml_per_s": 11.8}
 KEYS = ("dampening_ratio", "comfort_cost", "fuel_ml_per_s")
 
 
-def run(out_dir, *, quick: bool = False, engine: str = "internal",
-        controllers=None, max_leaders: int | None = None,
+def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
+        controllers: C.ControllerNames = None, max_leaders: int | None = None,
         min_duration_s: float = MIN_LEADER_DURATION_S,
-        hdv=None, skip_missing: bool = False) -> dict:
+        hdv: Any = None, skip_missing: bool = False) -> dict:
     t0 = time.perf_counter()
     out = Path(out_dir)
     h = C.make_harness(controllers, engine, hdv, skip_missing=skip_missing)

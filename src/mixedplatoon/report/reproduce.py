@@ -113,12 +113,15 @@ def reproduce(out_dir: str | os.PathLike[str], *, quick: bool = False, engine: s
 
     check_controllers(controllers)  # fail fast on a bad name
     check_engine(engine)
-    names = [catalog.get(n) and n.strip().lower().replace("-", "_") for n in only] if only \
+    for n in only or ():
+        catalog.get(n)  # an unknown name raises here, named
+    names = [n.strip().lower().replace("-", "_") for n in only] if only \
         else list(catalog.EXPERIMENTS)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
-    results, status = {}, []
+    results: dict[str, dict] = {}
+    status: list[dict[str, Any]] = []
     options = {"quick": quick, "engine": engine, "controllers": controllers,
                "max_leaders": max_leaders, "workers": workers, "ray_address": ray_address,
                "skip_missing": skip_missing}

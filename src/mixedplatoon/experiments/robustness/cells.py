@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,9 +19,13 @@ from mixedplatoon.experiments.robustness.conditions import (
     RobustnessError,
 )
 from mixedplatoon.physics.idm import idm_preset
+from mixedplatoon.physics.rollout import Controller, Rollout
 from mixedplatoon.units import (
     MODULE_SIZES,
 )
+
+if TYPE_CHECKING:
+    from mixedplatoon.controllers.safety import SafetyReport
 
 
 # ------------------------------------------------------------------------------ controllers
@@ -66,7 +71,7 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def make_controller(label: str):
+def make_controller(label: str) -> Controller:
     """A fresh controller for a table label: 'ctg', 'ctg+safety' (SafetyFilter around it)."""
     from mixedplatoon.controllers.registry import make_controller as make
     from mixedplatoon.controllers.safety import SafetyFilter
@@ -77,7 +82,7 @@ def make_controller(label: str):
 
 
 # ------------------------------------------------------------------------------ one cell
-def cell_metrics(rollout, safety_report=None) -> dict:
+def cell_metrics(rollout: Rollout, safety_report: SafetyReport | None = None) -> dict:
     """The robustness indexes of one batched rollout (see the module doc), plus platoon rows."""
     from mixedplatoon.metrics import evaluate
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from mixedplatoon.experiments.common import ControllerNames
 from mixedplatoon.experiments.robustness.cells import _probe, check_controllers, run_cell
 from mixedplatoon.experiments.robustness.conditions import (
     HDV_REFERENCE,
@@ -44,7 +45,8 @@ class Plan:
     notes: list[str] = field(default_factory=list)
 
 
-def plan_controllers(controllers, safety: bool, skip_missing: bool = False) -> Plan:
+def plan_controllers(controllers: ControllerNames, safety: bool, skip_missing: bool = False
+                     ) -> Plan:
     """Labels to run (with '+safety' variants when asked); a controller that cannot be built is
     an error, or with ``skip_missing`` skipped with why."""
     names = check_controllers(controllers)
@@ -81,8 +83,8 @@ def _cell_key(controller, cond: Condition, topology, engine, hdv, n_leaders, see
             "seed": seed}
 
 
-def build_cells(plan: Plan, conditions, topologies, engine: str, hdv: str, quick: bool,
-                n_leaders: int | None, seed: int) -> list[dict]:
+def build_cells(plan: Plan, conditions: Sequence[Condition], topologies: Sequence[str],
+                engine: str, hdv: str, quick: bool, n_leaders: int | None, seed: int) -> list[dict]:
     cells = []
     for topo in topologies:
         for cond in conditions:
@@ -121,7 +123,8 @@ def _table(cells: list[dict], results: list[dict]) -> list[dict]:
     return rows
 
 
-def run(out_dir, *, quick: bool = False, controllers=None, conditions=None, safety: bool = False,
+def run(out_dir: str | Path, *, quick: bool = False, controllers: ControllerNames = None,
+        conditions: Sequence[str] | str | None = None, safety: bool = False,
         topologies: Sequence[str] = TOPOLOGIES, engine: str = "internal", workers: int = 1,
         ray_address: str | None = None, max_leaders: int | None = None, seed: int = 0,
         hdv: str = "calibrated", figures: bool = True, progress: bool = False,

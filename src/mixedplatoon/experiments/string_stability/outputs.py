@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,6 +15,9 @@ from mixedplatoon.experiments.string_stability.sweep import (
     SweepResult,
 )
 from mixedplatoon.fileio import json_safe
+
+if TYPE_CHECKING:  # pandas loads when a table is made
+    import pandas as pd
 
 
 # ----------------------------------------------------------------------------------- outputs
@@ -27,7 +32,8 @@ def _argmax_f(a, freqs) -> float:
     return float(freqs[int(np.nanargmax(a))]) if np.isfinite(a).any() else float("nan")
 
 
-def summary_table(results: Sequence[SweepResult], tolerance: float = DEFAULT_TOLERANCE):
+def summary_table(results: Sequence[SweepResult], tolerance: float = DEFAULT_TOLERANCE
+                  ) -> pd.DataFrame:
     """pandas table, one row per controller and follower: max over frequency of the cumulative
     and link gains (with the frequency), and the verdicts."""
     import pandas as pd
@@ -56,7 +62,7 @@ def summary_table(results: Sequence[SweepResult], tolerance: float = DEFAULT_TOL
     return pd.DataFrame(rows)
 
 
-def gains_frame(results: Sequence[SweepResult]):
+def gains_frame(results: Sequence[SweepResult]) -> pd.DataFrame:
     """Long pandas table: controller, vehicle, frequency, amplitude, gains, phase lag."""
     import pandas as pd
 
@@ -83,10 +89,9 @@ def gains_frame(results: Sequence[SweepResult]):
     return pd.concat(frames, ignore_index=True)
 
 
-def write_outputs(results: Sequence[SweepResult], out_dir, config: SweepConfig,
+def write_outputs(results: Sequence[SweepResult], out_dir: str | Path, config: SweepConfig,
                   figures: bool = True) -> list[str]:
     """summary.csv, gains.csv, metrics.json (+ figures), each written atomically."""
-    from pathlib import Path
 
     from mixedplatoon.fileio import atomic_write_text
 

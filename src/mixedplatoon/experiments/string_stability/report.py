@@ -3,6 +3,9 @@ string-stability``)."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from mixedplatoon.experiments.common import ControllerNames
 from mixedplatoon.experiments.string_stability.outputs import summary_table, write_outputs
 from mixedplatoon.experiments.string_stability.sweep import (
     DEFAULT_TOLERANCE,
@@ -16,7 +19,8 @@ REPORT_CONTROLLERS = ("rl", "ctg", "ctg-ff", "acc", "cacc", "mpc", "idm")
 TITLE = "String stability in the frequency domain (head-to-tail gain per vehicle)"
 
 
-def run(out_dir, *, quick: bool = False, controllers=None, followers: int = 5,
+def run(out_dir: str | Path, *, quick: bool = False, controllers: ControllerNames = None,
+        followers: int = 5,
         speed_mps: float = 10.0, f_min_hz: float = 0.01, f_max_hz: float = 1.0,
         n_frequencies: int | None = None, speed_amplitude_mps: float = 0.1,
         accel_amplitude_mps2: float = 0.05, warmup_s: float = 150.0,

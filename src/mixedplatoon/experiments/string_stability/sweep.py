@@ -106,7 +106,7 @@ def sinusoidal_leaders(config: SweepConfig) -> LeaderProfiles:
 
 
 def fit_sinusoid(signal: np.ndarray, frequencies_hz: np.ndarray, dt_s: float, start: int,
-                 stop: int | None = None):
+                 stop: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Least-squares fit y ~ c cos(w t) + s sin(w t) + d per platoon and vehicle.
 
     signal (B, T, V), one frequency per platoon; samples [start, stop) with t = k dt.

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixedplatoon.arraytypes import ArrayLike
 from mixedplatoon.physics.idm import IDMParams, idm_equilibrium_gap
 from mixedplatoon.units import DT_S, TIME_GAP_S
 
@@ -26,14 +27,16 @@ class LinearLaw:
     f_a: float = 0.0
     ff_delay_steps: int = 1
 
-    def continuous_gain(self, frequencies_hz, first_follower: bool = False, dt_s: float = DT_S):
+    def continuous_gain(self, frequencies_hz: ArrayLike, first_follower: bool = False,
+                        dt_s: float = DT_S) -> np.ndarray:
         """|G(j w)| of the continuous-time law (the feed-forward delay as e^{-s d h})."""
         s = 2j * np.pi * np.asarray(frequencies_hz, dtype=float)
         d = 0 if first_follower else self.ff_delay_steps
         num = self.f_a * s**2 * np.exp(-s * d * dt_s) + self.f_dv * s + self.f_s
         return np.abs(num / (s**2 + (self.f_dv - self.f_v) * s + self.f_s))
 
-    def discrete_gain(self, frequencies_hz, first_follower: bool = False, dt_s: float = DT_S):
+    def discrete_gain(self, frequencies_hz: ArrayLike, first_follower: bool = False,
+                      dt_s: float = DT_S) -> np.ndarray:
         """|G(e^{j w h})| of the law in this simulator's exact ballistic discrete time."""
         z = np.exp(2j * np.pi * np.asarray(frequencies_hz, dtype=float) * dt_s)
         h = dt_s
@@ -43,7 +46,7 @@ class LinearLaw:
         num = self.f_s * p + self.f_dv * q + self.f_a * z ** (-d)
         return np.abs(num / (1 + self.f_s * p + (self.f_dv - self.f_v) * q))
 
-    def link_gains(self, frequencies_hz, n_followers: int, discrete: bool = True,
+    def link_gains(self, frequencies_hz: ArrayLike, n_followers: int, discrete: bool = True,
                    dt_s: float = DT_S) -> np.ndarray:
         """(F, N) predecessor-to-vehicle gains of a homogeneous platoon."""
         fn = self.discrete_gain if discrete else self.continuous_gain
@@ -80,7 +83,7 @@ def idm_linearisation(params: IDMParams, speed_mps: float) -> LinearLaw:
     return LinearLaw(f_s, f_v, f_dv)
 
 
-def linear_law(controller, speed_mps: float | None = None) -> LinearLaw | None:
+def linear_law(controller: object, speed_mps: float | None = None) -> LinearLaw | None:
     """The LinearLaw of a known controller (ConstantTimeGap, MilanesACC, IDMParams), else None."""
     from mixedplatoon.controllers.linear import ConstantTimeGap, MilanesACC
 
