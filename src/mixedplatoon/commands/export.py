@@ -95,7 +95,14 @@ def torch_actor(path: str | Path, include_prior: bool = True
     spec = module.action
 
     class Actor(torch.nn.Module):
-        def __init__(self):
+        # buffers (register_buffer): declared so that they type as tensors, not as submodules
+        mean: torch.Tensor
+        std: torch.Tensor
+        low: torch.Tensor
+        high: torch.Tensor
+        prior: torch.Tensor
+
+        def __init__(self) -> None:
             super().__init__()
             self.net = pol.net
             normalized = bool(card["obs_normalized"])
@@ -111,7 +118,7 @@ def torch_actor(path: str | Path, include_prior: bool = True
             self.guard = self.has_prior and spec.safety_guard
             lo, hi = spec.bounds()
             self.res_lo, self.res_hi = float(lo), float(hi)
-            if self.has_prior:
+            if prior is not None:  # self.has_prior
                 self.register_buffer("prior", torch.as_tensor(prior.T, dtype=torch.float64))
 
         def forward(self, obs):

@@ -35,10 +35,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TypeAlias
 
 import numpy as np
 import scipy.sparse as sp
 
+from mixedplatoon.arraytypes import ArrayLike
 from mixedplatoon.physics.rollout import LeaderProfiles, Observation
 from mixedplatoon.units import (
     ACCEL_MAX_MPS2,
@@ -51,6 +53,8 @@ from mixedplatoon.units import (
     TIME_GAP_S,
     VEHICLE_LENGTH_M,
 )
+
+Index: TypeAlias = int | np.ndarray  # a QP column index, or an integer array of them
 
 TIME_GAP_MARGIN_M = 0.05  # so that OSQP's tolerance never puts a replayed gap just below 0.6 s
 SLACK_QUADRATIC = 1e4
@@ -139,13 +143,14 @@ def _solve(xl, vl, k, w, leader_length, dt, a_min, a_max, vmax, warm, soft, lead
     n_s = k * (n - 1) if soft else 0
     nz = 2 * n_p + k * m + n_s
 
-    def P(j: int, t: int):
+    # column indexes of vehicle(s) j at step(s) t (ints or index arrays)
+    def P(j: Index, t: Index) -> Index:
         return j * n + t
 
-    def U(j: int, t: int):
+    def U(j: Index, t: Index) -> Index:
         return n_p + j * n + t
 
-    def A_(j: int, t: int):
+    def A_(j: Index, t: Index) -> Index:
         return 2 * n_p + j * m + t
 
     jj, tt = np.meshgrid(np.arange(k), np.arange(m), indexing="ij")
@@ -220,7 +225,7 @@ def _solve(xl, vl, k, w, leader_length, dt, a_min, a_max, vmax, warm, soft, lead
     add([(U(j, t1), 1.0)], -vl[t1], vmax - vl[t1])
     # time gap for t >= 1: p_{j-1} - p_j - L_p - g_t (u_j + vl) - margin (+ s) >= 0
     low_gap = length_p + SAFE_TIME_GAP_S * vl[t1] + TIME_GAP_MARGIN_M
-    cols = [(P(j, t1), -1.0), (U(j, t1), -SAFE_TIME_GAP_S)]
+    cols: list[tuple[Index, ArrayLike]] = [(P(j, t1), -1.0), (U(j, t1), -SAFE_TIME_GAP_S)]
     up_cols = (P(np.maximum(j - 1, 0), t1), up.astype(float))  # leader row: zero coefficient
     cols.append(up_cols)
     if soft:

@@ -112,7 +112,7 @@ if _SB3VecEnv is not None:
             obs_space, act_space = spaces_for(self.core)
             self.render_mode = None
             super().__init__(self.core.num_envs, obs_space, act_space)
-            self._actions = None
+            self._actions: Any = None  # set by step_async (SB3 passes an array)
             self._episode_seeded = False
 
         def reset(self):
@@ -136,7 +136,7 @@ if _SB3VecEnv is not None:
         def step_wait(self):
             obs, reward, term, trunc, info = self.core.step(self._actions)
             done = term | trunc
-            infos = [{} for _ in range(self.num_envs)]
+            infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
             if done.any():
                 for i in np.flatnonzero(done):  # only finished sub-environments (1 in ~218)
                     infos[i] = {
