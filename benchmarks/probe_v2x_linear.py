@@ -17,9 +17,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from score_v2x import score
-
 from mixedplatoon.baselines import write_linear_module
+from score_v2x import score
 
 
 def main(argv=None):

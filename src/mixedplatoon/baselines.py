@@ -294,7 +294,7 @@ def write_linear_module(path: str | os.PathLike[str], k: int, spacing_gain: floa
         for quantity, gain in gains.items():
             if gain:
                 w[i, lay.column(quantity, i, k)] = gain * lay.scale_of(quantity)
-        if v2x:  # the block's columns: speed / 30, latest acceleration / a_max, spacing / 30
+        if ahead_gain is not None:  # block columns: speed / 30, latest accel / a_max, spacing / 30
             w[i, lay.base_size(k) + 1] = float(ahead_gain) * ACCEL_MAX_MPS2
     tensors = {}
     if hidden:

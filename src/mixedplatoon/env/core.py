@@ -24,6 +24,9 @@ the exact first-order lag on the command before the simulator's bounds. The poli
 observation and the residual prior see that message; reward, collisions and the leader use the
 true state. Noise and loss come from a numpy Generator seeded per episode and drawn in
 CavChannel's order at reset, so ``simulate`` with ``episode_options(row)`` reproduces the episode.
+
+The V2X option (module.v2x, block ``v2x_ahead``) needs a pool whose leaders carry their recorded
+vehicle ahead (env.leaders.connected_pool); its broadcast is one more column of the message.
 """
 
 from __future__ import annotations

@@ -8,6 +8,8 @@ model card that records both (docs/modules.md).
 - module.decision: the compiled per-subsystem decision of the evaluation controller;
 - module.files / module.policy: reading module files (no pickle) and the numpy actor;
 - module.blocks: extra observation blocks (the layout's extension point);
+- module.history / module.v2x: the blocks of the module leader's history and of the V2X
+  broadcast of the connected vehicle ahead of the subsystem leader;
 - module.shipped: the shipped module sets and their specs.
 """
 
