@@ -7,6 +7,7 @@ the connected vehicle ahead of the module leader, written as a linear module fil
 (baselines.write_linear_module) and scored by benchmarks/score_v2x.py behind the split's
 recorded pairs (the pair's follower leads, its leader broadcasts). k_ahead = 0 is ctg-ff itself
 (a check: it must give ctg-ff's numbers). Choose k_ahead on ``--split train`` only.
+``--mixed TOPOLOGY`` (e.g. 010): the same laws in score_v2x's mixed-platoon scoring.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ import tempfile
 from pathlib import Path
 
 from mixedplatoon.baselines import write_linear_module
-from score_v2x import score
+from score_v2x import score, score_mixed
 
 
 def main(argv=None):
@@ -26,12 +27,15 @@ def main(argv=None):
     ap.add_argument("--split", choices=("train", "heldout"), required=True)
     ap.add_argument("--gains", default="0,0.1,0.2,0.3,0.4", help="k_ahead values, comma-separated")
     ap.add_argument("--json", type=Path, default=None, help="append JSON lines here")
+    ap.add_argument("--mixed", default=None, help="a mixed topology, e.g. 010")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         bases = [write_linear_module(Path(tmp) / f"ctgff_ahead_{i}", 1, 0.2, 0.6, 0.4,
                                      ahead_gain=float(g))
                  for i, g in enumerate(args.gains.split(","))]
-        for row in score(bases, args.split):
+        rows = (score_mixed(bases, args.split, args.mixed, Path(tmp)) if args.mixed
+                else score(bases, args.split))
+        for row in rows:
             row["run"] = Path(row["run"]).name
             line = json.dumps(row)
             print(line, flush=True)

@@ -226,3 +226,18 @@ def test_training_with_v2x_is_deterministic_and_named_in_the_card(tmp_path):
     assert card["obs_extra"] == ["leader_history:H=5:s=0.5", "v2x_ahead"]
     assert card["obs_dim"] == N_BASE + 20 + 3
     assert ModuleSpec.from_card(card).obs_dim == card["obs_dim"]
+
+
+def test_cli_evaluate_of_a_v2x_module_without_a_vehicle_ahead_exits_2(tmp_path):
+    from click.testing import CliRunner
+
+    from mixedplatoon.commands.evaluate import command
+
+    base = _linear_v2x_module(tmp_path / "M1")
+    r = CliRunner().invoke(command, ["--module", "1", "--module-file", f"{base}.json",
+                                     "--leaders", "synthetic:brake", "--out",
+                                     str(tmp_path / "out")])
+    assert r.exit_code == 2, r.output
+    assert "subsystem 1 of topology '0' (leader vehicle 0, CAVs 1) has no connected vehicle " \
+           "ahead" in r.output
+    assert "Traceback" not in r.output and not (tmp_path / "out" / "metrics.json").exists()
