@@ -33,7 +33,9 @@ SCORE_POSITIONS = (2, 3, 4)
 SETTINGS: dict[str, list[dict]] = {
     "idm": [{}],
     "fvd": [{}],
-    "gipps": [{"reaction_time_s": t} for t in (0.6, 0.9, 1.2, 1.3, 1.4, 1.5)],
+    # fixed before the refit on the trimmed records (docs/hdv_models.md, "blind grid"): a
+    # uniform 0.2 s grid, never refined after seeing held-out numbers
+    "gipps": [{"reaction_time_s": t} for t in (0.6, 0.8, 1.0, 1.2, 1.4, 1.6)],
     "hdm": [{"reaction_time_s": t, "anticipated_vehicles": n}
             for t in (0.4, 0.6, 0.8, 1.0, 1.2) for n in (1, 3)],
 }
