@@ -217,6 +217,28 @@ def test_gipps_above_its_desired_speed_starts_at_its_equilibrium_at_v():
     assert r.collision_step[0] == -1
 
 
+def test_fvd_above_v1_plus_v2_starts_at_its_top_equilibrium_and_slows_down():
+    from mixedplatoon.physics.hdv import FVDParams
+
+    p = FVDParams(speed_offset_mps=7.0, speed_amplitude_mps=8.0, gap_scale_per_m=0.12,
+                  gap_offset=1.5, sensitivity_per_s=0.5, relative_speed_gain_per_s=0.4)
+    leaders = LeaderProfiles.from_speeds([np.full(200, 16.0)])  # V1 + V2 = 15 m/s
+    with pytest.warns(InitialStateNote, match=r"FVD top equilibrium speed V1 \+ 0.99 V2 14.92"):
+        r = simulate(leaders, "1", None, p)
+    # hand-computed: V(s) = 7 + 0.99 * 8 = 14.92 m/s at s = (artanh(0.99) + 1.5) / 0.12
+    assert r.gap[0, 0, 1] == pytest.approx((math.atanh(0.99) + 1.5) / 0.12)
+    # no gap holds 16 m/s: the gap opens for good (V(s) -> V1 + V2 = 15) and the speed relaxes
+    # to kappa (15 - v) + lambda (16 - v) = 0, v = (0.5 * 15 + 0.4 * 16) / 0.9
+    assert r.speed[0, -1, 1] == pytest.approx((0.5 * 15 + 0.4 * 16) / 0.9, rel=1e-3)
+    assert np.all(np.diff(r.gap[0, 1:, 1]) > 0)
+    assert r.collision_step[0] == -1
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # below V1 + 0.99 V2: a true equilibrium, no note
+        r = simulate(LeaderProfiles.from_speeds([np.full(50, 12.0)]), "1", None, p)
+    assert r.gap[0, 0, 1] == pytest.approx((math.atanh(5.0 / 8.0) + 1.5) / 0.12)
+    assert np.allclose(r.speed[0, :, 1], 12.0)
+
+
 # ----------------------------------------------------------------- the two commands
 def test_simulate_all_cav_behind_a_20_mps_synthetic_leader(tmp_path):
     from click.testing import CliRunner

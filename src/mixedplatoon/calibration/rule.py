@@ -144,7 +144,7 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
                                     if k in summary["chain"])
             + f", DR15 {summary['long_platoon']['dr_last']:.2f}, collisions "
             f"{summary['long_platoon']['collisions']}, score {score:.3f}"
-            + ("" if ok else " (not admissible)"))
+            + ("" if ok else " (not admissible)") + f", fit {secs:.0f} s")
     admissible = [c for c in candidates if c["admissible"]]
     chosen = (min(admissible, key=lambda c: c["score"]) if admissible
               else min(candidates, key=lambda c: c["train_fit_rmse_m"]))

@@ -17,7 +17,9 @@ their ``equilibrium_gap``). Fallbacks where the model has none at that speed (it
 at any gap), each with an ``InitialStateNote`` warning and a returned note, never a refusal:
 - IDM and HDM (v >= v0): IDM's desired gap at zero approach rate, s* = s0 + v T;
 - other models with a desired speed (Gipps, v > V): their equilibrium gap at V;
-and the HDV then slows towards its desired speed as it would at any gap.
+- FVD (v > V1 + 0.99 V2: its optimal speed V(s) < V1 + V2 at every gap): its equilibrium gap at
+  V1 + 0.99 V2 (physics.hdv.fvd.max_equilibrium_speed_mps);
+and the HDV then slows towards that speed as it would at any gap.
 """
 
 from __future__ import annotations
@@ -92,10 +94,19 @@ def hdv_initial_gap_m(speed_mps: np.ndarray, params: Any) -> tuple[np.ndarray, n
     per = type(params)(**per_follower(params, b, n))
     if hasattr(per, "idm"):  # HDM: IDM's equilibrium (and fallback)
         return idm_initial_gap_m(speed_mps, per.idm())
-    v0 = getattr(per, "desired_speed_mps", None)
+    v0 = _top_equilibrium_speed_mps(per)
     capped = speed_mps if v0 is None else np.minimum(speed_mps, v0)
     gap = np.broadcast_to(equilibrium_gap(per, capped), (b, n))
     return gap, capped < speed_mps
+
+
+def _top_equilibrium_speed_mps(params: Any) -> Any:
+    """The speed above which a physics.hdv model has no equilibrium (None: every speed has one)."""
+    from mixedplatoon.physics.hdv.fvd import FVDParams, max_equilibrium_speed_mps
+
+    if isinstance(params, FVDParams):
+        return max_equilibrium_speed_mps(params)
+    return getattr(params, "desired_speed_mps", None)
 
 
 def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: Any,
@@ -124,14 +135,16 @@ def initial_spacings(speed0_mps: np.ndarray, topology: tuple[int, ...], hdv: Any
         hit = fallback[:, hdv_cols]
         if hit.any():
             v_hit = speed[:, hdv_cols][hit]
-            v0 = np.broadcast_to(np.asarray(hdv.desired_speed_mps, dtype=float),
-                                 (b, n))[:, hdv_cols][hit]
             idm_like = isinstance(hdv, IDMParams) or hasattr(hdv, "idm")
+            top = hdv.desired_speed_mps if idm_like else _top_equilibrium_speed_mps(hdv)
+            v0 = np.broadcast_to(np.asarray(top, dtype=float), (b, n))[:, hdv_cols][hit]
             model = "IDM" if idm_like else type(hdv).__name__.removesuffix("Params")
+            what = "desired speed" if hasattr(hdv, "desired_speed_mps") else \
+                "top equilibrium speed V1 + 0.99 V2"
             where = "IDM's desired gap s0 + v T" if idm_like else \
-                "the equilibrium gap at the desired speed"
+                f"the equilibrium gap at the {what}"
             note = (f"{int(hit.sum())} HDV(s) start at {v_hit.max():.2f} m/s, at or above "
-                    f"the {model} desired speed {v0.min():.2f} m/s, where {model} has no "
+                    f"the {model} {what} {v0.min():.2f} m/s, where {model} has no "
                     f"equilibrium: they start at {where} instead and slow towards it")
             warnings.warn(note, InitialStateNote, stacklevel=3)
             if notes is not None:

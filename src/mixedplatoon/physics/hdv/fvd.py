@@ -54,14 +54,21 @@ def fvd_acceleration(speed_mps: float, gap_m: float, leader_speed_mps: float,
             + float(p.relative_speed_gain_per_s) * (leader_speed_mps - speed_mps))
 
 
-# Above V1 + V2 no gap holds the speed: the start is then the gap where V(s) is this share of
-# V1 + V2, and the driver slows towards it.
+# V(s) < V1 + V2 at every gap, so at or above V1 + V2 no gap holds the speed. The initial state
+# (physics.equilibrium) then starts the driver at the equilibrium of the top equilibrium speed
+# V1 + MAX_EQUILIBRIUM_SHARE V2 (a finite gap), with an InitialStateNote, and he slows towards it.
 MAX_EQUILIBRIUM_SHARE = 0.99
 
 
+def max_equilibrium_speed_mps(p: FVDParams) -> Any:
+    """The top speed the initial state treats as having an equilibrium, V1 + 0.99 V2."""
+    return p.speed_offset_mps + MAX_EQUILIBRIUM_SHARE * p.speed_amplitude_mps
+
+
 def equilibrium_gap(speed_mps: float | np.ndarray, p: FVDParams) -> np.ndarray:
-    """Gap with V(s) = v: s = (artanh((v - V1) / V2) + C2) / C1, floored at 0 (see
-    MAX_EQUILIBRIUM_SHARE above V1 + V2)."""
+    """Gap with V(s) = v: s = (artanh((v - V1) / V2) + C2) / C1, floored at 0; speeds above
+    max_equilibrium_speed_mps get that speed's gap (the initial state caps them there first
+    and notes it)."""
     v = np.asarray(speed_mps, dtype=float)
     x = np.clip((v - p.speed_offset_mps) / p.speed_amplitude_mps, -MAX_EQUILIBRIUM_SHARE,
                 MAX_EQUILIBRIUM_SHARE)
