@@ -105,12 +105,11 @@ def test_validate_command_bad_hdv_is_a_named_error():
 @pytest.mark.parametrize("model", ["gipps", "hdm", "fvd"])
 def test_shipped_fits_are_consistent(model):
     """The shipped set reproduces its training RMSE; the chosen setting is the rule's choice
-    among the file's own candidates; the population loads with one driver per fitted pair
-    (files rescored after the loader's trim keep the population of the pairs they were
-    fitted on)."""
+    among the file's own candidates; the population has one driver per training pair and
+    draws from the drivers its safety screen kept."""
     from mixedplatoon.calibration.rule import rule_score, split_data
     from mixedplatoon.physics.hdv import hdv_preset
-    from mixedplatoon.physics.hdv.registry import calibrated_file, resolve_hdv
+    from mixedplatoon.physics.hdv.registry import calibrated_file, drivable_rows, resolve_hdv
 
     data = calibrated_file(model)
     train = split_data("train")
@@ -126,11 +125,14 @@ def test_shipped_fits_are_consistent(model):
     ok = [c for c in cands if c["admissible"]]
     assert data["rule"]["chosen"] == min(ok, key=lambda c: c["score"])["setting"]
     pop = resolve_hdv(f"{model}:calibrated+drivers=1")
-    n_drivers = len(train.pairs) if "rescored" not in data else len(
-        data["population"]["driver_ids"])
-    # drivers without an equilibrium at the recorded speeds are not drawn (registry)
-    assert 0.5 * n_drivers < pop.values.shape[0] <= n_drivers
-    assert pop.values.shape[1] == len(data["population"]["params"])
+    assert len(data["population"]["driver_ids"]) == len(train.pairs)
+    # drawn: the drivers the training safety screen kept, all with an equilibrium (registry)
+    screen = data["population"]["safety_screen"]
+    values = np.array(list(data["population"]["params"].values())).T
+    drivable = drivable_rows(model, p, tuple(data["population"]["params"]), values)
+    assert set(screen["kept"]) <= set(drivable) and len(screen["kept"]) > 0
+    assert pop.values.shape == (len(screen["kept"]), len(data["population"]["params"]))
+    assert len(drivable) == len(screen["kept"]) + len(screen["dropped"])
     drawn = pop.draw(2, 3)
     assert np.asarray(getattr(drawn, pop.names[0])).shape == (2, 3)
 
@@ -164,3 +166,66 @@ def test_validation_section_and_sensitivity_table(tmp_path):
     lines = hdv_sensitivity.table_lines(data)
     assert lines[0] == "| experiment | quantity | idm:calibrated | gipps:calibrated |"
     assert lines[2] == "| e | q | 1.50 | - |"
+
+
+def test_population_screen_drops_the_tailgater():
+    """A Gipps driver who counts on out-braking his leader (b = 6 > b_hat = 3 m/s^2: his
+    equilibrium gap is s0 + 1.5 v tau + v^2 (1/b - 1/b_hat) / 2, 18.75 m shorter at 15 m/s
+    than a b = b_hat driver's) collides when the leader brakes at 3.5 m/s^2, the consistent
+    driver (b = b_hat = 4) does not. The screen (training data only) drops the tailgater and
+    keeps the other, whose own platoon is safe."""
+    from mixedplatoon.calibration.rule import SplitData, screen_population
+    from mixedplatoon.data.model import leader_profiles
+    from mixedplatoon.physics.hdv.population import DriverPopulation
+
+    t = np.arange(400) * 0.1
+    speed = np.where(t < 10, 15.0, np.maximum(15.0 - 3.5 * (t - 10), 0.0))
+    leaders = [FieldPlatoon(f"brake:{i}", "user", (consistent_track("L", 0.0, speed, 4.5),))
+               for i in range(3)]
+    base = GippsParams(15.0, 1.5, 3.0, 3.0, 2.0, 1.2)
+    names = ("comfort_decel_mps2", "leader_decel_estimate_mps2")
+    rows = np.array([[4.0, 4.0], [6.0, 3.0]])
+    data = {"model": "gipps", "params": {f: float(getattr(base, f)) for f in
+                                         base.__dataclass_fields__},
+            "population": {"driver_ids": ["consistent", "tailgater"],
+                           "params": {n: rows[:, i].tolist() for i, n in enumerate(names)}}}
+    both = simulate(leader_profiles(leaders), "1" * 15, None,
+                    DriverPopulation(base, names, rows, 1000))
+    assert np.all(both.collision_step >= 0)
+    res = screen_population(data, SplitData([], [], leaders, "train"), log=lambda *_: None)
+    assert res["kept"] == [0] and [d["driver_id"] for d in res["dropped"]] == ["tailgater"]
+    alone = simulate(leader_profiles(leaders), "1" * 15, None,
+                     GippsParams(15.0, 1.5, 4.0, 4.0, 2.0, 1.2))
+    assert np.all(alone.collision_step < 0)
+
+
+@pytest.mark.filterwarnings("ignore::mixedplatoon.physics.equilibrium.InitialStateNote")
+def test_heterogeneous_spec_is_deterministic_and_screened():
+    from mixedplatoon.physics.hdv.registry import calibrated_file, resolve_hdv
+    from mixedplatoon.physics.rollout import LeaderProfiles as LP
+
+    data = calibrated_file("gipps")
+    kept = data["population"]["safety_screen"]["kept"]
+    pop = resolve_hdv("gipps:calibrated+drivers=2")
+    assert pop.values.shape[0] == len(kept)
+    t = np.arange(600) * 0.1
+    lp = LP.from_speeds([12 + 3 * np.sin(2 * np.pi * t / 20)] * 2)
+    r1 = simulate(lp, "1" * 8, None, pop)
+    r2 = simulate(lp, "1" * 8, None, resolve_hdv("gipps:calibrated+drivers=2"))
+    r3 = simulate(lp, "1" * 8, None, resolve_hdv("gipps:calibrated+drivers=3"))
+    assert np.array_equal(r1.position, r2.position) and np.array_equal(r1.speed, r2.speed)
+    assert not np.array_equal(r1.position, r3.position)
+
+
+def test_sensitivity_driver_seed_spread_by_hand():
+    from mixedplatoon.experiments.hdv_sensitivity import driver_spread, table_lines
+
+    rows = [{"hdv": f"gipps:calibrated+drivers={s}", "experiment": "e", "quantity": "q",
+             "project": v} for s, v in ((0, 1.0), (1, 4.0), (2, 2.5))]
+    rows.append({"hdv": "gipps:calibrated", "experiment": "e", "quantity": "q", "project": 9.0})
+    spread = driver_spread(rows)
+    assert len(spread) == 1 and spread[0]["project"] == "1.00 / 2.50 / 4.00"
+    assert spread[0]["hdv"] == "gipps:calibrated+drivers (seed spread, n=3)"
+    lines = table_lines({"rows": rows, "driver_spread": spread})
+    assert lines[0].endswith("| gipps:calibrated | gipps:calibrated+drivers spread |")
+    assert lines[2] == "| e | q | 1.00 | 4.00 | 2.50 | 9.00 | 1.00 / 2.50 / 4.00 |"

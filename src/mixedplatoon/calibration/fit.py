@@ -25,6 +25,7 @@ import numpy as np
 
 from mixedplatoon.calibration.pooled_idm import PairBatch, pair_batch
 from mixedplatoon.data.model import FieldPlatoon
+from mixedplatoon.physics.hdv.population import DriverPopulation
 from mixedplatoon.physics.hdv.registry import get_model, make_stepper
 from mixedplatoon.physics.kinematics import ballistic_step, bound_acceleration
 
@@ -69,6 +70,8 @@ def simulate_followers(batch: PairBatch, rows: np.ndarray, params: Any, seed: in
     per-follower parameters."""
     rows = np.asarray(rows, dtype=np.int64)
     r = rows.size
+    if isinstance(params, DriverPopulation):  # heterogeneous drivers: one draw per row
+        params = params.draw(r, 1)
     horizon = batch.leader_speed_mps.shape[1]
     dt = batch.dt_s
     lead_x, lead_v = batch.leader_position_m[rows], batch.leader_speed_mps[rows]

@@ -175,7 +175,70 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
         }
         log(f"{m.name}: {len(pop.params)} per-driver fits, median RMSE "
             f"{np.median(pop.rmse_m):.3f} m, {pop.seconds:.0f} s")
+        out["population"]["safety_screen"] = screen_population(out, train, log)
     return out
+
+
+# Training-only draws of the safety screen: never the seeds the experiments and the report use
+# for heterogeneous drivers (0, 1, 2, ...).
+SCREEN_SEEDS = (1000, 1001, 1002, 1003, 1004)
+
+
+def screen_population(data: dict, train: SplitData, log: Any = print,
+                      seeds: tuple[int, ...] = SCREEN_SEEDS) -> dict:
+    """Which per-driver fits heterogeneous platoons draw from, decided on TRAINING data only.
+
+    Start from the drivers with an equilibrium (physics.hdv.registry); draw heterogeneous
+    LONG_PLATOON-HDV platoons behind every training leader (>= 30 s) with each training draw
+    seed; while any collides, drop the driver that is most often the colliding follower (ties:
+    the first). Per-pair fits of weakly identified parameters can pair a driver who brakes
+    hard (large b) with a follower who expects mild braking (small b_hat): Gipps' model is safe
+    only if the follower's estimate covers the leader's braking, which independent draws break.
+    """
+    import warnings
+
+    from mixedplatoon.data.model import leader_profiles
+    from mixedplatoon.engines.internal import simulate
+    from mixedplatoon.physics.equilibrium import InitialStateNote
+    from mixedplatoon.physics.hdv.population import DriverPopulation
+    from mixedplatoon.physics.hdv.registry import drivable_rows, params_from_dict
+
+    m = get_model(data["model"])
+    base = params_from_dict(m.name, data["params"])
+    names = tuple(data["population"]["params"])
+    values = np.array([data["population"]["params"][k] for k in names], dtype=float).T
+    ids = data["population"]["driver_ids"]
+    keep = drivable_rows(m.name, base, names, values)
+    no_equilibrium = [ids[i] for i in range(len(ids)) if i not in keep]
+    lp = leader_profiles(train.leaders)
+    dropped: list[dict] = []
+    while keep:
+        counts = np.zeros(len(keep), dtype=np.int64)
+        for seed in seeds:
+            pop = DriverPopulation(base, names, values[keep], seed)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", InitialStateNote)
+                ro = simulate(lp, "1" * field.LONG_PLATOON, None, pop)
+            pick = pop.pick(lp.speed_mps.shape[0], field.LONG_PLATOON)
+            for b in np.flatnonzero(ro.collision_step >= 0):
+                j = int(np.argmin(ro.gap[b, ro.collision_step[b], 1:]))
+                counts[pick[b, j]] += 1
+        if counts.sum() == 0:
+            break
+        worst = int(np.argmax(counts))
+        dropped.append({"driver_id": ids[keep[worst]], "collisions": int(counts[worst]),
+                        "platoon_collisions": int(counts.sum()),
+                        "params": {n: float(values[keep[worst], i]) for i, n in
+                                   enumerate(names)}})
+        log(f"{m.name} population screen: {int(counts.sum())} collisions in "
+            f"{len(seeds)} x {len(train.leaders)} training platoons; dropping driver "
+            f"{ids[keep[worst]]} ({int(counts[worst])} as the colliding follower)")
+        keep = keep[:worst] + keep[worst + 1:]
+    log(f"{m.name} population screen: {len(keep)} of {len(ids)} drivers kept "
+        f"({len(no_equilibrium)} without an equilibrium, {len(dropped)} dropped)")
+    return {"kept": keep, "seeds": list(seeds), "n_leaders": len(train.leaders),
+            "platoon_length": field.LONG_PLATOON, "no_equilibrium": no_equilibrium,
+            "dropped": dropped, "text": " ".join(screen_population.__doc__.split())}
 
 
 def _loader_trims() -> dict:

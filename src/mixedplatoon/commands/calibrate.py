@@ -104,6 +104,35 @@ def fit_command(models, generations, members, seed, no_drivers, out_dir):
                    f"{data['train_rmse_m']:.3f} m; wrote {path}")
 
 
+@group.command("screen")
+@click.option("--model", "models", multiple=True, type=click.Choice(MODEL_CHOICES),
+              help="Model(s) whose population to screen (default: all).")
+@click.option("--dir", "in_dir", type=OUT_DIR, default=None,
+              help="Folder of <model>.json (default: the package's resources/hdv/).")
+def screen_command(models, in_dir):
+    """Redo the training-data safety screen of a fitted population (heterogeneous drivers;
+    `calibrate fit` runs it too) and rewrite <model>.json with it."""
+    from pathlib import Path
+
+    from mixedplatoon.calibration.rule import screen_population, split_data
+    from mixedplatoon.fileio import atomic_write_json
+    from mixedplatoon.physics.hdv.base import HDVModelError
+
+    folder = Path(in_dir) if in_dir else (Path(__file__).resolve().parent.parent
+                                          / "resources" / "hdv")
+    train = split_data("train")
+    for model in models or MODEL_CHOICES:
+        path = folder / f"{model}.json"
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise HDVModelError(f"{path}: cannot read a fitted model ({exc})") from None
+        if "population" not in data:
+            raise HDVModelError(f"{path}: no per-driver population to screen")
+        data["population"]["safety_screen"] = screen_population(data, train, log=click.echo)
+        click.echo(f"wrote {atomic_write_json(path, data)}")
+
+
 @group.command("validate")
 @click.option("--hdv", "specs", multiple=True,
               help="model[:preset] rows (default: every model's calibrated set).")
@@ -140,13 +169,17 @@ group.add_command(command, "idm")
 @group.command("sensitivity")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), required=True)
 @click.option("--hdv", "specs", multiple=True,
-              help="model[:preset] to compare (default: every calibrated model, Gipps at "
-                   "tau 0.9 / 1.2 / 1.5 s).")
-@click.option("--full", is_flag=True, help="Full experiments instead of --quick ones.")
-def sensitivity_command(out_dir, specs, full):
-    """Long-platoon, penetration and orders headline numbers under each HDV model."""
-    from mixedplatoon.experiments.hdv_sensitivity import DEFAULT_SPECS, run, table_lines
+              help="HDV spec(s) to compare (default: experiments.hdv_sensitivity.FULL_SPECS, "
+                   "or QUICK_SPECS with --quick).")
+@click.option("--quick", is_flag=True, help="The reduced set of reproduce --quick.")
+@click.option("--workers", type=int, default=1, show_default=True)
+def sensitivity_command(out_dir, specs, quick, workers):
+    """Long-platoon, penetration and orders headline numbers (each at its --quick size) under
+    each HDV model, reaction time and driver seed (docs/hdv_models.md)."""
+    from mixedplatoon.experiments.hdv_sensitivity import run, table_lines
 
-    data = run(out_dir, specs or DEFAULT_SPECS, quick=not full, log=click.echo)
+    data = run(out_dir, specs=specs or None, quick=quick, workers=workers, log=click.echo)
     for line in table_lines(data):
         click.echo(line)
+    for note in data["notes"]:
+        click.echo(f"note: {note}")

@@ -24,6 +24,9 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
                     "Figs. 18-20: 0-100 % CAVs, random order, resumable sweep."),
     "orders": ("mixedplatoon.experiments.orders",
                "Figs. 21-22: random / specific / CAV first / HDV first, resumable sweep."),
+    "hdv_sensitivity": ("mixedplatoon.experiments.hdv_sensitivity",
+                        "Beyond the paper: headline numbers under each HDV model, reaction "
+                        "time and driver seed."),
     "limits": ("mixedplatoon.experiments.limits",
                "Beyond the paper: full-preview QP limit, fuel floor, train-selected linear "
                "frontier."),

@@ -1,45 +1,111 @@
-"""Sensitivity of the headline mixed-platoon numbers to the HDV model: the long-platoon,
-penetration and orders experiments rerun under each HDV model (and reaction time), their
-comparison lines side by side. Held-out leaders, as in the experiments; nothing is tuned."""
+"""Beyond the paper: sensitivity of the headline mixed-platoon numbers to the HDV model. The
+long-platoon, penetration and orders experiments rerun under each validated HDV model, each
+admissible reaction time of the default model and heterogeneous drivers over several seeds;
+their comparison lines side by side (`mixedplatoon calibrate sensitivity`, report section
+``hdv_sensitivity``). Held-out leaders, as in the experiments; nothing is tuned.
+
+Budget: the experiments always run at their --quick size here (4 held-out leaders >= 50 s,
+topology seeds 0-1), so the section is a sensitivity check, not the headline numbers of the
+other sections. ``quick`` (reproduce --quick) runs QUICK_SPECS only; the full run covers
+FULL_SPECS (every spec below).
+"""
 
 from __future__ import annotations
 
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
+import numpy as np
+
+from mixedplatoon.experiments import common as C
+
+NAME = "hdv_sensitivity"
+TITLE = "Headline numbers under each HDV model, reaction time and driver seed"
 EXPERIMENTS = ("long_platoon", "penetration", "orders")
-DEFAULT_SPECS = ("idm:calibrated", "gipps:calibrated", "gipps:tau=0.9", "gipps:tau=1.5",
-                 "hdm:calibrated", "fvd:calibrated")
+# heterogeneous-driver seeds whose spread the section states
+DRIVER_SEEDS = (0, 1, 2)
+QUICK_SPECS = ("idm:calibrated", "gipps:calibrated")
+FULL_SPECS = ("idm:calibrated", "gipps:calibrated", "gipps:tau=0.8", "gipps:tau=1",
+              "hdm:calibrated", "fvd:calibrated",
+              *(f"gipps:calibrated+drivers={s}" for s in DRIVER_SEEDS))
+DEFAULT_SPECS = FULL_SPECS
+COLUMNS = ("hdv", "experiment", "quantity", "project", "paper", "unit")
 
 
-def run(out_dir, specs=DEFAULT_SPECS, experiments=EXPERIMENTS, quick: bool = True,
-        log=None) -> dict:
+def _folder(spec: str) -> str:
+    return spec.replace(":", "_").replace("=", "").replace("+", "_")
+
+
+def run(out_dir, *, quick: bool = False, specs: Sequence[str] | None = None,
+        experiments: Sequence[str] = EXPERIMENTS, workers: int = 1,
+        skip_missing: bool = False, log: Callable[[str], Any] | None = None) -> dict:
     from mixedplatoon.experiments import catalog
-    from mixedplatoon.fileio import atomic_write_json
     from mixedplatoon.physics.hdv.registry import hdv_spec
 
+    t0 = time.perf_counter()
     out = Path(out_dir)
-    rows = []
+    specs = [hdv_spec(s) for s in (specs or (QUICK_SPECS if quick else FULL_SPECS))]
+    rows: list[dict] = []
+    collisions: dict[str, int] = {}
     for spec in specs:
-        spec = hdv_spec(spec)
         for name in experiments:
-            folder = out / spec.replace(":", "_").replace("=", "") / name
-            result = catalog.run(name, folder, quick=quick, hdv=spec)
+            opts = {"quick": True, "hdv": spec, "skip_missing": skip_missing,
+                    "workers": workers, "figures": False}
+            opts = {k: v for k, v in opts.items() if k in catalog.options_of(name)}
+            result = catalog.run(name, out / _folder(spec) / name, **opts)
             for c in result.get("comparisons", []):
                 rows.append({"hdv": spec, "experiment": name, "quantity": c["quantity"],
                              "project": c.get("project"), "paper": c.get("paper"),
                              "unit": c.get("unit")})
+            if name == "long_platoon":
+                collisions[spec] = sum(int(r.get("n_collided") or 0)
+                                       for r in result.get("table", []))
             if log:
                 log(f"{spec} {name}: {result.get('wall_s')} s")
-    data = {"quick": quick, "specs": list(specs), "experiments": list(experiments),
-            "rows": rows}
-    atomic_write_json(out / "sensitivity.json", data)
-    return data
+    spread = driver_spread(rows)
+    notes = [
+        "each experiment at its --quick size (4 held-out leaders >= 50 s, topology seeds "
+        "0-1; MPC on fewer leaders): a sensitivity check, not the other sections' numbers",
+        ("reduced set (reproduce --quick): " if quick else "full set: ") + ", ".join(specs),
+        "'vs IDM platoon' in a quantity's name means the all-HDV platoon of that column's "
+        "model",
+        "collisions in the long-platoon runs (all controllers and the HDV platoon): "
+        + ", ".join(f"{s} {n}" for s, n in collisions.items()),
+    ]
+    if spread:
+        notes.append("heterogeneous drivers: spread over seeds "
+                     + ", ".join(str(s) for s in DRIVER_SEEDS) + " in the rows marked "
+                     "'drivers seed spread' (min / mean / max)")
+    result = {"title": TITLE, "comparisons": [], "table": rows + spread,
+              "table_columns": COLUMNS, "figures": [], "notes": notes, "quick": quick,
+              "specs": specs, "experiments": list(experiments), "rows": rows,
+              "driver_spread": spread, "long_platoon_collisions": collisions,
+              "engine": "internal", "skipped": {}, "classical_beats_rl": []}
+    result["wall_s"] = round(time.perf_counter() - t0, 2)
+    return C.write_outputs(out, NAME, result, None)
+
+
+def driver_spread(rows: Sequence[dict]) -> list[dict]:
+    """min / mean / max over the '+drivers=SEED' columns of the same base spec, per quantity."""
+    groups: dict[tuple[str, str, str], list[float]] = {}
+    for r in rows:
+        base, plus, _ = r["hdv"].partition("+drivers=")
+        if plus and isinstance(r["project"], (int, float)):
+            groups.setdefault((base + "+drivers", r["experiment"], r["quantity"]),
+                              []).append(float(r["project"]))
+    return [{"hdv": f"{spec} (seed spread, n={len(v)})", "experiment": exp, "quantity": q,
+             "project": f"{min(v):.2f} / {np.mean(v):.2f} / {max(v):.2f}", "paper": None,
+             "unit": "%"} for (spec, exp, q), v in groups.items()]
 
 
 def table_lines(data: dict) -> list[str]:
-    specs = [s for s in dict.fromkeys(r["hdv"] for r in data["rows"])]
-    quantities = list(dict.fromkeys((r["experiment"], r["quantity"]) for r in data["rows"]))
-    val = {(r["hdv"], r["experiment"], r["quantity"]): r["project"] for r in data["rows"]}
+    rows = list(data["rows"]) + [{**r, "hdv": r["hdv"].split(" (")[0] + " spread"}
+                                 for r in data.get("driver_spread", [])]
+    specs = list(dict.fromkeys(r["hdv"] for r in rows))
+    quantities = list(dict.fromkeys((r["experiment"], r["quantity"]) for r in rows))
+    val = {(r["hdv"], r["experiment"], r["quantity"]): r["project"] for r in rows}
     lines = ["| experiment | quantity | " + " | ".join(specs) + " |",
              "|---|---|" + "---|" * len(specs)]
     for exp, q in quantities:

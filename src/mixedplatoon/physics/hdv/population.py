@@ -23,8 +23,12 @@ class DriverPopulation:
     values: np.ndarray  # (drivers, fields)
     seed: int = 0
 
-    def draw(self, b: int, n: int) -> Any:
+    def pick(self, b: int, n: int) -> np.ndarray:
+        """(b, n) row indices into ``values`` of the drivers of b platoons x n followers."""
         rng = np.random.default_rng((int(self.seed), b, n, 0x504F50))
-        pick = rng.integers(0, self.values.shape[0], size=(b, n))
+        return rng.integers(0, self.values.shape[0], size=(b, n))
+
+    def draw(self, b: int, n: int) -> Any:
+        pick = self.pick(b, n)
         return replace(self.base, **{name: self.values[pick, i]
                                      for i, name in enumerate(self.names)})

@@ -26,9 +26,11 @@ from mixedplatoon.physics.hdv.base import HDVModelError
 from mixedplatoon.physics.hdv.population import DriverPopulation
 from mixedplatoon.physics.idm import IDM_PRESETS, IDMParams, idm_preset
 
-# The default HDV of every experiment (chosen by docs/hdv_models.md's rule; `idm` stays
-# available as `idm:calibrated`).
-DEFAULT_MODEL = "gipps"
+# The default HDV of every experiment: calibration.rule.choose_default on the shipped fits
+# (docs/hdv_models.md). After the blind refit no model's training-chosen set passes the issue's
+# held-out gate (Gipps at tau = 1.2 s misses the per-link DR tolerance), so the rule's stated
+# fallback, the calibrated IDM, is the default; the others stay available by name.
+DEFAULT_MODEL = "idm"
 DEFAULT_PRESET = "calibrated"
 DEFAULT_SPEC = f"{DEFAULT_MODEL}:{DEFAULT_PRESET}"
 
@@ -190,6 +192,8 @@ def resolve_hdv(spec: Any = None) -> Any:
     model, _, preset = text.partition(":")
     if model.lower() in MODELS:
         return hdv_preset(model, preset or "calibrated")
+    if preset:
+        get_model(model)  # "unknown HDV model ..." for model:preset
     if not preset and text.lower().replace("_", "-") in (*IDM_PRESETS, "default", "seta-lane2"):
         return hdv_preset("idm", text)
     raise HDVModelError(f"unknown HDV {spec!r}: use model[:preset] with model one of "
@@ -248,7 +252,15 @@ def load_population(model: str, base: Any, seed: int = 0) -> DriverPopulation:
         raise HDVModelError(f"{where}: population values are not numbers") from None
     if values.ndim != 2 or values.shape[0] == 0 or not np.all(np.isfinite(values)):
         raise HDVModelError(f"{where}: population values must be finite numbers")
-    keep = [i for i in range(values.shape[0]) if _drivable(m, base, names, values[i])]
+    screen = data.get("safety_screen")
+    if screen is None:  # a population not screened (calibration.rule.screen_population)
+        keep = drivable_rows(m.name, base, names, values)
+    else:
+        keep = screen.get("kept") if isinstance(screen, dict) else None
+        if (not isinstance(keep, list) or not all(isinstance(i, int) for i in keep)
+                or any(i < 0 or i >= values.shape[0] for i in keep)):
+            raise HDVModelError(f"{where}: population safety_screen.kept must be a list of "
+                                f"driver indices below {values.shape[0]}")
     if not keep:
         raise HDVModelError(f"{where}: no driver of the population has an equilibrium at "
                             f"0-{POPULATION_CHECK_SPEED_MPS:g} m/s")
@@ -261,6 +273,12 @@ def load_population(model: str, base: Any, seed: int = 0) -> DriverPopulation:
 # their desired speed; the recorded speeds stay below it): some per-driver Gipps fits have
 # b_hat << b, whose equilibrium gap turns negative at higher speeds.
 POPULATION_CHECK_SPEED_MPS = 25.0
+
+
+def drivable_rows(model: str, base: Any, names: tuple[str, ...], values: np.ndarray) -> list[int]:
+    """Rows of a population (drivers x fields) with a positive equilibrium gap (below)."""
+    m = get_model(model)
+    return [i for i in range(values.shape[0]) if _drivable(m, base, names, values[i])]
 
 
 def _drivable(m: HDVModel, base: Any, names: tuple[str, ...], row: np.ndarray) -> bool:
