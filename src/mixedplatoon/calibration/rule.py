@@ -238,7 +238,7 @@ def screen_population(data: dict, train: SplitData, log: Any = print,
         f"({len(no_equilibrium)} without an equilibrium, {len(dropped)} dropped)")
     return {"kept": keep, "seeds": list(seeds), "n_leaders": len(train.leaders),
             "platoon_length": field.LONG_PLATOON, "no_equilibrium": no_equilibrium,
-            "dropped": dropped, "text": " ".join(screen_population.__doc__.split())}
+            "dropped": dropped, "text": " ".join((screen_population.__doc__ or "").split())}
 
 
 def _loader_trims() -> dict:

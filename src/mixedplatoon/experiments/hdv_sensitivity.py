@@ -6,8 +6,8 @@ their comparison lines side by side (`mixedplatoon calibrate sensitivity`, repor
 
 Budget: the experiments always run at their --quick size here (4 held-out leaders >= 50 s,
 topology seeds 0-1), so the section is a sensitivity check, not the headline numbers of the
-other sections. ``quick`` (reproduce --quick) runs QUICK_SPECS only; the full run covers
-FULL_SPECS (every spec below).
+other sections. ``quick`` (reproduce --quick) runs QUICK_SPECS x QUICK_EXPERIMENTS only; the
+full run covers FULL_SPECS x EXPERIMENTS.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -26,7 +25,9 @@ TITLE = "Headline numbers under each HDV model, reaction time and driver seed"
 EXPERIMENTS = ("long_platoon", "penetration", "orders")
 # heterogeneous-driver seeds whose spread the section states
 DRIVER_SEEDS = (0, 1, 2)
+# reproduce --quick: the default and the closest-to-field model, long platoon only (budget)
 QUICK_SPECS = ("idm:calibrated", "gipps:calibrated")
+QUICK_EXPERIMENTS = ("long_platoon",)
 FULL_SPECS = ("idm:calibrated", "gipps:calibrated", "gipps:tau=0.8", "gipps:tau=1",
               "hdm:calibrated", "fvd:calibrated",
               *(f"gipps:calibrated+drivers={s}" for s in DRIVER_SEEDS))
@@ -38,15 +39,16 @@ def _folder(spec: str) -> str:
     return spec.replace(":", "_").replace("=", "").replace("+", "_")
 
 
-def run(out_dir, *, quick: bool = False, specs: Sequence[str] | None = None,
-        experiments: Sequence[str] = EXPERIMENTS, workers: int = 1,
-        skip_missing: bool = False, log: Callable[[str], Any] | None = None) -> dict:
+def run(out_dir: str | Path, *, quick: bool = False, specs: Sequence[str] | None = None,
+        experiments: Sequence[str] | None = None, workers: int = 1,
+        skip_missing: bool = False, log: Callable[[str], object] | None = None) -> dict:
     from mixedplatoon.experiments import catalog
     from mixedplatoon.physics.hdv.registry import hdv_spec
 
     t0 = time.perf_counter()
     out = Path(out_dir)
     specs = [hdv_spec(s) for s in (specs or (QUICK_SPECS if quick else FULL_SPECS))]
+    experiments = list(experiments or (QUICK_EXPERIMENTS if quick else EXPERIMENTS))
     rows: list[dict] = []
     collisions: dict[str, int] = {}
     for spec in specs:
@@ -68,7 +70,8 @@ def run(out_dir, *, quick: bool = False, specs: Sequence[str] | None = None,
     notes = [
         "each experiment at its --quick size (4 held-out leaders >= 50 s, topology seeds "
         "0-1; MPC on fewer leaders): a sensitivity check, not the other sections' numbers",
-        ("reduced set (reproduce --quick): " if quick else "full set: ") + ", ".join(specs),
+        ("reduced set (reproduce --quick): " if quick else "full set: ") + ", ".join(specs)
+        + "; experiments: " + ", ".join(experiments),
         "'vs IDM platoon' in a quantity's name means the all-HDV platoon of that column's "
         "model",
         "collisions in the long-platoon runs (all controllers and the HDV platoon): "

@@ -256,11 +256,12 @@ def load_population(model: str, base: Any, seed: int = 0) -> DriverPopulation:
     if screen is None:  # a population not screened (calibration.rule.screen_population)
         keep = drivable_rows(m.name, base, names, values)
     else:
-        keep = screen.get("kept") if isinstance(screen, dict) else None
-        if (not isinstance(keep, list) or not all(isinstance(i, int) for i in keep)
-                or any(i < 0 or i >= values.shape[0] for i in keep)):
+        kept = screen.get("kept") if isinstance(screen, dict) else None
+        if (not isinstance(kept, list) or not all(isinstance(i, int) for i in kept)
+                or any(i < 0 or i >= values.shape[0] for i in kept)):
             raise HDVModelError(f"{where}: population safety_screen.kept must be a list of "
                                 f"driver indices below {values.shape[0]}")
+        keep = kept
     if not keep:
         raise HDVModelError(f"{where}: no driver of the population has an equilibrium at "
                             f"0-{POPULATION_CHECK_SPEED_MPS:g} m/s")
