@@ -39,35 +39,15 @@ MIN_SPEED_FOR_TIME_GAP_MPS = 0.1  # time gap g / v is only taken where v > 0.1 m
 # of the dampening ratio (float round-off of a steady platoon is ~1e-15 m/s^2).
 ZERO_ACCEL_RMS_MPS2 = 1e-9
 
-# Per-vehicle record keys (the JSON contract of `mixedplatoon simulate`), in order.
-VEHICLE_KEYS = (
-    "index",
-    "role",
-    "dampening_ratio",
-    "control_efficiency_cost",
-    "comfort_cost",
-    "running_cost",
-    "fuel_ml_per_s",
-    "mean_speed_mps",
-    "min_speed_mps",
-    "min_gap_m",
-    "min_time_gap_s",
-    "collisions",
-)
-EXTRA_VEHICLE_KEYS = ("share_time_gap_below_0_6",)
-
-# Columns averaged over the followers of a platoon (and, later, over platoons).
-MEAN_COLUMNS = (
-    "dampening_ratio",
-    "control_efficiency_cost",
-    "comfort_cost",
-    "running_cost",
-    "fuel_ml_per_s",
-    "mean_speed_mps",
-    "share_time_gap_below_0_6",
-)
-# Columns whose platoon value is the minimum over followers.
+# The per-vehicle indexes averaged over a platoon's followers (and, later, over platoons),
+# and those whose platoon value is the minimum over followers.
+_MEAN_INDEXES = ("dampening_ratio", "control_efficiency_cost", "comfort_cost", "running_cost",
+                 "fuel_ml_per_s", "mean_speed_mps")
 MIN_COLUMNS = ("min_speed_mps", "min_gap_m", "min_time_gap_s")
+# Per-vehicle record keys (the JSON contract of `mixedplatoon simulate`), in order.
+VEHICLE_KEYS = ("index", "role", *_MEAN_INDEXES, *MIN_COLUMNS, "collisions")
+EXTRA_VEHICLE_KEYS = ("share_time_gap_below_0_6",)
+MEAN_COLUMNS = (*_MEAN_INDEXES, *EXTRA_VEHICLE_KEYS)
 
 
 def reference_indices(topology: Sequence[int],

@@ -79,16 +79,21 @@ def _check(spec: str, cond: bool, message: str):
         raise SyntheticSpecError(f"{spec!r}: {message}")
 
 
-def _piecewise(knots_t: list[float], knots_v: list[float], time_s: np.ndarray) -> np.ndarray:
-    return np.interp(time_s, np.asarray(knots_t), np.asarray(knots_v))
-
-
-def _brake_speed(spec, p, time_s):
+def _check_speed_drop(spec: str, p: dict) -> None:
+    """A drop from ``speed`` to ``low`` at ``decel`` and back at ``accel`` (brake, stopgo)."""
     _check(spec, p["speed"] > 0, f"speed={p['speed']} must be > 0")
     _check(spec, 0 <= p["low"] < p["speed"], f"low={p['low']} must be in [0, speed)")
     for name in ("decel", "accel"):
         _check(spec, 0 < p[name] <= ACCEL_MAX_MPS2 + 1e-12,
                f"{name}={p[name]} must be in (0, {ACCEL_MAX_MPS2:.4f}] m/s^2")
+
+
+def _piecewise(knots_t: list[float], knots_v: list[float], time_s: np.ndarray) -> np.ndarray:
+    return np.interp(time_s, np.asarray(knots_t), np.asarray(knots_v))
+
+
+def _brake_speed(spec, p, time_s):
+    _check_speed_drop(spec, p)
     _check(spec, p["cruise"] >= 0 and p["hold"] >= 0, "cruise and hold must be >= 0 s")
     t0 = p["cruise"]
     t1 = t0 + (p["speed"] - p["low"]) / p["decel"]
@@ -112,11 +117,7 @@ def _sine_speed(spec, p, time_s):
 
 
 def _stopgo_speed(spec, p, time_s):
-    _check(spec, p["speed"] > 0, f"speed={p['speed']} must be > 0")
-    _check(spec, 0 <= p["low"] < p["speed"], f"low={p['low']} must be in [0, speed)")
-    for name in ("decel", "accel"):
-        _check(spec, 0 < p[name] <= ACCEL_MAX_MPS2 + 1e-12,
-               f"{name}={p[name]} must be in (0, {ACCEL_MAX_MPS2:.4f}] m/s^2")
+    _check_speed_drop(spec, p)
     _check(spec, p["cruise"] > 0 and p["hold"] >= 0, "cruise must be > 0 s and hold >= 0 s")
     drop = p["speed"] - p["low"]
     knots_t, knots_v = [0.0], [p["speed"]]

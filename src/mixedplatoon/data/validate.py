@@ -42,6 +42,14 @@ def _fmt(value) -> str:
         return repr(value)
 
 
+def bad_value(path: str, column: str, rows: np.ndarray | None, i: int, value: str, why: str
+              ) -> DataError:
+    """The error naming file, column, row and value of entry ``i`` (``rows``: the entries'
+    rows in the file, None: ``i`` itself), then why it is refused."""
+    row = int(rows[i]) if rows is not None else i
+    return DataError(f"{path}: column {column!r}, row {row}: value {value} {why}")
+
+
 def require_columns(columns: Iterable[str], required: Sequence[str], path: str,
                     what: str = "") -> None:
     """Raise if any required column is missing."""
@@ -66,10 +74,7 @@ def to_float(values: np.ndarray, path: str, column: str,
             try:
                 float(v)
             except (TypeError, ValueError):
-                row = int(rows[i]) if rows is not None else i
-                raise DataError(
-                    f"{path}: column {column!r}, row {row}: value {v!r} is not a number"
-                ) from None
+                raise bad_value(path, column, rows, i, repr(v), "is not a number") from None
         raise
 
 
@@ -78,11 +83,8 @@ def check_finite(values: np.ndarray, path: str, column: str,
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
         i = int(bad[0])
-        row = int(rows[i]) if rows is not None else i
-        raise DataError(
-            f"{path}: column {column!r}, row {row}: value {_fmt(values[i])} is not finite "
-            f"({bad.size} such row(s))"
-        )
+        raise bad_value(path, column, rows, i, _fmt(values[i]),
+                        f"is not finite ({bad.size} such row(s))")
 
 
 def check_range(values: np.ndarray, path: str, column: str, lo: float | None, hi: float | None,
@@ -96,13 +98,10 @@ def check_range(values: np.ndarray, path: str, column: str, lo: float | None, hi
     idx = np.flatnonzero(bad)
     if idx.size:
         i = int(idx[0])
-        row = int(rows[i]) if rows is not None else i
         bound = (f">= {lo:g}" if hi is None else f"<= {hi:g}" if lo is None
                  else f"in [{lo:g}, {hi:g}]")
-        raise DataError(
-            f"{path}: column {column!r}, row {row}: value {_fmt(values[i])} must be {bound}"
-            f" ({idx.size} such row(s)){'; ' + hint if hint else ''}"
-        )
+        raise bad_value(path, column, rows, i, _fmt(values[i]),
+                        f"must be {bound} ({idx.size} such row(s)){'; ' + hint if hint else ''}")
 
 
 def check_speed(values: np.ndarray, path: str, column: str,
@@ -158,19 +157,13 @@ def check_frames(frames: np.ndarray, path: str, column: str,
     dup = np.flatnonzero(step == 0)
     if dup.size:
         i = int(dup[0]) + 1
-        row = int(rows[i]) if rows is not None else i
-        raise DataError(
-            f"{path}: column {column!r}, row {row}: value {_fmt(frames[i])} is duplicated "
-            f"(same as the previous row)"
-        )
+        raise bad_value(path, column, rows, i, _fmt(frames[i]),
+                        "is duplicated (same as the previous row)")
     back = np.flatnonzero(step < 0)
     if back.size:
         i = int(back[0]) + 1
-        row = int(rows[i]) if rows is not None else i
-        raise DataError(
-            f"{path}: column {column!r}, row {row}: value {_fmt(frames[i])} is smaller than the "
-            f"previous row's {_fmt(frames[i - 1])} (not monotone)"
-        )
+        raise bad_value(path, column, rows, i, _fmt(frames[i]),
+                        f"is smaller than the previous row's {_fmt(frames[i - 1])} (not monotone)")
 
 
 def time_to_frames(time_s: np.ndarray, dt_s: float, path: str, column: str,
@@ -181,11 +174,8 @@ def time_to_frames(time_s: np.ndarray, dt_s: float, path: str, column: str,
     off = np.flatnonzero(np.abs(frames_f - frames) > 1e-3)
     if off.size:
         i = int(off[0])
-        row = int(rows[i]) if rows is not None else i
-        raise DataError(
-            f"{path}: column {column!r}, row {row}: value {_fmt(time_s[i])} is not on the "
-            f"{dt_s:g} s grid (the simulator runs at dt = {dt_s:g} s)"
-        )
+        raise bad_value(path, column, rows, i, _fmt(time_s[i]),
+                        f"is not on the {dt_s:g} s grid (the simulator runs at dt = {dt_s:g} s)")
     return frames
 
 

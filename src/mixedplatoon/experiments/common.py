@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextvars
 import inspect
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Collection, Iterable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -78,27 +78,41 @@ class Harness:
             self.notes.append(text)
 
 
-def check_controllers(names: ControllerNames) -> tuple[str, ...]:
-    """Validate controller names (comma string or sequence); unknown names raise."""
+def parse_controller_names(names: ControllerNames, defaults: tuple[str, ...],
+                           skip: Collection[str], check: Callable[[str, str], None]
+                           ) -> tuple[str, ...]:
+    """Controller names from a comma string or a sequence: stripped, lower case, each once, in
+    order; ``defaults`` for None; names in ``skip`` dropped; ``check(name as given, key)``
+    raises for a name the caller does not know."""
     if names is None:
-        return DEFAULT_CONTROLLERS
+        return defaults
     if isinstance(names, str):
         names = [n for n in names.split(",") if n.strip()]
-    out = []
+    out: list[str] = []
     for n in names:
         key = n.strip().lower()
-        if key in (HDV, FIELD):
-            continue  # always part of the comparison
-        base = key.removesuffix(SAFETY_SUFFIX)  # '<name>+safety': behind the safety filter
-        if base not in CONTROLLERS and key not in OPTIONAL_CONTROLLERS:
-            pending = sorted(set(OPTIONAL_CONTROLLERS) - set(CONTROLLERS))
-            raise UnknownControllerError(
-                f"unknown CAV controller {n!r}; available: {', '.join(controller_names())}"
-                + (f" (and, once registered, {', '.join(pending)})" if pending else "")
-            )
+        if key in skip:
+            continue
+        check(n, key)
         if key not in out:
             out.append(key)
     return tuple(out)
+
+
+def _check_known(name: str, key: str) -> None:
+    base = key.removesuffix(SAFETY_SUFFIX)  # '<name>+safety': behind the safety filter
+    if base not in CONTROLLERS and key not in OPTIONAL_CONTROLLERS:
+        pending = sorted(set(OPTIONAL_CONTROLLERS) - set(CONTROLLERS))
+        raise UnknownControllerError(
+            f"unknown CAV controller {name!r}; available: {', '.join(controller_names())}"
+            + (f" (and, once registered, {', '.join(pending)})" if pending else "")
+        )
+
+
+def check_controllers(names: ControllerNames) -> tuple[str, ...]:
+    """Validate controller names (comma string or sequence); unknown names raise. The IDM
+    HDVs and the field are always part of the comparison: naming them adds nothing."""
+    return parse_controller_names(names, DEFAULT_CONTROLLERS, (HDV, FIELD), _check_known)
 
 
 def make_harness(controllers: ControllerNames = None, engine: str = "internal",

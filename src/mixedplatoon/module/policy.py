@@ -15,8 +15,36 @@ from mixedplatoon.module.files import ModuleFiles
 from mixedplatoon.module.spec import ActionSpec, CardError, ModuleError, ModuleSpec
 
 
+class CardPolicy:
+    """What a module's card and contract say of its policy: k, the observation, the action
+    law (shared by NumpyPolicy and train.export.ExportedPolicy)."""
+
+    card: dict
+
+    @property
+    def spec(self) -> ModuleSpec:
+        """The module contract of this policy (module.spec.ModuleSpec)."""
+        raise NotImplementedError
+
+    @property
+    def k(self) -> int:
+        return int(self.card["action_dim"])
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.card["obs_dim"])
+
+    @property
+    def obs_variant(self) -> str:
+        return self.spec.observation.variant
+
+    @property
+    def action(self) -> ActionSpec:
+        return self.spec.action
+
+
 @dataclass
-class NumpyPolicy:
+class NumpyPolicy(CardPolicy):
     """Actor MLP + observation normalisation of a module (module.files.read_module)."""
 
     card: dict
@@ -43,22 +71,6 @@ class NumpyPolicy:
         """The module contract of this policy (module.spec.ModuleSpec)."""
         assert self.module_spec is not None  # set in __post_init__
         return self.module_spec
-
-    @property
-    def k(self) -> int:
-        return int(self.card["action_dim"])
-
-    @property
-    def obs_variant(self) -> str:
-        return self.spec.observation.variant
-
-    @property
-    def action(self) -> ActionSpec:
-        return self.spec.action
-
-    @property
-    def obs_dim(self) -> int:
-        return int(self.card["obs_dim"])
 
     def buffers(self, n_rows: int) -> list[np.ndarray]:
         """Work buffers of ``act_into`` for n_rows observations."""

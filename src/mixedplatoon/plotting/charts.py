@@ -14,6 +14,8 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from mixedplatoon.plotting.save import save_figure  # noqa: E402
 from mixedplatoon.units import m_to_ft  # noqa: E402
@@ -29,6 +31,17 @@ METRIC_LABELS = {
     "mean_speed_mps": "mean speed (m/s)",
     "min_speed_mps": "min speed (m/s)",
 }
+
+
+def _finish_axes(fig: Figure, ax: Axes, xlabel: str, ylabel: str, title: str, path: PathLike,
+                 dpi: int) -> Path:
+    """Labels, grid, legend and title of a one-panel line chart, then the PNG."""
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    ax.set_title(title)
+    return save_figure(fig, path, dpi)
 
 
 def plot_kinematics(time_s: np.ndarray, series: Mapping[str, Mapping[str, np.ndarray]],
@@ -137,12 +150,7 @@ def plot_ci(x: Sequence[float], series: Mapping[str, Sequence[Mapping]], path: P
     if paper:
         ax.plot(list(paper), list(paper.values()), "k*", ms=10, label="paper")
     ax.axhline(0, color="grey", lw=0.6)
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    ax.set_title(title)
-    return save_figure(fig, path, dpi)
+    return _finish_axes(fig, ax, xlabel, ylabel, title, path, dpi)
 
 
 def plot_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: PathLike, xlabel: str,
@@ -154,9 +162,4 @@ def plot_curves(curves: Mapping[str, tuple[np.ndarray, np.ndarray]], path: PathL
         (line,) = ax.plot(x, y, lw=1.8, label=label)
         if raw and label in raw:
             ax.plot(x, raw[label], lw=0.5, alpha=0.25, color=line.get_color())
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
-    ax.set_title(title)
-    return save_figure(fig, path, dpi)
+    return _finish_axes(fig, ax, xlabel, ylabel, title, path, dpi)

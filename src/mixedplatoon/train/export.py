@@ -19,10 +19,11 @@ import numpy as np
 
 from mixedplatoon.fileio import atomic_write_bytes
 from mixedplatoon.module.card import ACTIVATIONS as _ACTIVATIONS
+from mixedplatoon.module.policy import CardPolicy
 from mixedplatoon.module.spec import MODULE_FORMAT as FORMAT
 
 if TYPE_CHECKING:
-    from mixedplatoon.module.spec import ActionSpec, ModuleSpec
+    from mixedplatoon.module.spec import ModuleSpec
 
 
 class ExportError(ValueError):
@@ -106,7 +107,7 @@ def save_module(model: Any, path: str | Path, card: dict, vec_normalize: Any = N
 
 
 @dataclass
-class ExportedPolicy:
+class ExportedPolicy(CardPolicy):
     """A shipped module: ``act(obs (B, obs_dim)) -> (B, k)`` accelerations in m/s^2."""
 
     card: dict
@@ -117,25 +118,12 @@ class ExportedPolicy:
     low: np.ndarray
     high: np.ndarray
 
-    @property
-    def k(self) -> int:
-        return int(self.card["action_dim"])
-
-    @property
-    def obs_variant(self) -> str:
-        return self.spec.observation.variant
-
     @functools.cached_property
     def spec(self) -> ModuleSpec:
         """The module contract the card records (module.spec.ModuleSpec), parsed once."""
         from mixedplatoon.module.spec import ModuleSpec
 
         return ModuleSpec.from_card(self.card)
-
-    @property
-    def action(self) -> ActionSpec:
-        """The action law of the card (module.spec.ActionSpec)."""
-        return self.spec.action
 
     def normalize(self, obs: np.ndarray) -> np.ndarray:
         if not self.card["obs_normalized"]:

@@ -4,11 +4,11 @@ filter), one condition, one topology: a batched rollout of the condition's leade
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mixedplatoon.experiments.common import ControllerNames, parse_controller_names
 from mixedplatoon.experiments.common import fnum as _num
 from mixedplatoon.experiments.robustness.conditions import (
     DEFAULT_CONTROLLERS,
@@ -42,7 +42,7 @@ def _probe(name: str) -> str | None:
     return None
 
 
-def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
+def check_controllers(names: ControllerNames) -> tuple[str, ...]:
     """Validate names (comma string or sequence; 'x+safety' allowed); unknown names raise."""
     from mixedplatoon.controllers.registry import (
         CONTROLLERS,
@@ -50,25 +50,18 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
         controller_names,
     )
 
-    if names is None:
-        return DEFAULT_CONTROLLERS
-    if isinstance(names, str):
-        names = [n for n in names.split(",") if n.strip()]
-    out = []
-    for n in names:
-        key = n.strip().lower()
-        if key == "field":
-            continue  # recorded followers exist only for the nominal NGSIM leaders: not here
+    def check(name: str, key: str) -> None:
         base = key.removesuffix(SAFETY_SUFFIX)
         if base != HDV_REFERENCE and base not in CONTROLLERS:
             raise UnknownControllerError(
-                f"unknown CAV controller {n!r}; available: {', '.join(controller_names())} "
+                f"unknown CAV controller {name!r}; available: {', '.join(controller_names())} "
                 f"(each also as '<name>{SAFETY_SUFFIX}'), or '{HDV_REFERENCE}'")
-        if key not in out:
-            out.append(key)
+
+    # 'field' is dropped: recorded followers exist only for the nominal NGSIM leaders
+    out = parse_controller_names(names, DEFAULT_CONTROLLERS, ("field",), check)
     if not out:
         raise RobustnessError("no controller selected")
-    return tuple(out)
+    return out
 
 
 def make_controller(label: str) -> Controller:
