@@ -13,8 +13,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from mixedplatoon.physics.kinematics import MAX_VEHICLE_SPEED_MPS, StepBounds
-from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, DT_S, VEHICLE_LENGTH_M
+from mixedplatoon.physics.kinematics import StepBounds
+from mixedplatoon.units import DT_S, VEHICLE_LENGTH_M
 
 
 @dataclass(frozen=True)
@@ -114,13 +114,11 @@ class Controller(Protocol):
 
 
 @dataclass(frozen=True)
-class SimulationOptions:
-    """Bounds and the optional non-idealities (all off by default)."""
+class SimulationOptions(StepBounds):
+    """The step's length and bounds (StepBounds: dt_s, a_min_mps2, a_max_mps2,
+    max_speed_mps, first and in that order) and the optional non-idealities (all off by
+    default)."""
 
-    dt_s: float = DT_S
-    a_min_mps2: float = ACCEL_MIN_MPS2
-    a_max_mps2: float = ACCEL_MAX_MPS2
-    max_speed_mps: float = MAX_VEHICLE_SPEED_MPS
     actuator_lag_s: float = 0.0  # first-order lag T_a of CAV actuators
     v2x_delay_steps: int = 0  # CAV controllers see the observation this many steps old
     packet_loss_prob: float = 0.0  # per platoon and step: the V2X message is lost, the
