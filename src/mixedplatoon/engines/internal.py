@@ -19,9 +19,9 @@ from mixedplatoon.physics.kinematics import bounded_ballistic_step
 from mixedplatoon.physics.observe import ObservationBuffers, vehicle_major
 from mixedplatoon.physics.rollout import (
     check_commands,
+    engine_steps,
     finish_rollout,
     initial_positions,
-    observe_and_record,
 )
 from mixedplatoon.physics.rollout_types import (
     Controller,
@@ -98,11 +98,8 @@ def simulate(
     bounds = opts.bounds()
 
     recorded = (rec_x, rec_v, rec_a, rec_g) if record else None
-    for t in range(horizon):
-        obs, done = observe_and_record(ws, (position, speed, accel), t, horizon, collision,
-                                       last_valid, recorded, opts.stop_on_collision)
-        if done:
-            break
+    for t, obs in engine_steps(ws, (position, speed, accel), horizon, collision, last_valid,
+                               recorded, opts.stop_on_collision):
         gap_now = obs.gap
         fspeed = speed[:, 1:]
         if not all_cav:

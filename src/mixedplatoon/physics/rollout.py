@@ -8,6 +8,7 @@ engines.internal.simulate.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -21,8 +22,8 @@ from mixedplatoon.physics.rollout_types import (
 )
 
 __all__ = ["Controller", "LeaderProfiles", "NonFiniteCommandError", "Observation", "Rollout",
-           "SimulationOptions", "check_commands", "finish_rollout", "initial_positions",
-           "mark_collisions"]
+           "SimulationOptions", "check_commands", "engine_steps", "finish_rollout",
+           "initial_positions", "mark_collisions", "observe_and_record"]
 
 
 def initial_positions(leaders: LeaderProfiles, spacing0_m: np.ndarray, out: np.ndarray) -> None:
@@ -75,6 +76,21 @@ def observe_and_record(ws: Any, state: tuple[np.ndarray, np.ndarray, np.ndarray]
     if done and recorded is not None:
         recorded[2][:, t] = accel
     return obs, done
+
+
+def engine_steps(ws: Any, state: tuple[np.ndarray, np.ndarray, np.ndarray], horizon: int,
+                 collision: np.ndarray, last_valid: np.ndarray,
+                 recorded: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None,
+                 stop_on_collision: bool) -> Iterator[tuple[int, Any]]:
+    """The loop of every engine: for t = 0, 1, ... runs the step head (observe_and_record) and
+    yields (t, observation) while the run goes on; the engine then steps ``state`` (position,
+    speed, accel), which it must update in place."""
+    for t in range(horizon):
+        obs, done = observe_and_record(ws, state, t, horizon, collision, last_valid, recorded,
+                                       stop_on_collision)
+        if done:
+            return
+        yield t, obs
 
 
 def finish_rollout(recorded: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],

@@ -31,9 +31,9 @@ from mixedplatoon.physics.kinematics import bounded_ballistic_step
 from mixedplatoon.physics.observe import ObservationBuffers, observe_platoon
 from mixedplatoon.physics.rollout import (
     check_commands,
+    engine_steps,
     finish_rollout,
     initial_positions,
-    observe_and_record,
 )
 from mixedplatoon.physics.rollout_types import (
     Controller,
@@ -248,11 +248,8 @@ def _run(libsumo: Any, leaders: LeaderProfiles, platoons: SumoPlatoons,
     bounds = opts.bounds()
 
     recorded = (rec_x, rec_v, rec_a, rec_g) if record else None
-    for t in range(horizon):
-        obs, done = observe_and_record(ws, (position, speed, accel), t, horizon, collision,
-                                       last_valid, recorded, opts.stop_on_collision)
-        if done:
-            break
+    for t, obs in engine_steps(ws, (position, speed, accel), horizon, collision, last_valid,
+                               recorded, opts.stop_on_collision):
         gap_now = obs.gap
         if cav_cols.size:
             cav_cmd = channel.command(cav_ctrl, obs, position, speed, accel, t)
@@ -285,7 +282,7 @@ def _run(libsumo: Any, leaders: LeaderProfiles, platoons: SumoPlatoons,
         new_accel[:, 0] = leaders.accel_mps2[:, t]
         if record:
             rec_a[:, t] = new_accel
-        position, speed = new_position, new_speed
+        position[:], speed[:] = new_position, new_speed  # in place: engine_steps holds them
         accel[:] = new_accel
         accel[:, 0] = leaders.accel_mps2[:, t + 1]
 
