@@ -94,7 +94,7 @@ def plot_dr_by_position(result: dict, path: str | os.PathLike[str]) -> Path:
     ax.legend(fontsize=8)
     fig.tight_layout()
     path = Path(path)
-    from mixedplatoon.runner import atomic_path
+    from mixedplatoon.fileio import atomic_path
 
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format=path.suffix.lstrip(".") or "png", dpi=120)

@@ -29,11 +29,9 @@ from mixedplatoon.controllers.registry import (
     make_controller,
 )
 from mixedplatoon.fileio import atomic_write_json, atomic_write_text, json_safe
-from mixedplatoon.metrics import (
-    RunMetrics,
-    reduction_pct,  # noqa: F401  (re-exported)
-)
-from mixedplatoon.physics.hdv.registry import resolve_hdv
+from mixedplatoon.metrics import RunMetrics
+from mixedplatoon.metrics import reduction_pct as reduction_pct  # re-exported for the experiments
+from mixedplatoon.physics.hdv.registry import resolve_hdv as resolve_hdv  # re-exported too
 from mixedplatoon.physics.rollout import LeaderProfiles, Rollout
 from mixedplatoon.units import MODULE_SIZES
 
