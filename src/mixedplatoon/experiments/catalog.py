@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import importlib
 import inspect
+from pathlib import Path
+from types import ModuleType
+from typing import Any
 
 EXPERIMENTS: dict[str, tuple[str, str]] = {
     "hdv_validation": ("mixedplatoon.experiments.hdv_validation",
@@ -24,6 +27,9 @@ EXPERIMENTS: dict[str, tuple[str, str]] = {
                     "Figs. 18-20: 0-100 % CAVs, random order, resumable sweep."),
     "orders": ("mixedplatoon.experiments.orders",
                "Figs. 21-22: random / specific / CAV first / HDV first, resumable sweep."),
+    "hdv_sensitivity": ("mixedplatoon.experiments.hdv_sensitivity",
+                        "Beyond the paper: headline numbers under each HDV model, reaction "
+                        "time and driver seed."),
     "limits": ("mixedplatoon.experiments.limits",
                "Beyond the paper: full-preview QP limit, fuel floor, train-selected linear "
                "frontier."),
@@ -40,7 +46,7 @@ class UnknownExperimentError(KeyError, ValueError):
         return str(self.args[0])
 
 
-def get(name: str):
+def get(name: str) -> ModuleType:
     """The module of experiment ``name`` (it has ``run(out_dir, **options) -> dict``)."""
     key = name.strip().lower().replace("-", "_")
     if key not in EXPERIMENTS:
@@ -69,7 +75,7 @@ def split_options(name: str, options: dict) -> tuple[dict, dict]:
             {k: v for k, v in options.items() if k not in known})
 
 
-def run(name: str, out_dir, **options) -> dict:
+def run(name: str, out_dir: str | Path, **options: Any) -> dict:
     """Run experiment ``name``; an option it does not take is an UnknownOptionError.
 
     Progress: one line (or a bar on a terminal) per batched run of the harness, i.e. per

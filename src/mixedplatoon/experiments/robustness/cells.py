@@ -4,10 +4,11 @@ filter), one condition, one topology: a batched rollout of the condition's leade
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mixedplatoon.experiments.common import ControllerNames, parse_controller_names
 from mixedplatoon.experiments.common import fnum as _num
 from mixedplatoon.experiments.robustness.conditions import (
     DEFAULT_CONTROLLERS,
@@ -18,9 +19,13 @@ from mixedplatoon.experiments.robustness.conditions import (
     RobustnessError,
 )
 from mixedplatoon.physics.idm import idm_preset
+from mixedplatoon.physics.rollout import Controller, Rollout
 from mixedplatoon.units import (
     MODULE_SIZES,
 )
+
+if TYPE_CHECKING:
+    from mixedplatoon.controllers.safety import SafetyReport
 
 
 # ------------------------------------------------------------------------------ controllers
@@ -37,7 +42,7 @@ def _probe(name: str) -> str | None:
     return None
 
 
-def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
+def check_controllers(names: ControllerNames) -> tuple[str, ...]:
     """Validate names (comma string or sequence; 'x+safety' allowed); unknown names raise."""
     from mixedplatoon.controllers.registry import (
         CONTROLLERS,
@@ -45,28 +50,21 @@ def check_controllers(names: Sequence[str] | str | None) -> tuple[str, ...]:
         controller_names,
     )
 
-    if names is None:
-        return DEFAULT_CONTROLLERS
-    if isinstance(names, str):
-        names = [n for n in names.split(",") if n.strip()]
-    out = []
-    for n in names:
-        key = n.strip().lower()
-        if key == "field":
-            continue  # recorded followers exist only for the nominal NGSIM leaders: not here
+    def check(name: str, key: str) -> None:
         base = key.removesuffix(SAFETY_SUFFIX)
         if base != HDV_REFERENCE and base not in CONTROLLERS:
             raise UnknownControllerError(
-                f"unknown CAV controller {n!r}; available: {', '.join(controller_names())} "
+                f"unknown CAV controller {name!r}; available: {', '.join(controller_names())} "
                 f"(each also as '<name>{SAFETY_SUFFIX}'), or '{HDV_REFERENCE}'")
-        if key not in out:
-            out.append(key)
+
+    # 'field' is dropped: recorded followers exist only for the nominal NGSIM leaders
+    out = parse_controller_names(names, DEFAULT_CONTROLLERS, ("field",), check)
     if not out:
         raise RobustnessError("no controller selected")
-    return tuple(out)
+    return out
 
 
-def make_controller(label: str):
+def make_controller(label: str) -> Controller:
     """A fresh controller for a table label: 'ctg', 'ctg+safety' (SafetyFilter around it)."""
     from mixedplatoon.controllers.registry import make_controller as make
     from mixedplatoon.controllers.safety import SafetyFilter
@@ -77,7 +75,7 @@ def make_controller(label: str):
 
 
 # ------------------------------------------------------------------------------ one cell
-def cell_metrics(rollout, safety_report=None) -> dict:
+def cell_metrics(rollout: Rollout, safety_report: SafetyReport | None = None) -> dict:
     """The robustness indexes of one batched rollout (see the module doc), plus platoon rows."""
     from mixedplatoon.metrics import evaluate
 
