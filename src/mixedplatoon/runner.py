@@ -98,7 +98,7 @@ class CellStore:
         return [json.loads(p.read_text()) for p in sorted(self.root.glob("cell-*.json"))]
 
 
-def _call(fn: Callable, kwargs: dict):
+def _call(fn: Callable, kwargs: dict) -> Any:
     return fn(**kwargs)
 
 
@@ -159,7 +159,8 @@ def run_tasks(
     return results
 
 
-def _run_ray(fn, tasks, todo: Iterable[int], address: str, workers, finish) -> None:
+def _run_ray(fn: Callable[..., Any], tasks: Sequence[dict], todo: Iterable[int], address: str,
+             workers: int | None, finish: Callable[[int, Any], None]) -> None:
     try:
         import ray
     except ImportError as exc:  # pragma: no cover - depends on the extra

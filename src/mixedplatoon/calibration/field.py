@@ -30,6 +30,7 @@ from mixedplatoon.calibration.fit import simulate_followers
 from mixedplatoon.calibration.pooled_idm import pair_batch
 from mixedplatoon.data.model import FieldPlatoon, leader_profiles
 from mixedplatoon.engines.internal import simulate
+from mixedplatoon.physics.rollout import Rollout
 
 # Extra trim at each end on top of the loader's (data.end_effects; set A: 4 s): none.
 END_TRIM_S = 0.0
@@ -62,7 +63,7 @@ def band_power(accel: np.ndarray, dt_s: float, band: tuple[float, float] = BAND_
     return float(spec[(f >= band[0]) & (f <= band[1])].sum())
 
 
-def _norm(a) -> float:
+def _norm(a: np.ndarray) -> float:
     return float(np.sqrt(np.sum(np.square(a))))
 
 
@@ -113,7 +114,7 @@ def field_chains(chains: Sequence[FieldPlatoon],
     return out
 
 
-def _platoon_dr(rollout, n_samples) -> np.ndarray:
+def _platoon_dr(rollout: Rollout, n_samples: Sequence[int] | np.ndarray) -> np.ndarray:
     """(B, V) ||a_i|| / ||a_leader|| over each platoon's valid transitions."""
     b, horizon, _ = rollout.accel.shape
     mask = (np.arange(horizon)[None, :] < (np.asarray(n_samples) - 1)[:, None])[:, :, None]

@@ -247,7 +247,7 @@ def _loader_trims() -> dict:
     return shipped_trims()
 
 
-def _plain(params) -> dict:
+def _plain(params: Any) -> dict:
     return _plain_dict({f.name: getattr(params, f.name) for f in fields(params)})
 
 

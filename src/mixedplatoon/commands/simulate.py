@@ -20,12 +20,15 @@ from mixedplatoon.physics.idm import IDM_PRESETS
 if TYPE_CHECKING:  # pandas loads when a run writes its table
     import pandas as pd
 
+    from mixedplatoon.data.model import FieldPlatoon
+    from mixedplatoon.physics.idm import IDMParams
     from mixedplatoon.physics.rollout import Rollout
 
 FALLBACK_IDM = "seta-lane2-quickfit"
 
 
-def _resolve(spec: str, duration_s: float | None, seed: int, units: str = "m"):
+def _resolve(spec: str, duration_s: float | None, seed: int, units: str = "m"
+             ) -> list[FieldPlatoon]:
     """Leader spec -> list of FieldPlatoon: synthetic specs here, data ids/paths via the data
     package's resolve_leaders (imported lazily)."""
     from mixedplatoon.data.model import DataError
@@ -53,7 +56,7 @@ def _resolve(spec: str, duration_s: float | None, seed: int, units: str = "m"):
     return platoons
 
 
-def _truncate(platoon, duration_s: float):
+def _truncate(platoon: FieldPlatoon, duration_s: float) -> FieldPlatoon:
     """The first duration_s seconds of a field platoon (leader kept, followers dropped)."""
     from dataclasses import replace
 
@@ -87,7 +90,7 @@ def delay_in_steps(delay_s: float, dt_s: float, duration_s: float) -> int:
     return steps
 
 
-def _idm(preset: str):
+def _idm(preset: str) -> tuple[IDMParams, str, str | None]:
     from mixedplatoon.physics.idm import idm_preset
 
     try:

@@ -54,7 +54,7 @@ SUBSYSTEM_CONTROLLERS = {"mpc", "rl", "rl0"}
 SAFETY_SUFFIX = "+safety"  # '<name>+safety': the controller behind the safety filter
 
 
-def _rl_module(**options) -> Controller:
+def _rl_module(**options: Any) -> Controller:
     # imported on use: it loads the shipped module files
     from mixedplatoon.controllers.rl import ModuleController
 

@@ -6,6 +6,7 @@ The public functions load lazily (pandas only when a file loader is used)."""
 from __future__ import annotations
 
 import importlib
+from typing import Any
 
 from mixedplatoon.data.model import DataError, FieldPlatoon, VehicleTrack, leader_profiles
 
@@ -23,7 +24,7 @@ _LAZY = {
 __all__ = ["DataError", "FieldPlatoon", "VehicleTrack", "leader_profiles", *_LAZY]
 
 
-def __getattr__(name: str):
+def __getattr__(name: str) -> Any:
     if name in _LAZY:
         return getattr(importlib.import_module(f"mixedplatoon.data.{_LAZY[name]}"), name)
     raise AttributeError(f"module 'mixedplatoon.data' has no attribute {name!r}")

@@ -127,7 +127,7 @@ def vehicle_groups(records: Sequence[PairRecord]) -> list[set[str]]:
     return sorted(groups.values(), key=lambda g: min(g, key=_id_key))
 
 
-def _id_key(x: str):
+def _id_key(x: str) -> tuple[int, int, str]:
     return (0, int(x), "") if x.isdigit() else (1, 0, x)
 
 

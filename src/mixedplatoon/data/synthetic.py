@@ -74,7 +74,7 @@ def parse_spec(spec: str, **overrides: Any) -> tuple[str, dict[str, float]]:
     return kind, params
 
 
-def _check(spec: str, cond: bool, message: str):
+def _check(spec: str, cond: bool, message: str) -> None:
     if not cond:
         raise SyntheticSpecError(f"{spec!r}: {message}")
 

@@ -7,6 +7,7 @@ Rows are counted from 0 over the data rows of the file as read (the header is no
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -35,7 +36,7 @@ FEET_HINT = "values look like feet: pass --units ft"
 POSITION_SPEED_RATIO_BAND = (0.6, 1.6)
 
 
-def _fmt(value) -> str:
+def _fmt(value: Any) -> str:
     try:
         return f"{float(value):.6g}"
     except (TypeError, ValueError):

@@ -22,7 +22,7 @@ from mixedplatoon.env.module_env import make_core, spaces_for
 from mixedplatoon.units import ENERGY_WEIGHT_F
 
 
-def _seed_rows(seed, n: int):
+def _seed_rows(seed: Any, n: int) -> list[int] | None:
     if seed is None:
         return None
     if isinstance(seed, int | np.integer):

@@ -18,7 +18,7 @@ BETTER_RTOL = 1e-6  # "better than ctg" means lower by more than float round-off
 BEYOND_LIMIT = "beyond limit"
 
 
-def _finite(x) -> bool:
+def _finite(x: object) -> bool:
     return isinstance(x, (int, float, np.number)) and not isinstance(x, bool) and \
         bool(np.isfinite(x))
 

@@ -35,6 +35,7 @@ from mixedplatoon.experiments import common as C
 from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 if TYPE_CHECKING:
+    from mixedplatoon.data.model import FieldPlatoon
     from mixedplatoon.metrics import RunMetrics
     from mixedplatoon.physics.rollout import LeaderProfiles
 
@@ -88,7 +89,7 @@ def score_metrics(metrics: RunMetrics) -> dict:
     }
 
 
-def _profiles(ids: Sequence[str]):
+def _profiles(ids: Sequence[str]) -> LeaderProfiles:
     from mixedplatoon.data import leader_profiles, resolve_leaders
 
     return leader_profiles(resolve_leaders(",".join(ids)))
@@ -406,7 +407,7 @@ def frontier_series(d: dict, k: int) -> dict:
             "curves": {k_: v for k_, v in curves.items() if v}}
 
 
-def _row(label: str, k: int, r: dict, **extra) -> dict:
+def _row(label: str, k: int, r: dict, **extra: Any) -> dict:
     row = {"controller": label, "k": k, "n_platoons": r.get("n_leaders"),
            "n_collided": r.get("n_collided"), "last_dampening_ratio": r.get("dr_last"),
            "running_cost": r.get("running_cost"), "comfort_cost": r.get("comfort_cost"),
@@ -420,7 +421,9 @@ def _row(label: str, k: int, r: dict, **extra) -> dict:
     return row
 
 
-def _assemble(per_k, floor, field, leaders, quick, engine, h, weights, grid) -> dict:
+def _assemble(per_k: dict, floor: dict, field: dict | None, leaders: Sequence[FieldPlatoon],
+              quick: bool, engine: str, h: C.Harness, weights: Sequence[float],
+              grid: Sequence[tuple[float, float, float]]) -> dict:
     rows, comps, notes = [], [], list(h.notes)
     for k, d in per_k.items():
         for name, r in d["controllers"].items():

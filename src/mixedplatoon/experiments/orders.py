@@ -174,7 +174,7 @@ def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal", s
     return C.write_outputs(out, NAME, result, table)
 
 
-def _mean_dicts(dicts) -> dict[str, list]:
+def _mean_dicts(dicts: Sequence[dict[str, list]]) -> dict[str, list]:
     dicts = [d for d in dicts if d]
     if not dicts:
         return {}

@@ -20,6 +20,7 @@ from mixedplatoon.data import chains, heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments.field import field_rollout
 from mixedplatoon.metrics import evaluate
+from mixedplatoon.physics.rollout import Rollout
 from mixedplatoon.units import DT_S, MIN_LEADER_DURATION_S, equilibrium_spacing_m, m_to_ft
 
 NAME = "six_vehicle"
@@ -118,12 +119,12 @@ def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
     return C.write_outputs(out, NAME, result, pd.concat(frames, ignore_index=True))
 
 
-def _dv(r) -> np.ndarray:
+def _dv(r: Rollout) -> np.ndarray:
     """(V-1, T) v_{i-1} - v_i of platoon 0."""
     return (r.speed[0, :, :-1] - r.speed[0, :, 1:]).T
 
 
-def _dd_ft(r) -> np.ndarray:
+def _dd_ft(r: Rollout) -> np.ndarray:
     """(V-1, T) spacing deviation (eq. 3) of platoon 0 in ft, over its valid samples."""
     n = int(r.n_samples[0])
     sp = r.position[0, :n, :-1] - r.position[0, :n, 1:]

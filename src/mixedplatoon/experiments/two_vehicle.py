@@ -18,6 +18,7 @@ import numpy as np
 import pandas as pd
 
 from mixedplatoon.data import heldout_leaders, leader_profiles
+from mixedplatoon.data.model import VehicleTrack
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments.field import field_rollout
 from mixedplatoon.metrics import evaluate
@@ -106,5 +107,5 @@ def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
     return C.write_outputs(out, NAME, result, pd.concat(frames, ignore_index=True))
 
 
-def _track(v) -> dict:
+def _track(v: VehicleTrack) -> dict:
     return {"position_m": v.position_m, "speed_mps": v.speed_mps, "accel_mps2": v.accel_mps2}

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import types
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -136,7 +137,8 @@ def _scalar_ops() -> dict:
             "where": _where}
 
 
-def _rebind(ops: dict, wrap=None) -> types.SimpleNamespace:
+def _rebind(ops: dict, wrap: Callable[[Callable], Callable] | None = None
+            ) -> types.SimpleNamespace:
     namespace = dict(globals())
     namespace.update(ops)
     for name in _FORMULAS:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
@@ -55,11 +55,12 @@ CARD_SCHEMA: dict[str, tuple[str, str, str]] = {
 }
 
 
-def _is_number(x) -> bool:
+def _is_number(x: object) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def _fail(where: str, name: str, message: str, cls: type[CardError] | None = None):
+def _fail(where: str, name: str, message: str, cls: type[CardError] | None = None
+          ) -> NoReturn:
     if cls is None:
         cls = ActionCardError if name.startswith("action_") else CardError
     raise cls(f"{where}: field {name!r} {message}")
@@ -74,7 +75,7 @@ def _check_number(where, name, x, low=None, strict=False):
         _fail(where, name, f"must be {'>' if strict else '>='} {low}, got {x!r}")
 
 
-def _check_field(where: str, name: str, kind: str, x, card: Mapping) -> None:
+def _check_field(where: str, name: str, kind: str, x: Any, card: Mapping) -> None:
     if kind == "format":
         if x != MODULE_FORMAT:
             _fail(where, name, f"is {x!r}: not a mixedplatoon module card ({MODULE_FORMAT})")
@@ -169,7 +170,7 @@ def check_action_fields(card: dict, where: str = "model card") -> tuple[str, dic
     if gains is None:
         _fail(where, "action_gains", "is missing (prior gains, residual bound, safety cap)")
     _check_field(where, "action_gains", "gains", gains, card)
-    return str(variant), dict(gains)  # type: ignore[arg-type]  # checked: an object
+    return str(variant), dict(gains)  # _check_field: an object
 
 
 def check_tensors(tensors: Mapping[str, np.ndarray], card: dict, where: str

@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 
 from mixedplatoon.physics.rollout import Rollout  # noqa: E402
@@ -27,7 +29,7 @@ from mixedplatoon.topology import vehicle_roles as roles  # noqa: E402
 ROLE_COLOURS = {"leader": "black", "cav": "tab:blue", "hdv": "tab:orange"}
 
 
-def _platoon_arrays(rollout: Rollout, platoon: int):
+def _platoon_arrays(rollout: Rollout, platoon: int) -> tuple[int, np.ndarray]:
     if not 0 <= platoon < rollout.speed.shape[0]:
         raise ValueError(f"platoon {platoon} out of range 0..{rollout.speed.shape[0] - 1}")
     n = int(rollout.n_samples[platoon])
@@ -35,7 +37,7 @@ def _platoon_arrays(rollout: Rollout, platoon: int):
     return n, t
 
 
-def _vehicle_labels(topology) -> list[str]:
+def _vehicle_labels(topology: Sequence[int]) -> list[str]:
     return ["L"] + [("C" if r == "cav" else "H") + str(i) for i, r in
                     enumerate(roles(topology)[1:], start=1)]
 
@@ -110,7 +112,7 @@ def plot_traces(rollout: Rollout, path: str | os.PathLike, platoon: int = 0,
     return save_figure(fig, path, dpi)
 
 
-def _mark_collision(ax, rollout: Rollout, platoon: int) -> None:
+def _mark_collision(ax: Axes, rollout: Rollout, platoon: int) -> None:
     step = int(rollout.collision_step[platoon])
     if step >= 0:
         ax.axvline(rollout.time_s[step], color="red", lw=1.2, ls="--")

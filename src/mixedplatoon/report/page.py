@@ -12,6 +12,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from mixedplatoon.fileio import atomic_write_text
 
@@ -43,7 +44,7 @@ KNOWN_CAUSES = {
 }
 
 
-def _fmt(x, unit: str = "") -> str:
+def _fmt(x: Any, unit: str = "") -> str:
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "n/a"
     if isinstance(x, bool):
@@ -245,7 +246,8 @@ def figure_list_html(results: Mapping[str, Mapping], out_dir: Path) -> str:
             + "</ol></section>")
 
 
-def _frontier_figures(name: str, results: Mapping[str, Mapping], out: Path):
+def _frontier_figures(name: str, results: Mapping[str, Mapping], out: Path
+                      ) -> tuple[tuple[Path, str], ...]:
     k = FRONTIER_ON_PAGES.get(name)
     lim = results.get("limits") or {}
     fig = f"figures/frontier_k{k}.png"

@@ -28,7 +28,7 @@ import math
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mixedplatoon.fileio import atomic_write_text
 from mixedplatoon.train.build import build_venv, core_of, make_model, torch_single_thread, vecnorm
@@ -47,6 +47,10 @@ from mixedplatoon.train.episode_log import (
 )
 from mixedplatoon.train.presets import TrainPreset, get_preset
 from mixedplatoon.units import DT_S
+
+if TYPE_CHECKING:
+    from mixedplatoon.env.leaders import LeaderPool
+    from mixedplatoon.physics.rollout import LeaderProfiles
 
 __all__ = ["CSV_FIELDS", "CheckpointError", "ResumeError", "TrainResult", "TrainingInterrupted",
            "build_venv", "latest_checkpoint", "make_model", "save_checkpoint", "train_module"]
@@ -257,8 +261,8 @@ def train_module(k: int, out_dir: str | Path, preset: str | TrainPreset = "defau
                        int(model.num_timesteps), len(rewards), final, wall, module_path, notes)
 
 
-def _guided_leaders(pool, p: TrainPreset, energy_weight, seed, out: Path, guide_policy,
-                    progress):
+def _guided_leaders(pool: LeaderPool, p: TrainPreset, energy_weight: float, seed: int, out: Path,
+                    guide_policy: str | Path | None, progress: bool) -> LeaderProfiles:
     """Trajectories of an under-trained M_1 (given, or trained here for guide_timesteps)."""
     from mixedplatoon.train.export import load_policy
     from mixedplatoon.train.guided import guided_profiles

@@ -77,7 +77,8 @@ def plan_controllers(controllers: ControllerNames, safety: bool, skip_missing: b
     return plan
 
 
-def _cell_key(controller, cond: Condition, topology, engine, hdv, n_leaders, seed) -> dict:
+def _cell_key(controller: str, cond: Condition, topology: str, engine: str, hdv: str,
+              n_leaders: int | None, seed: int) -> dict:
     return {"experiment": NAME, "controller": controller, "condition": cond.to_dict(),
             "topology": topology, "engine": engine, "hdv": hdv, "n_leaders": n_leaders,
             "seed": seed}

@@ -9,7 +9,7 @@ from mixedplatoon.experiments.robustness.conditions import TITLE
 
 
 # ------------------------------------------------------------------------------ text output
-def _f(x, fmt: str = ".3f") -> str:
+def _f(x: float | None, fmt: str = ".3f") -> str:
     return "-" if x is None else format(x, fmt)
 
 

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from mixedplatoon.experiments.string_stability.sweep import (
     DEFAULT_TOLERANCE,
@@ -21,13 +22,13 @@ if TYPE_CHECKING:  # pandas loads when a table is made
 
 
 # ----------------------------------------------------------------------------------- outputs
-def _nanmax(a) -> float:
+def _nanmax(a: npt.ArrayLike) -> float:
     """max ignoring NaN; NaN when nothing is left (then every '<=' verdict is False)."""
     a = np.asarray(a, dtype=float)
     return float(np.nanmax(a)) if np.isfinite(a).any() else float("nan")
 
 
-def _argmax_f(a, freqs) -> float:
+def _argmax_f(a: npt.ArrayLike, freqs: np.ndarray) -> float:
     a = np.asarray(a, dtype=float)
     return float(freqs[int(np.nanargmax(a))]) if np.isfinite(a).any() else float("nan")
 

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixedplatoon.arraytypes import ArrayLike
 from mixedplatoon.physics.hdv.base import DelayLine, check_fields, per_follower, steps_of
 from mixedplatoon.physics.idm import MIN_GAP_EPS_M, IDMParams, idm_equilibrium_gap
 
@@ -156,6 +157,6 @@ class HDMStepper:
         return c["max_accel_mps2"] * (1.0 - free - total * self.inv_norm)
 
 
-def _col(value, j: int):
+def _col(value: ArrayLike, j: int) -> ArrayLike:
     """Followers j..N of a per-follower (B, N) parameter; a float stays a float."""
     return value[:, j - 1:] if isinstance(value, np.ndarray) else value

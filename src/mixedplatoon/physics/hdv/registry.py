@@ -153,7 +153,7 @@ def hdv_preset(model: str = DEFAULT_MODEL, preset: str = DEFAULT_PRESET) -> Any:
                         f"{', '.join(preset_names(m.name))} or tau=<s> (a fitted reaction time)")
 
 
-def _candidate(model: str, tau_text: str, preset: str):
+def _candidate(model: str, tau_text: str, preset: str) -> Any:
     """The global fit at reaction time tau among the shipped rule's candidates (for HDM: with
     the chosen anticipation depth)."""
     data = calibrated_file(model)
