@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -241,14 +242,14 @@ def evaluate(rollout: Rollout, reference: str | Sequence[int] = "platoon") -> Ru
 class _quiet_nan_warnings:
     """Silence 'mean of empty slice' for platoons whose indexes are all NaN (0 valid steps)."""
 
-    def __enter__(self):
+    def __enter__(self) -> None:
         import warnings
 
         self._ctx = warnings.catch_warnings()
         self._ctx.__enter__()
         warnings.simplefilter("ignore", RuntimeWarning)
 
-    def __exit__(self, *exc):
+    def __exit__(self, *exc: Any) -> None:
         return self._ctx.__exit__(*exc)
 
 

@@ -133,7 +133,7 @@ def run_tasks(
     bar = progress_bar(total=len(tasks), desc=desc, unit=unit, quiet=None if progress else True)
     bar.skip(len(tasks) - len(todo), "finished in an earlier run")
 
-    def finish(i, value):
+    def finish(i: int, value: Any) -> None:
         results[i] = value
         if store is not None:
             store.put(tasks[i], value)

@@ -159,7 +159,7 @@ def calibrate(platoons: Sequence[FieldPlatoon], bounds: dict | None = None, seed
     t0 = time.perf_counter()
     evals = {"n": 0}
 
-    def objective(x):
+    def objective(x: np.ndarray) -> float | np.ndarray:
         evals["n"] += 1 if np.ndim(x) == 1 else np.shape(x)[1]
         r = gap_rmse(batch, x)
         return r if np.ndim(x) == 2 else float(r[0])

@@ -103,14 +103,14 @@ def choose_default(files: dict[str, dict], heldout_gate: dict[str, bool]) -> str
     """The default HDV model: among the models whose training-chosen set (rule above) passes
     the issue's fixed held-out gate (``heldout_gate``: calibration.validate criteria, reported,
     never tuned on), the one with the lowest TRAINING rule score; IDM if none passes."""
-    def chosen(data):
+    def chosen(data: dict) -> dict:
         return next(c for c in data["rule"]["candidates"] if c["setting"] == data["rule"]["chosen"])
 
     ok = {m: float(chosen(d)["score"]) for m, d in files.items() if heldout_gate.get(m)}
     return min(ok, key=lambda m: ok[m]) if ok else "idm"
 
 
-def _with(params, **kw):
+def _with(params: Any, **kw: Any) -> Any:
     return type(params)(**{f.name: kw.get(f.name, getattr(params, f.name))
                            for f in fields(params)})
 

@@ -121,7 +121,7 @@ def torch_actor(path: str | Path, include_prior: bool = True
             if prior is not None:  # self.has_prior
                 self.register_buffer("prior", torch.as_tensor(prior.T, dtype=torch.float64))
 
-        def forward(self, obs):
+        def forward(self, obs: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
             x = obs
             if self.normalized:
                 x = torch.clamp((obs - self.mean) / self.std, -self.clip, self.clip)

@@ -132,7 +132,7 @@ def format_table(records: list[dict]) -> str:
     units = (f"{'':>3} {'':<6} {'':>6} {'ft2':>8} {'ft2/s4':>8} {'':>8} "
              f"{'ml/s':>6} {'m/s':>6} {'m/s':>6} {'m':>7} {'s':>6} {'':>4}")
 
-    def f(x, spec):
+    def f(x: float | None, spec: str) -> str:
         return format(x, spec) if x is not None else "-"
 
     lines = [head, units]
@@ -294,7 +294,7 @@ def command(topology: tuple[int, ...], leader_spec: str, controller: str, idm_na
     click.echo(format_table(records))
     status = (f"COLLISION at t = {payload['collision_time_s']:.1f} s (indexes cover the "
               f"{payload['valid_steps']} steps before it)" if collided else "no collision")
-    def fmt(x, spec):
+    def fmt(x: float | None, spec: str) -> str:
         return format(x, spec) if x is not None else "-"
 
     click.echo(f"followers: DR {fmt(plat['dampening_ratio'], '.3f')}, running cost "

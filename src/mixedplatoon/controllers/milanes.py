@@ -141,7 +141,7 @@ class SumoACC:
     dt_s: float = DT_S
     name: str = "acc"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self.spacing = _check_spacing(self.spacing)
         # hysteresis state and CAV columns, sized by reset (empty until then)
         self._gap_mode: np.ndarray = np.zeros((0, 0), dtype=bool)
@@ -254,7 +254,7 @@ class SumoCACC:
     dt_s: float = DT_S
     name: str = "cacc"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self.spacing = _check_spacing(self.spacing)
         self.acc = SumoACC(
             time_gap_s=self.acc_time_gap_s,

@@ -49,6 +49,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from mixedplatoon.arraytypes import ArrayLike
 from mixedplatoon.physics.rollout import Observation
 from mixedplatoon.topology import Subsystem, decompose, parse_topology
 from mixedplatoon.units import (
@@ -116,7 +117,7 @@ class _SubsystemQP:
         # --- cost residuals r = R z + r0: dd (k H), dv (k H), a (k H) ---
         rows, cols, vals = [], [], []
 
-        def add(r, c, val):
+        def add(r: ArrayLike, c: ArrayLike, val: ArrayLike) -> None:
             rows.append(np.asarray(r).ravel())
             cols.append(np.asarray(c).ravel())
             vals.append(np.broadcast_to(np.asarray(val, dtype=float), np.shape(r)).ravel())
@@ -249,7 +250,7 @@ class MPCController:
     osqp_settings: dict = field(default_factory=dict)
     name: str = "mpc"
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         key = self.leader_prediction.strip().lower()
         if key not in LEADER_PREDICTIONS:
             raise ValueError(

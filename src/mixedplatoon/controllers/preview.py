@@ -131,10 +131,13 @@ def solve_preview(position_m: np.ndarray, speed_mps: np.ndarray, k: int,
     if out is None:  # the hard time gap is infeasible behind this record
         out = _solve(xl, vl, k, w, leader_length_m, dt_s, a_min, a_max, vmax, None, True,
                      leader_id)
+        assert out is not None  # the soft problem raises PreviewError instead
     return out
 
 
-def _solve(xl, vl, k, w, leader_length, dt, a_min, a_max, vmax, warm, soft, leader_id):
+def _solve(xl: np.ndarray, vl: np.ndarray, k: int, w: np.ndarray, leader_length: float, dt: float,
+           a_min: float, a_max: float, vmax: float, warm: np.ndarray | None, soft: bool,
+           leader_id: str) -> tuple[PreviewPlan, np.ndarray] | None:
     import osqp
 
     n = xl.size
@@ -197,7 +200,8 @@ def _solve(xl, vl, k, w, leader_length, dt, a_min, a_max, vmax, warm, soft, lead
     blocks_r, blocks_c, blocks_v, lo, hi = [], [], [], [], []
     n_rows = 0
 
-    def add(cols_vals, low, high):
+    def add(cols_vals: Sequence[tuple[Index, ArrayLike]], low: ArrayLike, high: ArrayLike
+            ) -> None:
         nonlocal n_rows
         size = np.size(low)
         rows = n_rows + np.arange(size)

@@ -92,7 +92,7 @@ def _piecewise(knots_t: list[float], knots_v: list[float], time_s: np.ndarray) -
     return np.interp(time_s, np.asarray(knots_t), np.asarray(knots_v))
 
 
-def _brake_speed(spec, p, time_s):
+def _brake_speed(spec: str, p: dict, time_s: np.ndarray) -> np.ndarray:
     _check_speed_drop(spec, p)
     _check(spec, p["cruise"] >= 0 and p["hold"] >= 0, "cruise and hold must be >= 0 s")
     t0 = p["cruise"]
@@ -104,7 +104,7 @@ def _brake_speed(spec, p, time_s):
                       [p["speed"], p["speed"], p["low"], p["low"], p["speed"], p["speed"]], time_s)
 
 
-def _sine_speed(spec, p, time_s):
+def _sine_speed(spec: str, p: dict, time_s: np.ndarray) -> np.ndarray:
     _check(spec, p["period"] > 0, f"period={p['period']} must be > 0 s")
     _check(spec, 0 <= p["amplitude"] <= p["speed"],
            f"amplitude={p['amplitude']} must be in [0, speed={p['speed']}] (speed stays >= 0)")
@@ -116,7 +116,7 @@ def _sine_speed(spec, p, time_s):
     return p["speed"] + p["amplitude"] * np.sin(2 * np.pi * phase / p["period"])
 
 
-def _stopgo_speed(spec, p, time_s):
+def _stopgo_speed(spec: str, p: dict, time_s: np.ndarray) -> np.ndarray:
     _check_speed_drop(spec, p)
     _check(spec, p["cruise"] > 0 and p["hold"] >= 0, "cruise must be > 0 s and hold >= 0 s")
     drop = p["speed"] - p["low"]

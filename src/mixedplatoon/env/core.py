@@ -125,7 +125,7 @@ class ModuleCore:
             return pool
         return pool.take(np.flatnonzero(ok))
 
-    def _alloc(self):
+    def _alloc(self) -> None:
         b, k = self.num_envs, self.k
         self.seeds = np.zeros(b, np.uint64)
         self.episode = np.full(b, -1, np.int64)

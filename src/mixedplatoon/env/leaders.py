@@ -76,7 +76,7 @@ class LeaderPool:
         """Both pools in one padded array set (other's rows after self's)."""
         t = max(self.speed_mps.shape[1], other.speed_mps.shape[1])
 
-        def pad(a, b):
+        def pad(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             out = []
             for arr in (a, b):
                 extra = t - arr.shape[1]

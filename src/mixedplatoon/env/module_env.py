@@ -129,7 +129,7 @@ class ModuleEnv(gym.Env):
             obs = self.core.reset()
         return obs[0], self._info()
 
-    def _info(self):
+    def _info(self) -> dict[str, Any]:
         c = self.core
         return {"leader": c.pool.ids[c.leader[0]] if c.pool.ids else int(c.leader[0]),
                 "offset": int(c.offset[0]), "episode": int(c.episode[0])}

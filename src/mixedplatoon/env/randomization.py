@@ -44,7 +44,7 @@ class DomainRandomization:
     mode: str = "joint"  # 'joint' | 'one'
     nominal_prob: float = 0.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for name in FAMILIES:
             rng = getattr(self, name)
             try:
@@ -96,7 +96,7 @@ class DomainRandomization:
         plus ``seed`` (int64: the noise / loss generator's seed, SimulationOptions.seed)."""
         h = np.asarray(h, dtype=np.uint64)
 
-        def uniform(salt):
+        def uniform(salt: str) -> np.ndarray:
             return (splitmix64(h ^ _SALT[salt]) >> np.uint64(11)).astype(np.float64) * 2.0**-53
 
         out = {}

@@ -70,7 +70,7 @@ class RewardConfig:
     barrier_time_gap_s: float = 0.8  # g_b
     barrier_weight: float = 1.0  # w_b
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.variant not in REWARD_VARIANTS:
             raise RewardError(
                 f"unknown reward variant {self.variant!r}: use one of {', '.join(REWARD_VARIANTS)}"

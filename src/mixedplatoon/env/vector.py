@@ -86,6 +86,7 @@ class ModuleVectorEnv(VectorEnv):
 _SB3VecEnv: Any
 try:  # the SB3 adapter is optional: the gymnasium side works without stable-baselines3
     from stable_baselines3.common.vec_env.base_vec_env import VecEnv as _SB3VecEnv
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
 except ImportError:  # pragma: no cover
     _SB3VecEnv = None
 
@@ -115,7 +116,7 @@ if _SB3VecEnv is not None:
             self._actions: Any = None  # set by step_async (SB3 passes an array)
             self._episode_seeded = False
 
-        def reset(self):
+        def reset(self) -> np.ndarray:
             seeds = [s for s in self._seeds]
             if all(s is not None for s in seeds):
                 obs = self.core.reset(seeds=seeds)
@@ -133,7 +134,7 @@ if _SB3VecEnv is not None:
         def step_async(self, actions: Any) -> None:
             self._actions = actions
 
-        def step_wait(self):
+        def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
             obs, reward, term, trunc, info = self.core.step(self._actions)
             done = term | trunc
             infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
@@ -149,17 +150,19 @@ if _SB3VecEnv is not None:
                 obs = self.core.reset(mask=done)
             return obs, reward.astype(np.float32), done, infos
 
-        def close(self):
+        def close(self) -> None:
             return None
 
-        def get_attr(self, attr_name, indices=None):
+        def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
             return [getattr(self, attr_name)] * len(self._get_indices(indices))
 
-        def set_attr(self, attr_name, value, indices=None):
+        def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
             setattr(self, attr_name, value)
 
-        def env_method(self, method_name, *method_args, indices=None, **method_kwargs):
+        def env_method(self, method_name: str, *method_args: Any, indices: VecEnvIndices = None,
+                       **method_kwargs: Any) -> list[Any]:
             raise NotImplementedError("ModuleVecEnv has no per-environment objects")
 
-        def env_is_wrapped(self, wrapper_class, indices=None):
+        def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None
+                           ) -> list[bool]:
             return [False] * len(self._get_indices(indices))

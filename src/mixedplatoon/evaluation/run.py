@@ -21,7 +21,7 @@ from mixedplatoon.evaluation.inputs import (
 from mixedplatoon.evaluation.sections import field_section, section
 from mixedplatoon.evaluation.targets import check_targets
 from mixedplatoon.experiments import common as C
-from mixedplatoon.metrics import evaluate
+from mixedplatoon.metrics import RunMetrics, evaluate
 
 
 def harness(engine: str, hdv: Any = None) -> C.Harness:
@@ -66,7 +66,7 @@ def evaluate_module(k: int | str, strategy: str = "cooperative",
     ctrl = module_controller(k, strategy, energy_weight, preset, module_file, modules_dir)
     topo = (0,) * k
 
-    def run(name, plats):
+    def run(name: str, plats: Sequence[FieldPlatoon]) -> RunMetrics:
         lp = leader_profiles(list(plats))
         if name == "module":
             c = module_controller(k, strategy, energy_weight, preset, module_file, modules_dir)

@@ -23,7 +23,8 @@ def _finite(x: object) -> bool:
         bool(np.isfinite(x))
 
 
-def _row(name, value, target, passed, unit="", note=""):
+def _row(name: str, value: float | None, target: float | None, passed: bool | None,
+         unit: str = "", note: str = "") -> dict:
     if passed and not (_finite(value) and _finite(target)):
         passed, note = False, f"no finite value ({value}): never a pass"
     return {"target": name, "value": value, "threshold": target, "unit": unit,

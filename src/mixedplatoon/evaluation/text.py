@@ -6,7 +6,7 @@ from __future__ import annotations
 from mixedplatoon.evaluation.sections import last_vehicle
 
 
-def _f(x, spec=".3f"):
+def _f(x: float | None, spec: str = ".3f") -> str:
     return "-" if x is None else format(x, spec)
 
 

@@ -21,7 +21,7 @@ import pandas as pd
 from mixedplatoon.data import chains, heldout_leaders, leader_profiles
 from mixedplatoon.experiments import common as C
 from mixedplatoon.experiments.field import field_rollout
-from mixedplatoon.metrics import evaluate
+from mixedplatoon.metrics import RunMetrics, evaluate
 from mixedplatoon.units import MIN_LEADER_DURATION_S
 
 NAME = "generalisation"
@@ -57,7 +57,8 @@ def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
         topo = "0" * k
         krows: dict[str, dict[str, Any]] = {}
 
-        def add(label, m, _k=k, _krows=krows, **extra):
+        def add(label: str, m: RunMetrics, _k: int = k, _krows: dict = krows, **extra: Any
+                ) -> None:
             row = C.summary_row(label, m, k=_k, **extra)
             _krows[label] = row
             rows.append(row)
@@ -139,7 +140,7 @@ def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
     comps = []
     r5 = {r["controller"]: r for r in rows if r["k"] == 5}
     if r5:
-        def pos(key, i):
+        def pos(key: str, i: int) -> dict[str, float | None]:
             return {(module if n == per_k[5]["main"] else n): C.vehicle_mean(r, key, i)
                     for n, r in r5.items() if not n.startswith(f"{module}:")
                     or n == per_k[5]["main"]}
@@ -154,7 +155,7 @@ def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
                                main=module)
     names = sorted({n for k in sizes for n in per_k[k]["reductions_vs_field"]})
 
-    def min_over_k(name, keys):
+    def min_over_k(name: str, keys: Sequence[str]) -> float | None:
         vals = [per_k[k]["reductions_vs_field"].get(name, {}).get(key) for k in sizes
                 for key in keys]
         vals = [v for v in vals if v is not None]

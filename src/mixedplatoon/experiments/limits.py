@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -243,7 +243,7 @@ def run(out_dir: str | Path, *, quick: bool = False, engine: str = "internal",
     grid = linear_grid(quick)
     store = CellStore(out / "cells")
 
-    def cells(fn, tasks, desc):
+    def cells(fn: Callable[..., Any], tasks: Sequence[dict], desc: str) -> list[Any]:
         return run_tasks(fn, tasks, workers=workers, ray_address=ray_address, store=store,
                          desc=desc, progress=progress)
 

@@ -124,13 +124,13 @@ _BACKENDS: dict[str, types.SimpleNamespace] = {}
 
 
 def _scalar_ops() -> dict:
-    def _min(a, b):
+    def _min(a: float, b: float) -> float:
         return a if a < b else b
 
-    def _clamp(x, c):
+    def _clamp(x: float, c: float) -> float:
         return x if x > c else c
 
-    def _where(cond, x, y):
+    def _where(cond: bool, x: float, y: float) -> float:
         return x if cond else y
 
     return {"floor": math.floor, "sqrt": math.sqrt, "minimum": _min, "clamp_min": _clamp,

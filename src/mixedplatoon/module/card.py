@@ -66,7 +66,8 @@ def _fail(where: str, name: str, message: str, cls: type[CardError] | None = Non
     raise cls(f"{where}: field {name!r} {message}")
 
 
-def _check_number(where, name, x, low=None, strict=False):
+def _check_number(where: str, name: str, x: Any, low: float | None = None, strict: bool = False
+                  ) -> None:
     if not _is_number(x):
         _fail(where, name, f"must be a number, got {x!r}")
     if not math.isfinite(x):

@@ -41,7 +41,7 @@ class HistorySpec:
     horizon_s: float = 5.0  # H: how far back (s)
     sample_s: float = 0.5  # spacing of the samples (s), a whole number of steps
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         h, s = float(self.horizon_s), float(self.sample_s)
         if not np.isfinite(h) or h <= 0:
             raise HistoryError(f"history length H must be > 0 s, got {self.horizon_s} s")

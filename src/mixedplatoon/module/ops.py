@@ -19,7 +19,8 @@ from mixedplatoon.module.errors import ActionError, ObservationError
 # module.spec builds on this file).
 
 
-def _state(speed, gap, dv, dd):
+def _state(speed: ArrayLike, gap: ArrayLike, dv: ArrayLike, dd: ArrayLike
+           ) -> tuple[np.ndarray, list[np.ndarray]]:
     speed = np.asarray(speed, dtype=float)
     if speed.ndim != 2:
         raise ObservationError(f"state arrays must be (B, k), got speed of shape {speed.shape}")

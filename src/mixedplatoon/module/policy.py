@@ -59,7 +59,7 @@ class NumpyPolicy(CardPolicy):
     module_spec: ModuleSpec | None = None  # None: read from the card
     _relu: bool = field(init=False, default=False)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.activation not in ("tanh", "relu"):
             raise ModuleError(f"{self.path}: unknown activation {self.activation!r}")
         self._relu = self.activation == "relu"

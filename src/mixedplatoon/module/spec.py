@@ -73,7 +73,7 @@ class ObservationLayout:
     accel_scale_mps2: float = ACCEL_SCALE_MPS2
     extra: tuple[str, ...] = ()
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.variant in LEGACY_OBS_VARIANTS:
             object.__setattr__(self, "variant", LEGACY_OBS_VARIANTS[self.variant])
         if self.variant not in OBS_VARIANTS:
@@ -147,7 +147,7 @@ class ActionSpec:
     safety_guard: bool = True  # cap the total by module.cap (braking-distance bound)
     guard_margin_m: float = 0.5  # its margin m (smallest worst-case bumper gap)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if self.variant not in ACTION_VARIANTS:
             raise ActionError(
                 f"unknown action variant {self.variant!r}: use one of {', '.join(ACTION_VARIANTS)}"
@@ -213,7 +213,7 @@ class ModuleSpec:
     observation: ObservationLayout = field(default_factory=ObservationLayout)
     action: ActionSpec = field(default_factory=ActionSpec)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         if isinstance(self.k, bool) or not isinstance(self.k, (int, np.integer)) or \
                 not 1 <= int(self.k) <= MAX_MODULE_SIZE:
             raise ModuleError(f"module size k must be an integer 1..{MAX_MODULE_SIZE}, "

@@ -30,7 +30,7 @@ class IDMParams:
     comfort_decel_mps2: float | np.ndarray = 1.67  # b
     delta: float | np.ndarray = 4.0
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for f in fields(self):
             value = np.asarray(getattr(self, f.name), dtype=float)
             if not np.all(np.isfinite(value)) or np.any(value <= 0):

@@ -19,6 +19,7 @@ import numpy as np
 
 from mixedplatoon.experiments import catalog
 from mixedplatoon.fileio import atomic_write_json
+from mixedplatoon.physics.rollout import Controller, Observation
 from mixedplatoon.units import DT_S, MIN_LEADER_DURATION_S
 
 
@@ -38,10 +39,11 @@ def measure_latency(controllers: Any, k: int = 5, steps: int = 300) -> list[dict
         times: list[int] = []
 
         class Timed:
-            def reset(self, b, topo, _c=ctrl):
+            def reset(self, b: int, topo: tuple[int, ...], _c: Controller = ctrl) -> None:
                 _c.reset(b, topo)
 
-            def __call__(self, obs, _c=ctrl, _t=times):
+            def __call__(self, obs: Observation, _c: Controller = ctrl, _t: list[int] = times
+                         ) -> np.ndarray:
                 t0 = time.perf_counter_ns()
                 out = _c(obs)
                 _t.append(time.perf_counter_ns() - t0)

@@ -85,7 +85,7 @@ class TrainPreset:
     notes: str = ""
     extra: dict = field(default_factory=dict)
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         self.history_spec()  # a bad history setting fails here, named (env.history)
 
     def budget(self, k: int) -> int:

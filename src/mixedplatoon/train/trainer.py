@@ -209,12 +209,12 @@ def train_module(k: int, out_dir: str | Path, preset: str | TrainPreset = "defau
            "checkpoint_every": every, "stop_after": stop_after_updates, "log": log,
            "max_episodes": max_episodes, "warmup": int(p.policy_warmup_updates)}
 
-    def save(iteration):
+    def save(iteration: int) -> None:
         log.flush()
         save_checkpoint(out, model, venv, {
             "iteration": iteration, "csv_rows": log.episodes, "wall_s": log.wall_s()})
 
-    def heartbeat():
+    def heartbeat() -> None:
         wall_file.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(wall_file, f"{log.wall_s():.3f}\n")
 

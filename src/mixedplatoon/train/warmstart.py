@@ -23,6 +23,8 @@ from mixedplatoon.module.spec import ActionSpec
 from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2
 
 if TYPE_CHECKING:
+    import torch
+
     from mixedplatoon.env.core import ModuleCore
 
 
@@ -70,7 +72,7 @@ def ppo_mean_action(model: Any) -> tuple[list[Any], Callable[[Any], Any]]:
     PPO MlpPolicy."""
     pol = model.policy
 
-    def mean_action(batch):
+    def mean_action(batch: torch.Tensor) -> torch.Tensor:
         feats = pol.extract_features(batch, pol.pi_features_extractor)
         return pol.action_net(pol.mlp_extractor.forward_actor(feats))
 

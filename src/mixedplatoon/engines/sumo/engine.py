@@ -221,7 +221,7 @@ def _run(libsumo: Any, leaders: LeaderProfiles, platoons: SumoPlatoons,
     get_pos, get_speed, set_speed = veh.getLanePosition, veh.getSpeed, veh.setSpeed
     lanes = [f"e{pb}_0" for pb in range(b)]
 
-    def read():
+    def read() -> tuple[np.ndarray, np.ndarray]:
         x = np.fromiter(map(get_pos, flat_ids), float, n).reshape(b, v_count) + offset[:, None]
         v = np.fromiter(map(get_speed, flat_ids), float, n).reshape(b, v_count)
         return x, v

@@ -85,12 +85,12 @@ def cell_metrics(rollout: Rollout, safety_report: SafetyReport | None = None) ->
     ok = ~collided
     okp = plat[ok]
 
-    def worst(col):
+    def worst(col: str) -> float | None:
         v = okp[col].to_numpy(float)
         v = v[np.isfinite(v)]
         return _num(v.min()) if v.size else None
 
-    def mean(col):
+    def mean(col: str) -> float | None:
         v = okp[col].to_numpy(float)
         v = v[np.isfinite(v)]
         return _num(v.mean()) if v.size else None

@@ -85,7 +85,7 @@ class Condition:
     duration_s: float = 60.0
     quick: bool = False
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         for k, _ in self.options:
             if k not in _OPTION_FIELDS or k in ("seed", "dt_s"):
                 raise RobustnessError(f"condition {self.name}: {k!r} is not a SimulationOptions "

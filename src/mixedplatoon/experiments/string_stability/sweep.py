@@ -48,7 +48,7 @@ class SweepConfig:
     dt_s: float = DT_S
     tolerance: float = DEFAULT_TOLERANCE
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         checks = [
             (0 < self.f_min_hz <= self.f_max_hz, "need 0 < f_min_hz <= f_max_hz"),
             (self.f_max_hz < 0.5 / self.dt_s, f"f_max_hz must be below Nyquist {0.5 / self.dt_s}"),

@@ -33,7 +33,7 @@ class FVDParams:
     sensitivity_per_s: float | np.ndarray = 0.41  # kappa
     relative_speed_gain_per_s: float | np.ndarray = 0.5  # lambda
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self, NAME)
 
 

@@ -37,7 +37,7 @@ class GippsParams:
     min_gap_m: float | np.ndarray = 2.0  # s0: bumper-gap margin at standstill
     reaction_time_s: float = 1.0  # tau
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self, NAME)
 
 

@@ -55,7 +55,7 @@ class HDMParams:
     inverse_ttc_error_per_s: float | np.ndarray = 0.0  # r_c
     error_correlation_time_s: float = 20.0  # tau_tilde
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self, NAME, allow_zero=("reaction_time_s", "temporal_anticipation",
                                              "gap_error_rel", "inverse_ttc_error_per_s"),
                      integer=("anticipated_vehicles",))
