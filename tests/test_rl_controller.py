@@ -177,7 +177,9 @@ def test_shipped_modules_load_and_match_their_cards(preset):
             assert card["energy_weight"] == f
             assert card["seed"] == card.get("seed_selection", {}).get("seed", 0)
             want = {"default": "residual-ctgff", "scratch": "direct-capped"}.get(preset, "direct")
-            if preset == "paper" and f > 0 and k >= 2:  # safety cap from M_2 (train.presets)
+            # safety cap from M_2 (train.presets); the paper M_k^0 of the Table-1 preset (no
+            # deviations in their card) are not capped
+            if preset == "paper" and k >= 2 and (f > 0 or "deviations_from_paper" in card):
                 want = "direct-capped"
             assert pol.action.variant == want
             assert path.with_suffix(".episodes.csv").exists()
