@@ -229,3 +229,25 @@ def test_sensitivity_driver_seed_spread_by_hand():
     lines = table_lines({"rows": rows, "driver_spread": spread})
     assert lines[0].endswith("| gipps:calibrated | gipps:calibrated+drivers spread |")
     assert lines[2] == "| e | q | 1.00 | 4.00 | 2.50 | 9.00 | 1.00 / 2.50 / 4.00 |"
+
+
+def test_sensitivity_section_runs_its_reduced_set_in_quick_mode(tmp_path):
+    import json
+
+    from mixedplatoon.experiments import hdv_sensitivity as S
+
+    res = S.run(tmp_path, quick=True, controllers="ctg", max_leaders=1)
+    assert res["specs"] == list(S.QUICK_SPECS) and res["experiments"] == list(S.QUICK_EXPERIMENTS)
+    assert set(res["long_platoon_collisions"]) == set(S.QUICK_SPECS)
+    assert any(n.startswith("reduced set (reproduce --quick)") for n in res["notes"])
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["experiment"] == "hdv_sensitivity" and saved["rows"] == res["rows"]
+    assert set(S.QUICK_SPECS) < set(S.FULL_SPECS)
+
+
+def test_sensitivity_spread_needs_every_seed():
+    from mixedplatoon.experiments.hdv_sensitivity import driver_spread
+
+    rows = [{"hdv": f"gipps:calibrated+drivers={s}", "experiment": "e", "quantity": q,
+             "project": 1.0 + s} for s in (0, 1) for q in ("both", f"only{s}")]
+    assert [r["quantity"] for r in driver_spread(rows)] == ["both"]

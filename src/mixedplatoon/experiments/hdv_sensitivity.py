@@ -25,8 +25,9 @@ TITLE = "Headline numbers under each HDV model, reaction time and driver seed"
 EXPERIMENTS = ("long_platoon", "penetration", "orders")
 # heterogeneous-driver seeds whose spread the section states
 DRIVER_SEEDS = (0, 1, 2)
-# reproduce --quick: the default and the closest-to-field model, long platoon only (budget)
-QUICK_SPECS = ("idm:calibrated", "gipps:calibrated")
+# reproduce --quick (its 3-minute budget): the model closest to the field, long platoon only;
+# the default's own numbers are the long_platoon section's
+QUICK_SPECS = ("gipps:calibrated",)
 QUICK_EXPERIMENTS = ("long_platoon",)
 FULL_SPECS = ("idm:calibrated", "gipps:calibrated", "gipps:tau=0.8", "gipps:tau=1",
               "hdm:calibrated", "fvd:calibrated",
@@ -41,6 +42,7 @@ def _folder(spec: str) -> str:
 
 def run(out_dir: str | Path, *, quick: bool = False, specs: Sequence[str] | None = None,
         experiments: Sequence[str] | None = None, workers: int = 1,
+        controllers: Sequence[str] | str | None = None, max_leaders: int | None = None,
         skip_missing: bool = False, log: Callable[[str], object] | None = None) -> dict:
     from mixedplatoon.experiments import catalog
     from mixedplatoon.physics.hdv.registry import hdv_spec
@@ -54,7 +56,8 @@ def run(out_dir: str | Path, *, quick: bool = False, specs: Sequence[str] | None
     for spec in specs:
         for name in experiments:
             opts = {"quick": True, "hdv": spec, "skip_missing": skip_missing,
-                    "workers": workers, "figures": False}
+                    "workers": workers, "figures": False, "controllers": controllers,
+                    "max_leaders": max_leaders}
             opts = {k: v for k, v in opts.items() if k in catalog.options_of(name)}
             result = catalog.run(name, out / _folder(spec) / name, **opts)
             for c in result.get("comparisons", []):
@@ -72,8 +75,7 @@ def run(out_dir: str | Path, *, quick: bool = False, specs: Sequence[str] | None
         "0-1; MPC on fewer leaders): a sensitivity check, not the other sections' numbers",
         ("reduced set (reproduce --quick): " if quick else "full set: ") + ", ".join(specs)
         + "; experiments: " + ", ".join(experiments),
-        "'vs IDM platoon' in a quantity's name means the all-HDV platoon of that column's "
-        "model",
+        "'vs HDV platoon' means the all-HDV platoon of that column's model",
         "collisions in the long-platoon runs (all controllers and the HDV platoon): "
         + ", ".join(f"{s} {n}" for s, n in collisions.items()),
     ]
@@ -91,16 +93,21 @@ def run(out_dir: str | Path, *, quick: bool = False, specs: Sequence[str] | None
 
 
 def driver_spread(rows: Sequence[dict]) -> list[dict]:
-    """min / mean / max over the '+drivers=SEED' columns of the same base spec, per quantity."""
+    """min / mean / max over the '+drivers=SEED' columns of the same base spec, per quantity
+    that every seed has (a 'best classical' line can name another controller per seed)."""
     groups: dict[tuple[str, str, str], list[float]] = {}
+    seeds: dict[str, set[str]] = {}
     for r in rows:
-        base, plus, _ = r["hdv"].partition("+drivers=")
-        if plus and isinstance(r["project"], (int, float)):
-            groups.setdefault((base + "+drivers", r["experiment"], r["quantity"]),
-                              []).append(float(r["project"]))
-    return [{"hdv": f"{spec} (seed spread, n={len(v)})", "experiment": exp, "quantity": q,
-             "project": f"{min(v):.2f} / {np.mean(v):.2f} / {max(v):.2f}", "paper": None,
-             "unit": "%"} for (spec, exp, q), v in groups.items()]
+        base, plus, seed = r["hdv"].partition("+drivers=")
+        if plus:
+            seeds.setdefault(base, set()).add(seed)
+            if isinstance(r["project"], (int, float)):
+                groups.setdefault((base, r["experiment"], r["quantity"]),
+                                  []).append(float(r["project"]))
+    return [{"hdv": f"{base}+drivers (seed spread, n={len(v)})", "experiment": exp,
+             "quantity": q, "project": f"{min(v):.2f} / {np.mean(v):.2f} / {max(v):.2f}",
+             "paper": None, "unit": "%"}
+            for (base, exp, q), v in groups.items() if len(v) == len(seeds[base]) > 1]
 
 
 def table_lines(data: dict) -> list[str]:

@@ -49,6 +49,7 @@ def run(out_dir: str | Path, *, quick: bool = False, figures: bool = True) -> di
                    collisions_15=lp["collisions"],
                    meets_default_criteria=r["criteria"]["all"])
         rows.append(row)
+    passing = [spec for spec, r in res["models"].items() if r["criteria"]["all"]]
     counts = ", ".join(f"{k}: {v[1]}" for k, v in sorted(fld["chain"].items(),
                                                              key=lambda kv: int(kv[0])))
     notes = [
@@ -58,8 +59,13 @@ def run(out_dir: str | Path, *, quick: bool = False, figures: bool = True) -> di
         f"default criteria: per-link DR within {TOL_DR_LINK} and chain positions 2-4 within "
         f"{TOL_DR_CHAIN} of the field, gap RMSE no worse than idm:calibrated, no collision "
         "behind any held-out leader",
-        f"default HDV of the other sections: {DEFAULT_SPEC}, chosen by the training-data rule "
-        "(docs/hdv_models.md); the held-out numbers here are reported, never tuned on",
+        f"default HDV of the other sections: {DEFAULT_SPEC}, chosen by the pre-stated rule "
+        "(docs/hdv_models.md: the lowest training score among the models that pass the "
+        "criteria, the calibrated IDM if none does); the held-out numbers here are reported, "
+        "never tuned on",
+        ("models meeting every criterion: " + ", ".join(passing)) if passing else
+        "no model meets every criterion on the held-out split: the default is the rule's "
+        "fallback, not a validated model",
         "no field chain has 15 vehicles: where the paper compares k CAVs with k recorded "
         "humans beyond the longest chain, the stand-in is the default HDV platoon",
     ]

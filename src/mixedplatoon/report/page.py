@@ -170,7 +170,7 @@ def section_html(name: str, result: Mapping, exp_dir: Path,
                          f"<li>{html.escape(b)}</li>" for b in beats[:30]) + "</ul>"
                      + (f"<p>... and {len(beats) - 30} more (metrics.json).</p>"
                         if len(beats) > 30 else ""))
-    elif not rl_missing and name not in ("training_curves", "hdv_validation"):
+    elif not rl_missing and name not in ("training_curves", "hdv_validation", "hdv_sensitivity"):
         parts.append("<p class='rl'>No classical controller beats the RL modules on the "
                      "indexes checked here.</p>")
     cols = result.get("table_columns") or TABLE_COLUMNS.get(
