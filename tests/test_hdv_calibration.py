@@ -251,3 +251,16 @@ def test_sensitivity_spread_needs_every_seed():
     rows = [{"hdv": f"gipps:calibrated+drivers={s}", "experiment": "e", "quantity": q,
              "project": 1.0 + s} for s in (0, 1) for q in ("both", f"only{s}")]
     assert [r["quantity"] for r in driver_spread(rows)] == ["both"]
+
+
+def test_population_with_a_bad_safety_screen_is_a_named_error(monkeypatch):
+    from mixedplatoon.physics.hdv import registry
+    from mixedplatoon.physics.hdv.base import HDVModelError
+
+    good = registry.calibrated_file("gipps")
+    for kept in ([0, 10_000], "all", [1.5]):
+        bad = {**good, "population": {**good["population"],
+                                      "safety_screen": {"kept": kept}}}
+        monkeypatch.setattr(registry, "calibrated_file", lambda m, _b=bad: _b)
+        with pytest.raises(HDVModelError, match="safety_screen.kept must be a list"):
+            registry.resolve_hdv("gipps:calibrated+drivers=0")
