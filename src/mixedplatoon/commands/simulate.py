@@ -20,12 +20,15 @@ from mixedplatoon.physics.idm import IDM_PRESETS
 if TYPE_CHECKING:  # pandas loads when a run writes its table
     import pandas as pd
 
+    from mixedplatoon.data.model import FieldPlatoon
+    from mixedplatoon.physics.idm import IDMParams
     from mixedplatoon.physics.rollout import Rollout
 
 FALLBACK_IDM = "seta-lane2-quickfit"
 
 
-def _resolve(spec: str, duration_s: float | None, seed: int, units: str = "m"):
+def _resolve(spec: str, duration_s: float | None, seed: int, units: str = "m"
+             ) -> list[FieldPlatoon]:
     """Leader spec -> list of FieldPlatoon: synthetic specs here, data ids/paths via the data
     package's resolve_leaders (imported lazily)."""
     from mixedplatoon.data.model import DataError
@@ -53,7 +56,7 @@ def _resolve(spec: str, duration_s: float | None, seed: int, units: str = "m"):
     return platoons
 
 
-def _truncate(platoon, duration_s: float):
+def _truncate(platoon: FieldPlatoon, duration_s: float) -> FieldPlatoon:
     """The first duration_s seconds of a field platoon (leader kept, followers dropped)."""
     from dataclasses import replace
 
@@ -87,7 +90,7 @@ def delay_in_steps(delay_s: float, dt_s: float, duration_s: float) -> int:
     return steps
 
 
-def _idm(preset: str):
+def _idm(preset: str) -> tuple[IDMParams, str, str | None]:
     from mixedplatoon.physics.idm import idm_preset
 
     try:
@@ -129,7 +132,7 @@ def format_table(records: list[dict]) -> str:
     units = (f"{'':>3} {'':<6} {'':>6} {'ft2':>8} {'ft2/s4':>8} {'':>8} "
              f"{'ml/s':>6} {'m/s':>6} {'m/s':>6} {'m':>7} {'s':>6} {'':>4}")
 
-    def f(x, spec):
+    def f(x: float | None, spec: str) -> str:
         return format(x, spec) if x is not None else "-"
 
     lines = [head, units]
@@ -291,7 +294,7 @@ def command(topology: tuple[int, ...], leader_spec: str, controller: str, idm_na
     click.echo(format_table(records))
     status = (f"COLLISION at t = {payload['collision_time_s']:.1f} s (indexes cover the "
               f"{payload['valid_steps']} steps before it)" if collided else "no collision")
-    def fmt(x, spec):
+    def fmt(x: float | None, spec: str) -> str:
         return format(x, spec) if x is not None else "-"
 
     click.echo(f"followers: DR {fmt(plat['dampening_ratio'], '.3f')}, running cost "

@@ -18,12 +18,13 @@ BETTER_RTOL = 1e-6  # "better than ctg" means lower by more than float round-off
 BEYOND_LIMIT = "beyond limit"
 
 
-def _finite(x) -> bool:
+def _finite(x: object) -> bool:
     return isinstance(x, (int, float, np.number)) and not isinstance(x, bool) and \
         bool(np.isfinite(x))
 
 
-def _row(name, value, target, passed, unit="", note=""):
+def _row(name: str, value: float | None, target: float | None, passed: bool | None,
+         unit: str = "", note: str = "") -> dict:
     if passed and not (_finite(value) and _finite(target)):
         passed, note = False, f"no finite value ({value}): never a pass"
     return {"target": name, "value": value, "threshold": target, "unit": unit,

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import types
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -123,20 +124,21 @@ _BACKENDS: dict[str, types.SimpleNamespace] = {}
 
 
 def _scalar_ops() -> dict:
-    def _min(a, b):
+    def _min(a: float, b: float) -> float:
         return a if a < b else b
 
-    def _clamp(x, c):
+    def _clamp(x: float, c: float) -> float:
         return x if x > c else c
 
-    def _where(cond, x, y):
+    def _where(cond: bool, x: float, y: float) -> float:
         return x if cond else y
 
     return {"floor": math.floor, "sqrt": math.sqrt, "minimum": _min, "clamp_min": _clamp,
             "where": _where}
 
 
-def _rebind(ops: dict, wrap=None) -> types.SimpleNamespace:
+def _rebind(ops: dict, wrap: Callable[[Callable], Callable] | None = None
+            ) -> types.SimpleNamespace:
     namespace = dict(globals())
     namespace.update(ops)
     for name in _FORMULAS:

@@ -41,7 +41,7 @@ class HistorySpec:
     horizon_s: float = 5.0  # H: how far back (s)
     sample_s: float = 0.5  # spacing of the samples (s), a whole number of steps
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         h, s = float(self.horizon_s), float(self.sample_s)
         if not np.isfinite(h) or h <= 0:
             raise HistoryError(f"history length H must be > 0 s, got {self.horizon_s} s")
@@ -115,6 +115,20 @@ class LeaderHistory:
         self.fresh = np.ones(b, bool)  # no value seen yet in this episode
         self.lags = spec.stride * np.arange(spec.n_samples, 0, -1)  # oldest first
         self.rows = np.arange(b)
+
+    STATE = ("speed", "accel", "head", "last_step", "fresh")  # what a checkpoint must hold
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        """Copies of the buffers (a training checkpoint holds them: resuming mid-episode
+        continues with the same past)."""
+        return {name: getattr(self, name).copy() for name in self.STATE}
+
+    def set_state(self, state: dict[str, np.ndarray]) -> None:
+        for name in self.STATE:
+            cur, new = getattr(self, name), np.asarray(state[name])
+            if cur.shape != new.shape:
+                raise ValueError(f"leader history {name}: shape {new.shape} != {cur.shape}")
+            cur[...] = new
 
     def mark_fresh(self, mask: np.ndarray) -> None:
         """These rows start a new episode: their next observation is their first."""

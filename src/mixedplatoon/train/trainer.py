@@ -26,9 +26,10 @@ import dataclasses
 import json
 import math
 import sys
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mixedplatoon.fileio import atomic_write_text
 from mixedplatoon.train.build import build_venv, core_of, make_model, torch_single_thread, vecnorm
@@ -47,6 +48,10 @@ from mixedplatoon.train.episode_log import (
 )
 from mixedplatoon.train.presets import TrainPreset, get_preset
 from mixedplatoon.units import DT_S
+
+if TYPE_CHECKING:
+    from mixedplatoon.env.leaders import LeaderPool
+    from mixedplatoon.physics.rollout import LeaderProfiles
 
 __all__ = ["CSV_FIELDS", "CheckpointError", "ResumeError", "TrainResult", "TrainingInterrupted",
            "build_venv", "latest_checkpoint", "make_model", "save_checkpoint", "train_module"]
@@ -147,6 +152,7 @@ def train_module(k: int, out_dir: str | Path, preset: str | TrainPreset = "defau
     ``resume`` the run continues from the newest intact checkpoint in ``out_dir`` and reaches
     the same final state as an uninterrupted run with the same seed.
     """
+    started = time.perf_counter()  # the wall time includes the setup (guide M_1, warm start)
     torch_single_thread()
     from stable_baselines3.common.logger import configure
 
@@ -187,6 +193,7 @@ def train_module(k: int, out_dir: str | Path, preset: str | TrainPreset = "defau
             raise ResumeError(f"--resume: {exc}") from exc
     if resume:  # time spent after the last checkpoint (or before the first) counts too
         meta0["wall_s"] = max(float(meta0["wall_s"]), _read_wall(wall_file))
+    meta0["wall_s"] = float(meta0["wall_s"]) + (time.perf_counter() - started)
     fmt = ["csv"]
     try:
         import tensorboard  # noqa: F401
@@ -202,12 +209,12 @@ def train_module(k: int, out_dir: str | Path, preset: str | TrainPreset = "defau
            "checkpoint_every": every, "stop_after": stop_after_updates, "log": log,
            "max_episodes": max_episodes, "warmup": int(p.policy_warmup_updates)}
 
-    def save(iteration):
+    def save(iteration: int) -> None:
         log.flush()
         save_checkpoint(out, model, venv, {
             "iteration": iteration, "csv_rows": log.episodes, "wall_s": log.wall_s()})
 
-    def heartbeat():
+    def heartbeat() -> None:
         wall_file.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(wall_file, f"{log.wall_s():.3f}\n")
 
@@ -257,8 +264,8 @@ def train_module(k: int, out_dir: str | Path, preset: str | TrainPreset = "defau
                        int(model.num_timesteps), len(rewards), final, wall, module_path, notes)
 
 
-def _guided_leaders(pool, p: TrainPreset, energy_weight, seed, out: Path, guide_policy,
-                    progress):
+def _guided_leaders(pool: LeaderPool, p: TrainPreset, energy_weight: float, seed: int, out: Path,
+                    guide_policy: str | Path | None, progress: bool) -> LeaderProfiles:
     """Trajectories of an under-trained M_1 (given, or trained here for guide_timesteps)."""
     from mixedplatoon.train.export import load_policy
     from mixedplatoon.train.guided import guided_profiles

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from mixedplatoon.arraytypes import ArrayLike
 from mixedplatoon.physics.hdv.base import DelayLine, check_fields, per_follower, steps_of
 from mixedplatoon.physics.idm import MIN_GAP_EPS_M, IDMParams, idm_equilibrium_gap
 
@@ -54,7 +55,7 @@ class HDMParams:
     inverse_ttc_error_per_s: float | np.ndarray = 0.0  # r_c
     error_correlation_time_s: float = 20.0  # tau_tilde
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         check_fields(self, NAME, allow_zero=("reaction_time_s", "temporal_anticipation",
                                              "gap_error_rel", "inverse_ttc_error_per_s"),
                      integer=("anticipated_vehicles",))
@@ -156,6 +157,6 @@ class HDMStepper:
         return c["max_accel_mps2"] * (1.0 - free - total * self.inv_norm)
 
 
-def _col(value, j: int):
+def _col(value: ArrayLike, j: int) -> ArrayLike:
     """Followers j..N of a per-follower (B, N) parameter; a float stays a float."""
     return value[:, j - 1:] if isinstance(value, np.ndarray) else value
