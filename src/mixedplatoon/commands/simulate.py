@@ -125,6 +125,10 @@ def trajectories_frame(rollout: Rollout, platoon: int = 0) -> pd.DataFrame:
     })
 
 
+def _fmt(x: float | None, spec: str) -> str:
+    return format(x, spec) if x is not None else "-"
+
+
 def format_table(records: list[dict]) -> str:
     """A short per-vehicle table for the terminal."""
     head = (f"{'veh':>3} {'role':<6} {'DR':>6} {'ctrl':>8} {'comfort':>8} {'running':>8} "
@@ -132,17 +136,14 @@ def format_table(records: list[dict]) -> str:
     units = (f"{'':>3} {'':<6} {'':>6} {'ft2':>8} {'ft2/s4':>8} {'':>8} "
              f"{'ml/s':>6} {'m/s':>6} {'m/s':>6} {'m':>7} {'s':>6} {'':>4}")
 
-    def f(x: float | None, spec: str) -> str:
-        return format(x, spec) if x is not None else "-"
-
     lines = [head, units]
     for r in records:
         lines.append(
-            f"{r['index']:>3} {r['role']:<6} {f(r['dampening_ratio'], '6.3f'):>6} "
-            f"{f(r['control_efficiency_cost'], '8.2f'):>8} {f(r['comfort_cost'], '8.3f'):>8} "
-            f"{f(r['running_cost'], '8.2f'):>8} {f(r['fuel_ml_per_s'], '6.3f'):>6} "
-            f"{f(r['mean_speed_mps'], '6.2f'):>6} {f(r['min_speed_mps'], '6.2f'):>6} "
-            f"{f(r['min_gap_m'], '7.2f'):>7} {f(r['min_time_gap_s'], '6.2f'):>6} "
+            f"{r['index']:>3} {r['role']:<6} {_fmt(r['dampening_ratio'], '6.3f'):>6} "
+            f"{_fmt(r['control_efficiency_cost'], '8.2f'):>8} {_fmt(r['comfort_cost'], '8.3f'):>8} "
+            f"{_fmt(r['running_cost'], '8.2f'):>8} {_fmt(r['fuel_ml_per_s'], '6.3f'):>6} "
+            f"{_fmt(r['mean_speed_mps'], '6.2f'):>6} {_fmt(r['min_speed_mps'], '6.2f'):>6} "
+            f"{_fmt(r['min_gap_m'], '7.2f'):>7} {_fmt(r['min_time_gap_s'], '6.2f'):>6} "
             f"{r['collisions']:>4}"
         )
     return "\n".join(lines)
@@ -294,11 +295,8 @@ def command(topology: tuple[int, ...], leader_spec: str, controller: str, idm_na
     click.echo(format_table(records))
     status = (f"COLLISION at t = {payload['collision_time_s']:.1f} s (indexes cover the "
               f"{payload['valid_steps']} steps before it)" if collided else "no collision")
-    def fmt(x: float | None, spec: str) -> str:
-        return format(x, spec) if x is not None else "-"
-
-    click.echo(f"followers: DR {fmt(plat['dampening_ratio'], '.3f')}, running cost "
-               f"{fmt(plat['running_cost'], '.2f')}, fuel "
-               f"{fmt(plat['fuel_ml_per_s'], '.3f')} ml/s, mean speed "
-               f"{fmt(plat['mean_speed_mps'], '.2f')} m/s; {status}")
+    click.echo(f"followers: DR {_fmt(plat['dampening_ratio'], '.3f')}, running cost "
+               f"{_fmt(plat['running_cost'], '.2f')}, fuel "
+               f"{_fmt(plat['fuel_ml_per_s'], '.3f')} ml/s, mean speed "
+               f"{_fmt(plat['mean_speed_mps'], '.2f')} m/s; {status}")
     click.echo(f"wrote {', '.join(written)} to {out_dir}")
