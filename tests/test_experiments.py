@@ -89,6 +89,21 @@ def test_field_rollout_pads_and_rejects_mixed_lengths():
 
 
 # ---------------------------------------------------------------------------- harness
+def test_controller_names_harness_and_robustness_share_the_parsing():
+    from mixedplatoon.experiments.robustness import RobustnessError
+    from mixedplatoon.experiments.robustness import check_controllers as robustness_names
+
+    # stripped, lower case, each once, in order; the harness always runs IDM and the field,
+    # robustness keeps 'idm' as a row of its own and drops only 'field'
+    assert C.check_controllers(" CTG,idm,field,acc+safety,ctg") == ("ctg", "acc+safety")
+    assert robustness_names(" CTG,idm,field,acc+safety,ctg") == ("ctg", "idm", "acc+safety")
+    assert C.check_controllers(None) == C.DEFAULT_CONTROLLERS
+    with pytest.raises(RobustnessError, match="no controller"):
+        robustness_names("field")
+    with pytest.raises(UnknownControllerError, match="'nope'.*or 'idm'"):
+        robustness_names(["ctg", "nope"])
+
+
 def test_unknown_controller_raises_and_unregistered_is_noted(monkeypatch):
     with pytest.raises(UnknownControllerError, match="nope"):
         C.check_controllers("ctg,nope")
