@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mixedplatoon.calibration import field
-from mixedplatoon.calibration.fit import fit_drivers, fit_global, pooled_rmse
+from mixedplatoon.calibration.fit import FIT_BOUNDS, fit_drivers, fit_global, pooled_rmse
 from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
 from mixedplatoon.data.records import consistent_track
 from mixedplatoon.engines.internal import simulate
@@ -264,3 +264,28 @@ def test_population_with_a_bad_safety_screen_is_a_named_error(monkeypatch):
         monkeypatch.setattr(registry, "calibrated_file", lambda m, _b=bad: _b)
         with pytest.raises(HDVModelError, match="safety_screen.kept must be a list"):
             registry.resolve_hdv("gipps:calibrated+drivers=0")
+
+
+def test_spectrum_term_keeps_known_parameters_and_matches_the_field_band_power():
+    from mixedplatoon.calibration.fit import band_power_rows
+
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((3, 400))
+    rows = band_power_rows(a, 350, 0.1)
+    assert rows == pytest.approx([field.band_power(r[:350], 0.1) for r in a], rel=1e-12)
+    true = TRUE["gipps"]
+    pairs = rollout_pairs(true)
+    tau = {"reaction_time_s": true.reaction_time_s}
+    # at the true parameters both terms vanish (bounds pinned to the truth)
+    pinned = {n: (getattr(true, n) * (1 - 1e-9), getattr(true, n) * (1 + 1e-9))
+              for n in FIT_BOUNDS["gipps"]}
+    at_truth = fit_global(pairs, "gipps", fixed=tau, bounds=pinned, generations=1, members=4,
+                          seed=1, spectrum_weight_m=1.0)
+    assert at_truth.rmse_m[0] < 1e-4
+    res = fit_global(pairs, "gipps", fixed=tau, generations=150, members=24, seed=1,
+                     spectrum_weight_m=0.1)
+    rel = {n: getattr(res.params[0], n) / getattr(true, n) - 1 for n in res.fitted}
+    assert all(abs(r) < 0.05 for r in rel.values()), rel
+    with pytest.raises(ValueError, match="spectrum_weight_m must be a finite number >= 0"):
+        fit_global(pairs, "gipps", fixed={"reaction_time_s": 0.8}, generations=1,
+                   spectrum_weight_m=-1.0)

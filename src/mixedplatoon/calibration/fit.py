@@ -46,6 +46,21 @@ FIT_BOUNDS["hdm"] = dict(FIT_BOUNDS["idm"])
 FIT_FIXED: dict[str, dict] = {"idm": {"delta": 4.0}, "gipps": {},
                               "hdm": {"delta": 4.0, "temporal_anticipation": True}, "fvd": {}}
 OBJECTIVE = "pooled bumper-gap RMSE (m) over the samples of the fitted pairs"
+# Optional acceleration-spectrum term (spectrum_weight_m > 0): + w * the group's mean over its
+# pairs of |ln(P_model / P_field)|, P = the follower's power of the mean-removed acceleration
+# in this band (the stop-and-go band of calibration.field), so that a fit also matches how
+# much of the leader's oscillation each follower passes on, not only his gaps.
+SPECTRUM_BAND_HZ = (0.02, 0.2)
+
+
+def band_power_rows(accel: np.ndarray, n_steps: int, dt_s: float,
+                    band: tuple[float, float] = SPECTRUM_BAND_HZ) -> np.ndarray:
+    """(R,) band power of rows of accelerations over their first n_steps samples."""
+    a = accel[:, :n_steps]
+    a = a - a.mean(axis=1, keepdims=True)
+    spec = np.abs(np.fft.rfft(a, axis=1)) ** 2
+    f = np.fft.rfftfreq(n_steps, dt_s)
+    return spec[:, (f >= band[0]) & (f <= band[1])].sum(axis=1)
 
 
 def leader_accel(batch: PairBatch) -> np.ndarray:
@@ -120,7 +135,8 @@ class FitResult:
 def fit_groups(platoons: Sequence[FieldPlatoon], model: str, groups: Sequence[Sequence[int]],
                fixed: dict | None = None, bounds: dict | None = None, seed: int = 42,
                generations: int = 60, members: int = 20, mutation: float = 0.9,
-               crossover: float = 0.9, polish: int | None = None) -> FitResult:
+               crossover: float = 0.9, polish: int | None = None,
+               spectrum_weight_m: float = 0.0) -> FitResult:
     """Seeded DE on every group of pair indices at once (see the module doc), then ``polish``
     generations (default generations // 3) of a local search: every member a Gaussian step
     around its group's best, step sizes shrinking geometrically from 10 % to 0.01 % of each
@@ -141,6 +157,17 @@ def fit_groups(platoons: Sequence[FieldPlatoon], model: str, groups: Sequence[Se
     samples = batch.mask.sum(-1)
     group_samples = np.bincount(group_of_row, weights=samples[pair_rows], minlength=n_g)
     rec = np.where(batch.mask, batch.recorded_gap_m, 0.0)
+    if not (np.isfinite(spectrum_weight_m) and spectrum_weight_m >= 0):
+        raise ValueError(f"spectrum_weight_m must be a finite number >= 0, got {spectrum_weight_m}")
+    steps = samples.astype(np.int64) - 1  # accelerations act between samples
+    if spectrum_weight_m > 0:
+        kept = [p for p in platoons if p.followers]
+        field_power = np.array([band_power_rows(p.followers[0].accel_mps2[None, :-1], int(n),
+                                                batch.dt_s)[0]
+                                for p, n in zip(kept, steps, strict=True)])
+        if np.any(field_power <= 0):
+            raise ValueError("spectrum term: a recorded follower has no acceleration power in "
+                             f"{SPECTRUM_BAND_HZ} Hz")
 
     def objective(pop: np.ndarray) -> np.ndarray:  # (G, P, K) -> (G, P)
         p_count = pop.shape[1]
@@ -149,14 +176,29 @@ def fit_groups(platoons: Sequence[FieldPlatoon], model: str, groups: Sequence[Se
         vals = pop[np.tile(group_of_row, p_count), np.repeat(np.arange(p_count),
                                                              pair_rows.size)]
         params = make_params(m.name, {n: vals[:, i] for i, n in enumerate(names)}, fixed)
-        gaps = simulate_followers(batch, rows, params, seed)
+        if spectrum_weight_m > 0:
+            gaps, _, accel = simulate_followers(batch, rows, params, seed, full=True)
+        else:
+            gaps = simulate_followers(batch, rows, params, seed)
         err = np.where(batch.mask[rows], gaps - rec[rows], 0.0)
         sq = (err * err).sum(-1)
         sq = np.where(np.isfinite(sq), sq, 1e12)
+        at = (np.repeat(np.arange(p_count), pair_rows.size), np.tile(group_of_row, p_count))
         per = np.zeros((p_count, n_g))
-        np.add.at(per, (np.repeat(np.arange(p_count), pair_rows.size),
-                        np.tile(group_of_row, p_count)), sq)
-        return np.sqrt(per.T / group_samples[:, None])
+        np.add.at(per, at, sq)
+        cost = np.sqrt(per.T / group_samples[:, None])
+        if spectrum_weight_m > 0:
+            log_ratio = np.empty(rows.size)
+            for pair in np.unique(rows):  # one FFT per recorded pair (its own length)
+                sel = rows == pair
+                power = band_power_rows(accel[sel], int(steps[pair]), batch.dt_s)
+                with np.errstate(divide="ignore"):
+                    log_ratio[sel] = np.abs(np.log(power / field_power[pair]))
+            log_ratio = np.where(np.isfinite(log_ratio), log_ratio, 1e6)
+            mis = np.zeros((p_count, n_g))
+            np.add.at(mis, at, log_ratio)
+            cost = cost + spectrum_weight_m * mis.T / group_sizes[:, None]
+        return cost
 
     rng = np.random.default_rng(seed)
     pop = lo + (hi - lo) * rng.random((n_g, members, k))

@@ -116,7 +116,8 @@ def _with(params: Any, **kw: Any) -> Any:
 
 
 def calibrate_model(model: str, train: SplitData, generations: int = 120, members: int = 24,
-                    seed: int = 42, drivers: bool = True, log: Any = print) -> dict:
+                    seed: int = 42, drivers: bool = True, log: Any = print,
+                    spectrum_weight_m: float = 0.0) -> dict:
     """The JSON of resources/hdv/<model>.json: chosen global set, the rule's table, population."""
     m = get_model(model)
     fld = field_summary(train)
@@ -130,10 +131,14 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
         else:
             if pair_key not in fits:
                 fits[pair_key] = fit_global(train.pairs, m.name, fixed=dict(pair_key),
+                                            spectrum_weight_m=spectrum_weight_m,
                                             generations=generations, members=members, seed=seed)
             res = fits[pair_key]
             params = _with(res.params[0], **setting)
-            rmse, secs = float(res.rmse_m[0]), res.seconds
+            # the fit's cost is the gap RMSE unless the spectrum term is on
+            rmse = (float(res.rmse_m[0]) if spectrum_weight_m == 0
+                    else pooled_rmse(train.pairs, params))
+            secs = res.seconds
         summary = model_summary(params, train)
         score, ok = rule_score(summary, fld)
         candidates.append({"setting": setting, "params": _plain(params), "train_fit_rmse_m": rmse,
@@ -151,7 +156,10 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
     params = get_model(m.name).params_type(**chosen["params"])
     out = {
         "model": m.name, "title": m.title, "params": chosen["params"],
-        "objective": "pooled bumper-gap RMSE (m) over all samples of the training pairs",
+        "objective": "pooled bumper-gap RMSE (m) over all samples of the training pairs"
+                     + (f" + {spectrum_weight_m:g} m x mean |ln(band power model / field)|"
+                        if spectrum_weight_m > 0 else ""),
+        "spectrum_weight_m": spectrum_weight_m,
         "bounds": {k: list(v) for k, v in FIT_BOUNDS[m.name].items()},
         "source": SOURCE, "split": "train (resources/split.json)",
         "end_trim_s": _loader_trims(), "n_pairs": len(train.pairs),
@@ -165,15 +173,17 @@ def calibrate_model(model: str, train: SplitData, generations: int = 120, member
     if drivers:
         fixed = {k: v for k, v in chosen["params"].items() if k not in FIT_BOUNDS[m.name]}
         pop = fit_drivers(train.pairs, m.name, fixed=fixed, generations=generations,
+                          spectrum_weight_m=spectrum_weight_m,
                           members=members, seed=seed)
         out["population"] = {
             "driver_ids": [g[0] for g in pop.group_ids],
             "params": {n: [float(getattr(p, n)) for p in pop.params] for n in pop.fitted},
             "fixed": _plain_dict(fixed),
-            "train_rmse_m": [float(r) for r in pop.rmse_m],
+            ("train_rmse_m" if spectrum_weight_m == 0 else "train_objective"):
+                [float(r) for r in pop.rmse_m],
             "seconds": round(pop.seconds, 1),
         }
-        log(f"{m.name}: {len(pop.params)} per-driver fits, median RMSE "
+        log(f"{m.name}: {len(pop.params)} per-driver fits, median objective "
             f"{np.median(pop.rmse_m):.3f} m, {pop.seconds:.0f} s")
         out["population"]["safety_screen"] = screen_population(out, train, log)
     return out

@@ -86,10 +86,14 @@ def group() -> None:
               help="DE population per fit (per driver for the population).")
 @click.option("--seed", type=int, default=42, show_default=True)
 @click.option("--no-drivers", is_flag=True, help="Skip the per-driver population fits.")
+@click.option("--spectrum-weight", "spectrum_weight_m", type=click.FloatRange(min=0.0),
+              default=0.0, show_default=True,
+              help="Weight (m) of the acceleration-spectrum term of the objective "
+                   "(calibration.fit; 0: gap RMSE only).")
 @click.option("--out", "--out-dir", "out_dir", type=OUT_DIR, default=None,
               help="Where to write <model>.json (default: the package's resources/hdv/).")
 def fit_command(models: tuple[str, ...], generations: int, members: int, seed: int,
-                no_drivers: bool, out_dir: Path | None) -> None:
+                no_drivers: bool, spectrum_weight_m: float, out_dir: Path | None) -> None:
     """Global and per-driver fits of each model on the training pairs (set A), the reaction
     time chosen by the training rule (docs/hdv_models.md); writes resources/hdv/<model>.json."""
     from mixedplatoon.calibration.rule import calibrate_model, split_data
@@ -99,7 +103,7 @@ def fit_command(models: tuple[str, ...], generations: int, members: int, seed: i
     train = split_data("train")
     for model in models or MODEL_CHOICES:
         data = calibrate_model(model, train, generations, members, seed, not no_drivers,
-                               log=click.echo)
+                               log=click.echo, spectrum_weight_m=spectrum_weight_m)
         path = atomic_write_json(out / f"{model}.json", data)
         click.echo(f"{model}: chosen {data['rule']['chosen']}, train RMSE "
                    f"{data['train_rmse_m']:.3f} m; wrote {path}")
