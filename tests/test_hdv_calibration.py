@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mixedplatoon.calibration import field
-from mixedplatoon.calibration.fit import fit_drivers, fit_global, pooled_rmse
+from mixedplatoon.calibration.fit import FIT_BOUNDS, fit_drivers, fit_global, pooled_rmse
 from mixedplatoon.data.model import FieldPlatoon, VehicleTrack
 from mixedplatoon.data.records import consistent_track
 from mixedplatoon.engines.internal import simulate
@@ -229,3 +229,63 @@ def test_sensitivity_driver_seed_spread_by_hand():
     lines = table_lines({"rows": rows, "driver_spread": spread})
     assert lines[0].endswith("| gipps:calibrated | gipps:calibrated+drivers spread |")
     assert lines[2] == "| e | q | 1.00 | 4.00 | 2.50 | 9.00 | 1.00 / 2.50 / 4.00 |"
+
+
+def test_sensitivity_section_runs_its_reduced_set_in_quick_mode(tmp_path):
+    import json
+
+    from mixedplatoon.experiments import hdv_sensitivity as S
+
+    res = S.run(tmp_path, quick=True, controllers="ctg", max_leaders=1)
+    assert res["specs"] == list(S.QUICK_SPECS) and res["experiments"] == list(S.QUICK_EXPERIMENTS)
+    assert set(res["long_platoon_collisions"]) == set(S.QUICK_SPECS)
+    assert any(n.startswith("reduced set (reproduce --quick)") for n in res["notes"])
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert saved["experiment"] == "hdv_sensitivity" and saved["rows"] == res["rows"]
+    assert set(S.QUICK_SPECS) < set(S.FULL_SPECS)
+
+
+def test_sensitivity_spread_needs_every_seed():
+    from mixedplatoon.experiments.hdv_sensitivity import driver_spread
+
+    rows = [{"hdv": f"gipps:calibrated+drivers={s}", "experiment": "e", "quantity": q,
+             "project": 1.0 + s} for s in (0, 1) for q in ("both", f"only{s}")]
+    assert [r["quantity"] for r in driver_spread(rows)] == ["both"]
+
+
+def test_population_with_a_bad_safety_screen_is_a_named_error(monkeypatch):
+    from mixedplatoon.physics.hdv import registry
+    from mixedplatoon.physics.hdv.base import HDVModelError
+
+    good = registry.calibrated_file("gipps")
+    for kept in ([0, 10_000], "all", [1.5]):
+        bad = {**good, "population": {**good["population"],
+                                      "safety_screen": {"kept": kept}}}
+        monkeypatch.setattr(registry, "calibrated_file", lambda m, _b=bad: _b)
+        with pytest.raises(HDVModelError, match="safety_screen.kept must be a list"):
+            registry.resolve_hdv("gipps:calibrated+drivers=0")
+
+
+def test_spectrum_term_keeps_known_parameters_and_matches_the_field_band_power():
+    from mixedplatoon.calibration.fit import band_power_rows
+
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((3, 400))
+    rows = band_power_rows(a, 350, 0.1)
+    assert rows == pytest.approx([field.band_power(r[:350], 0.1) for r in a], rel=1e-12)
+    true = TRUE["gipps"]
+    pairs = rollout_pairs(true)
+    tau = {"reaction_time_s": true.reaction_time_s}
+    # at the true parameters both terms vanish (bounds pinned to the truth)
+    pinned = {n: (getattr(true, n) * (1 - 1e-9), getattr(true, n) * (1 + 1e-9))
+              for n in FIT_BOUNDS["gipps"]}
+    at_truth = fit_global(pairs, "gipps", fixed=tau, bounds=pinned, generations=1, members=4,
+                          seed=1, spectrum_weight_m=1.0)
+    assert at_truth.rmse_m[0] < 1e-4
+    res = fit_global(pairs, "gipps", fixed=tau, generations=150, members=24, seed=1,
+                     spectrum_weight_m=0.1)
+    rel = {n: getattr(res.params[0], n) / getattr(true, n) - 1 for n in res.fitted}
+    assert all(abs(r) < 0.05 for r in rel.values()), rel
+    with pytest.raises(ValueError, match="spectrum_weight_m must be a finite number >= 0"):
+        fit_global(pairs, "gipps", fixed={"reaction_time_s": 0.8}, generations=1,
+                   spectrum_weight_m=-1.0)
