@@ -94,10 +94,10 @@ def main():
     print("|---|---|")
     print(f"| SB3 PPO, one plain ModuleEnv (n_steps 2048, batch 64, 10 epochs) | "
           f"{median(lambda: ppo_plain(k, 2048 * 3), r):,.0f} |")
-    print(f"| ours, preset paper (B = 4, n_steps 512, batch 512, 10 epochs) | "
-          f"{median(lambda: ppo_ours(k, PAPER, 2048 * 4), r):,.0f} |")
-    print(f"| ours, preset default (B = 64, n_steps 64, batch 1024, 5 epochs) | "
-          f"{median(lambda: ppo_ours(k, DEFAULT, 4096 * 6), r):,.0f} |")
+    for name, p, steps in (("paper", PAPER, 2048 * 4), ("default", DEFAULT, 4096 * 6)):
+        print(f"| ours, preset {name} (B = {p.n_envs}, n_steps {p.n_steps}, batch "
+              f"{p.batch_size}, {p.n_epochs} epochs) | "
+              f"{median(lambda p=p, steps=steps: ppo_ours(k, p, steps), r):,.0f} |")
 
 
 if __name__ == "__main__":
