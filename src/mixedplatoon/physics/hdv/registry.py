@@ -27,10 +27,12 @@ from mixedplatoon.physics.hdv.population import DriverPopulation
 from mixedplatoon.physics.idm import IDM_PRESETS, IDMParams, idm_preset
 
 # The default HDV of every experiment: calibration.rule.choose_default on the shipped fits
-# (docs/hdv_models.md). After the blind refit no model's training-chosen set passes the issue's
-# held-out gate (Gipps at tau = 1.2 s misses the per-link DR tolerance), so the rule's stated
-# fallback, the calibrated IDM, is the default; the others stay available by name.
-DEFAULT_MODEL = "idm"
+# (docs/hdv_models.md). The gap-only refit's Gipps (tau = 1.2 s) missed the per-link DR
+# tolerance; the Gipps fit with the acceleration-spectrum term (W = 1 m, tau = 1.4 s by the
+# training rule) passes the held-out gate and was confirmed on set B, unused by any fit, by a rule
+# registered before the run (docs/hdv_models.md, "Confirmation on set B"), so it is the shipped
+# `gipps:calibrated` and the default; the calibrated IDM stays available by name.
+DEFAULT_MODEL = "gipps"
 DEFAULT_PRESET = "calibrated"
 DEFAULT_SPEC = f"{DEFAULT_MODEL}:{DEFAULT_PRESET}"
 
