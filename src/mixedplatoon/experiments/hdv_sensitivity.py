@@ -25,11 +25,12 @@ TITLE = "Headline numbers under each HDV model, reaction time and driver seed"
 EXPERIMENTS = ("long_platoon", "penetration", "orders")
 # heterogeneous-driver seeds whose spread the section states
 DRIVER_SEEDS = (0, 1, 2)
-# reproduce --quick (its 3-minute budget): the model closest to the field, long platoon only;
-# the default's own numbers are the long_platoon section's
-QUICK_SPECS = ("gipps:calibrated",)
+# reproduce --quick (its 3-minute budget): the historic default, which damps far more than the
+# field, beside the default's own numbers (the long_platoon section's); long platoon only
+QUICK_SPECS = ("idm:calibrated",)
 QUICK_EXPERIMENTS = ("long_platoon",)
 FULL_SPECS = ("idm:calibrated", "gipps:calibrated", "gipps:tau=0.8", "gipps:tau=1",
+              "gipps:tau=1.2",
               "hdm:calibrated", "fvd:calibrated",
               *(f"gipps:calibrated+drivers={s}" for s in DRIVER_SEEDS))
 DEFAULT_SPECS = FULL_SPECS
