@@ -13,12 +13,12 @@ recorded pairs (the pair's follower leads, its leader broadcasts). k_ahead = 0 i
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 from pathlib import Path
 
 from mixedplatoon.baselines import write_linear_module
+from score_runs import emit_row
 from score_v2x import score, score_mixed
 
 
@@ -37,11 +37,7 @@ def main(argv=None):
                 else score(bases, args.split))
         for row in rows:
             row["run"] = Path(row["run"]).name
-            line = json.dumps(row)
-            print(line, flush=True)
-            if args.json:
-                with open(args.json, "a") as fh:
-                    fh.write(line + "\n")
+            emit_row(row, args.json)
 
 
 if __name__ == "__main__":

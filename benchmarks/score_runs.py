@@ -57,6 +57,15 @@ def score_run(run_dir: Path, split: str) -> dict:
     return row
 
 
+def emit_row(row: dict, json_path: Path | None) -> None:
+    """Print one result row as a JSON line and append it to ``json_path`` if given."""
+    line = json.dumps(row)
+    print(line, flush=True)
+    if json_path:
+        with open(json_path, "a") as fh:
+            fh.write(line + "\n")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--split", choices=("train", "heldout"), required=True)
@@ -64,12 +73,7 @@ def main(argv=None):
     ap.add_argument("runs", nargs="+", type=Path)
     args = ap.parse_args(argv)
     for d in args.runs:
-        row = score_run(d, args.split)
-        line = json.dumps(row)
-        print(line, flush=True)
-        if args.json:
-            with open(args.json, "a") as fh:
-                fh.write(line + "\n")
+        emit_row(score_run(d, args.split), args.json)
 
 
 if __name__ == "__main__":

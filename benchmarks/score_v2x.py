@@ -40,7 +40,7 @@ from mixedplatoon.metrics import evaluate
 from mixedplatoon.module.decision import compile_decision
 from mixedplatoon.module.v2x import RecordedAhead, uses_v2x
 from mixedplatoon.topology import parse_topology
-from score_runs import indexes
+from score_runs import emit_row, indexes
 
 SPLITS = {"train": "train", "heldout": "heldout"}
 
@@ -129,11 +129,7 @@ def main(argv=None):
     else:
         rows = score(args.runs, args.split)
     for row in rows:
-        line = json.dumps(row)
-        print(line, flush=True)
-        if args.json:
-            with open(args.json, "a") as fh:
-                fh.write(line + "\n")
+        emit_row(row, args.json)
 
 
 if __name__ == "__main__":

@@ -1,7 +1,6 @@
 """Anticipation inputs (env.history): alignment without look-ahead, named errors, and the
 determinism of a training run that uses them (with the behaviour-cloning warm start)."""
 
-import json
 
 import numpy as np
 import pytest
@@ -88,23 +87,13 @@ def test_bad_history_settings_are_named(h, s, msg):
         SCRATCH.override(history_s=h, history_sample_s=s)
 
 
-def test_training_with_history_and_warm_start_is_deterministic(tmp_path):
+def test_training_with_history_and_warm_start_is_deterministic(twin_training):
     leaders = synthetic_profiles(6, 300, seed=3)
     tiny = SCRATCH.override(n_envs=4, n_steps=32, batch_size=64, n_epochs=2, episode_steps=80,
                             policy_warmup_updates=1, history_s=1.0,
                             extra={"bc": {"gains": (0.3, 0.75, 0.3), "steps": 40,
                                           "epochs": 2, "batch_size": 64}})
-    runs = []
-    for name in ("a", "b"):
-        train_module(2, tmp_path / name, tiny, leaders=leaders, timesteps=256, seed=7,
-                     progress=False, plot=False)
-        runs.append(tmp_path / name)
-    from safetensors.numpy import load_file
-
-    wa, wb = (load_file(str(r / "module.safetensors")) for r in runs)
-    for key in wa:
-        np.testing.assert_array_equal(wa[key], wb[key], err_msg=key)
-    card = json.loads((runs[0] / "module.json").read_text())
+    card = twin_training(2, tiny, leaders)
     assert card["obs_extra"] == ["leader_history:H=1:s=0.5"]
     assert card["obs_dim"] == 4 * 2 + 1 + 2 + 4  # v2 for k = 2 + 2 speeds + 2 accels
     assert card["action_variant"] == "direct-capped"

@@ -3,7 +3,6 @@ subsystem leader. Hand-computed block values in the training env and in a simula
 platoon (through the CAV channel's delay), no look-ahead, one code path for env and
 simulation, named errors where no connected vehicle ahead exists, deterministic training."""
 
-import json
 
 import numpy as np
 import pytest
@@ -22,7 +21,6 @@ from mixedplatoon.physics.idm import IDMParams
 from mixedplatoon.physics.rollout import LeaderProfiles, Observation, SimulationOptions
 from mixedplatoon.topology import Subsystem
 from mixedplatoon.train.presets import get_preset
-from mixedplatoon.train.trainer import train_module
 from mixedplatoon.units import ACCEL_MAX_MPS2, DT_S
 
 SPEC = ModuleSpec(1, ObservationLayout("accels", extra=("v2x_ahead",)), ActionSpec())
@@ -208,21 +206,11 @@ def test_simulation_without_a_connected_vehicle_ahead_is_a_named_error(tmp_path,
         c.reset(1, (0,))
 
 
-def test_training_with_v2x_is_deterministic_and_named_in_the_card(tmp_path):
+def test_training_with_v2x_is_deterministic_and_named_in_the_card(twin_training):
     pool, _ = _pair(n=300)
     tiny = get_preset("anticipation-v2x").override(n_envs=4, n_steps=32, batch_size=64,
                                                    n_epochs=2, episode_steps=80)
-    runs = []
-    for name in ("a", "b"):
-        train_module(1, tmp_path / name, tiny, leaders=pool, timesteps=256, seed=7,
-                     progress=False, plot=False)
-        runs.append(tmp_path / name)
-    from safetensors.numpy import load_file
-
-    wa, wb = (load_file(str(r / "module.safetensors")) for r in runs)
-    for key in wa:
-        np.testing.assert_array_equal(wa[key], wb[key], err_msg=key)
-    card = json.loads((runs[0] / "module.json").read_text())
+    card = twin_training(1, tiny, pool)
     assert card["obs_extra"] == ["leader_history:H=5:s=0.5", "v2x_ahead"]
     assert card["obs_dim"] == N_BASE + 20 + 3
     assert ModuleSpec.from_card(card).obs_dim == card["obs_dim"]
