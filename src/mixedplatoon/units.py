@@ -29,6 +29,8 @@ STABILITY_WINDOW_STEPS = 50  # n_d (5 s)
 # The project's own sizes (docs/spec.md §3)
 MIN_LEADER_DURATION_S = 30.0  # shortest leader trajectory / common frames scored (Sec. 4.2.2)
 LONG_PLATOON_FOLLOWERS = 15  # followers of the long-platoon experiments (Sec. 4.3)
+OBS_SPEED_SCALE_MPS = 30.0  # observation columns: speeds / 30 m/s (module.spec, blocks)
+OBS_GAP_SCALE_M = 30.0  # observation columns: gaps and spacings / 30 m
 
 # Reward / cost weights (Table 2); they act on feet units.
 Q_SPACING = 1.0  # alpha_1 on dd^2 (ft^2)

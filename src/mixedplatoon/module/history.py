@@ -24,10 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mixedplatoon.module.errors import ObservationError
-from mixedplatoon.units import ACCEL_MAX_MPS2, DT_S
-
-SPEED_SCALE_MPS = 30.0  # as env.observation's v / 30
-
+from mixedplatoon.units import ACCEL_MAX_MPS2, DT_S, OBS_SPEED_SCALE_MPS
 
 BLOCK_PREFIX = "leader_history"
 
@@ -159,5 +156,5 @@ class LeaderHistory:
         """(B, 2 n): speeds / 30 then accelerations / a_max, at lags H ... s (oldest first)."""
         cols = (self.head[:, None] - self.lags[None, :]) % self.speed.shape[1]
         r = self.rows[:, None]
-        return np.concatenate([self.speed[r, cols] / SPEED_SCALE_MPS,
+        return np.concatenate([self.speed[r, cols] / OBS_SPEED_SCALE_MPS,
                                self.accel[r, cols] / ACCEL_MAX_MPS2], axis=1)

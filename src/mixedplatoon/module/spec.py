@@ -47,15 +47,21 @@ from mixedplatoon.module.errors import (
     ModuleError,
     ObservationError,
 )
-from mixedplatoon.units import ACCEL_MAX_MPS2, ACCEL_MIN_MPS2, MAX_MODULE_SIZE
+from mixedplatoon.units import (
+    ACCEL_MAX_MPS2,
+    ACCEL_MIN_MPS2,
+    MAX_MODULE_SIZE,
+    OBS_GAP_SCALE_M,
+    OBS_SPEED_SCALE_MPS,
+)
 
 __all__ = ["ACTION_VARIANTS", "MODULE_FORMAT", "OBS_VARIANTS", "ActionError", "ActionSpec",
            "CardError", "ModuleError", "ModuleSpec", "ObservationError", "ObservationLayout"]
 
 PER_CAV_FIELDS = ("v", "g", "dv", "dd")  # column order inside each CAV's block of 4
 
-SPEED_SCALE_MPS = 30.0
-GAP_SCALE_M = 30.0
+SPEED_SCALE_MPS = OBS_SPEED_SCALE_MPS
+GAP_SCALE_M = OBS_GAP_SCALE_M
 DV_SCALE_MPS = 5.0
 DD_SCALE_M = 10.0
 ACCEL_SCALE_MPS2 = ACCEL_MAX_MPS2

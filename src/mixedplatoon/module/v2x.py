@@ -33,11 +33,9 @@ import numpy as np
 
 from mixedplatoon.module.errors import ObservationError
 from mixedplatoon.topology import CAV
-from mixedplatoon.units import ACCEL_MAX_MPS2
+from mixedplatoon.units import ACCEL_MAX_MPS2, OBS_GAP_SCALE_M, OBS_SPEED_SCALE_MPS
 
 BLOCK_NAME = "v2x_ahead"
-SPEED_SCALE_MPS = 30.0  # as the layout's v / 30
-SPACING_SCALE_M = 30.0  # as the layout's g / 30
 N_COLUMNS = 3  # speed, latest acceleration, spacing to the subsystem leader
 
 
@@ -130,9 +128,9 @@ def _fill(state: None, out: np.ndarray, q: dict) -> None:
         raise V2XError(f"observation block {BLOCK_NAME!r} needs the broadcast of a connected "
                        "vehicle ahead of the subsystem leader, and none was given")
     speed, accel, spacing = got
-    out[:, 0] = speed / SPEED_SCALE_MPS
+    out[:, 0] = speed / OBS_SPEED_SCALE_MPS
     out[:, 1] = accel / ACCEL_MAX_MPS2
-    out[:, 2] = spacing / SPACING_SCALE_M
+    out[:, 2] = spacing / OBS_GAP_SCALE_M
 
 
 def block_parts() -> dict:
