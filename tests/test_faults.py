@@ -310,3 +310,56 @@ def test_local_ray_workers_die_with_their_parent(tmp_path):
     out = tmp_path / "sweep"
     _orphan_check([*SLOW_SWEEP, "--ray-address", "local", "--out", str(out)], "ray::_call",
                   1, tmp_path / "log")
+
+
+_FAKE_DRIVER = """
+import subprocess, sys, time
+from mixedplatoon.worker_lifetime import local_ray_reaper
+reaper = local_ray_reaper()
+time.sleep(1.0)  # the reaper has taken its first snapshots
+# two processes handed to init at once, before any snapshot can see them under the driver:
+# one named like a Ray process (exec -a sets its argv[0]), one not
+subprocess.run(["bash", "-c", "(exec -a ray::FakeAgent sleep 120) & (exec sleep 121) &"])
+print("ready", flush=True)
+time.sleep(120)
+"""
+
+
+def _in_session(session: int, prefix: str) -> dict[int, str]:
+    """{pid: start time} of the live processes of ``session`` whose command starts so."""
+    out = {}
+    for d in os.listdir("/proc"):
+        f = _stat(int(d)) if d.isdigit() else None
+        if f is not None and f[3] == str(session) and f[0] not in ("Z", "X") \
+                and _cmdline(int(d)).startswith(prefix):
+            out[int(d)] = f[19]
+    return out
+
+
+def test_the_ray_reaper_sweeps_ray_orphans_of_the_driver_session_and_nothing_else():
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(SRC), os.environ.get(
+        "PYTHONPATH", "")]))
+    driver = subprocess.Popen([sys.executable, "-c", _FAKE_DRIVER], env=env,
+                              stdout=subprocess.PIPE, start_new_session=True)
+    fake, other = {}, {}
+    try:
+        assert driver.stdout is not None and driver.stdout.readline().strip() == b"ready"
+        end = time.monotonic() + GRACE_S
+        while not (fake and other) and time.monotonic() < end:
+            fake = _in_session(driver.pid, "ray::FakeAgent")
+            other = _in_session(driver.pid, "sleep 121")
+            time.sleep(0.05)
+        assert len(fake) == 1 and len(other) == 1, (fake, other)
+        assert all(_stat(p)[1] != str(driver.pid) for p in fake)  # handed to init already
+        driver.kill()
+        driver.wait()
+        end = time.monotonic() + GRACE_S
+        while _alive(fake) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not _alive(fake), "a Ray orphan of the killed driver's session was left"
+        time.sleep(1.0)
+        assert _alive(other), "the reaper killed a process that is not Ray's"
+    finally:
+        driver.kill()
+        for pid in _alive({**fake, **other}):
+            os.kill(pid, signal.SIGKILL)

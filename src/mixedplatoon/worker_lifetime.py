@@ -6,9 +6,12 @@
 - A local Ray cluster (``--ray-address local``) starts gcs_server, raylet and agents under the
   driver; Ray ends most of them with the driver, but its dashboard and runtime-env agents stay
   (measured: both still alive 50 s after a kill -9 of the driver, Ray 2.61). The driver starts
-  a small reaper process first (:func:`local_ray_reaper`) that snapshots the driver's
-  descendants every 0.5 s and kills the last snapshot and their children as soon as the
-  driver's end of its stdin pipe closes without the word ``done``, i.e. when the driver dies.
+  a small reaper process first (:func:`local_ray_reaper`) that records every descendant of the
+  driver every 0.5 s. When the driver's end of its stdin pipe closes without the word ``done``,
+  i.e. when the driver dies, it kills them and their children, and keeps sweeping for up to
+  5 s: a process the cluster forks while it comes down is handed to init before any snapshot
+  sees it, so Ray processes of the driver's session that started after the driver and whose
+  parent is gone are swept too (a CI run once found the runtime-env agent left that way).
 """
 
 from __future__ import annotations
@@ -51,41 +54,58 @@ def die_with_parent(parent_pid: int) -> None:
 _REAPER = r"""
 import os, select, signal, sys, time
 
-driver = int(sys.argv[1])
-period = float(sys.argv[2])
+driver, period, sweep_s = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
+me = os.getpid()
 
 
 def table():
-    kids, start = {}, {}
+    # {pid: (parent pid, start time in ticks, session id)} of every live process now; a zombie
+    # (killed, not yet reaped) is left out
+    procs = {}
     for d in os.listdir("/proc"):
         if not d.isdigit():
             continue
         try:
             with open(f"/proc/{d}/stat") as fh:
-                fields = fh.read().rsplit(")", 1)[1].split()
-        except (OSError, IndexError):
+                f = fh.read().rsplit(")", 1)[1].split()
+            if f[0] not in ("Z", "X"):
+                procs[int(d)] = (int(f[1]), int(f[19]), int(f[3]))
+        except (OSError, IndexError, ValueError):
             continue
-        kids.setdefault(int(fields[1]), []).append(int(d))
-        start[int(d)] = fields[19]
-    return kids, start
+    return procs
 
 
-def descendants(roots, kids):
-    seen, todo = set(), list(roots)
+def descendants(roots, procs):
+    kids = {}
+    for p, (parent, _, _) in procs.items():
+        kids.setdefault(parent, []).append(p)
+    seen, todo = set(), [p for p in roots if p in procs]
     while todo:
         p = todo.pop()
-        if p in seen or p == os.getpid():
-            continue
-        seen.add(p)
-        todo.extend(kids.get(p, []))
+        if p not in seen and p != me:
+            seen.add(p)
+            todo.extend(kids.get(p, []))
     return seen
 
 
-snapshot = {}
+def is_ray(pid):
+    try:
+        with open(f"/proc/{pid}/cmdline", "rb") as fh:
+            cmd = fh.read()
+    except OSError:
+        return False
+    return cmd.startswith(b"ray::") or b"/ray/" in cmd
+
+
+first = table().get(driver)
+if first is None:
+    sys.exit(0)
+_, driver_start, driver_session = first
+ever = {}  # every descendant of the driver seen so far: {pid: start time}
 buf = b""
 while True:
-    kids, start = table()
-    snapshot = {p: start.get(p) for p in descendants([driver], kids) if p != driver}
+    procs = table()
+    ever.update({p: procs[p][1] for p in descendants([driver], procs) if p != driver})
     ready, _, _ = select.select([sys.stdin], [], [], period)
     if ready:
         chunk = os.read(sys.stdin.fileno(), 64)
@@ -94,14 +114,34 @@ while True:
             sys.exit(0)
         if not chunk:
             break
-kids, start = table()
-alive = [p for p, s in snapshot.items() if s is not None and start.get(p) == s]
-for p in descendants(alive, kids):
-    try:
-        os.kill(p, signal.SIGKILL)
-    except OSError:
-        pass
+
+
+def left(procs):
+    # what is left of the driver's cluster: every process seen under it (same pid and start
+    # time), their descendants now, and Ray processes of the driver's session started after it
+    # whose parent died, so that they were handed to an older process (init or a subreaper)
+    # before any snapshot saw them
+    mine = {p for p, t in ever.items() if p in procs and procs[p][1] == t}
+    for p, (parent, start, session) in procs.items():
+        if (session == driver_session and start >= driver_start and p not in mine
+                and procs.get(parent, (0, -1, 0))[1] < driver_start and is_ray(p)):
+            mine.add(p)
+    return descendants(mine, procs) - {driver}
+
+
+# The cluster comes down while it is swept: sweep until nothing is left for a while.
+end, quiet = time.monotonic() + sweep_s, 0
+while time.monotonic() < end and quiet < 5:
+    targets = left(table())
+    for p in targets:
+        try:
+            os.kill(p, signal.SIGKILL)
+        except OSError:
+            pass
+    quiet = 0 if targets else quiet + 1
+    time.sleep(0.1)
 """
+REAPER_SWEEP_S = 5.0  # how long the reaper keeps killing after the driver died
 
 
 class _Reaper:
@@ -125,6 +165,6 @@ def local_ray_reaper() -> _Reaper:
     if not sys.platform.startswith("linux"):  # pragma: no cover
         return _Reaper(None)
     proc = subprocess.Popen([sys.executable, "-c", _REAPER, str(os.getpid()),
-                             str(WATCH_PERIOD_S)], stdin=subprocess.PIPE,
+                             str(WATCH_PERIOD_S), str(REAPER_SWEEP_S)], stdin=subprocess.PIPE,
                             start_new_session=True, close_fds=True)
     return _Reaper(proc)
