@@ -177,9 +177,8 @@ def test_shipped_modules_load_and_match_their_cards(preset):
             assert card["energy_weight"] == f
             assert card["seed"] == card.get("seed_selection", {}).get("seed", 0)
             want = {"default": "residual-ctgff", "scratch": "direct-capped"}.get(preset, "direct")
-            # safety cap from M_2 (train.presets); the paper M_k^0 of the Table-1 preset (no
-            # deviations in their card) are not capped
-            if preset == "paper" and k >= 2 and (f > 0 or "deviations_from_paper" in card):
+            # paper (train.presets): safety cap from M_2 for F = 2.5, on every M_k^0 (F = 0)
+            if preset == "paper" and (k >= 2 or f == 0):
                 want = "direct-capped"
             assert pol.action.variant == want
             assert path.with_suffix(".episodes.csv").exists()

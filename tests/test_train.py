@@ -109,10 +109,15 @@ def test_presets_and_moving_average():
     assert PAPER.obs_variant == "paper" and PAPER.gae_lambda == t1.gae_lambda
     # ... and changes only what its card lists as deviations
     assert PAPER.learning_rate == 3e-4 and PAPER.norm_obs and PAPER.log_std_init == -1.0
-    assert PAPER.action_spec(1).variant == "direct"
+    assert PAPER.action_spec(1).variant == "direct"  # M_1 (F = 2.5) as printed
     assert PAPER.action_spec(2).variant == PAPER.action_spec(5).variant == "direct-capped"
-    assert set(PAPER.extra["deviations"]) >= {
-        "learning_rate", "norm_obs", "log_std_init", "budget", "safety_cap_from_k"}
+    # every M_k^0 capped, M_1^0 included
+    assert {PAPER.action_spec(k, energy_weight=0.0).variant for k in range(1, 6)} == {
+        "direct-capped"}
+    assert PAPER.module_spec(1, 0.0).action.variant == "direct-capped"
+    assert set(PAPER.extra["deviations"]) >= {"learning_rate", "norm_obs", "log_std_init",
+                                              "budget", "safety_cap_from_k",
+                                              "safety_cap_from_k_f0"}
     assert get_preset("default").reward_variant == "v3"
     assert get_preset("default").action_variant == "residual-ctgff"
     with pytest.raises(PresetError, match="unknown preset"):

@@ -30,8 +30,14 @@ K_DECEL = np.array(
 )
 
 
+# Both matrices stacked: index 0 for a >= 0, 1 for a < 0; each element's own coefficients are
+# gathered once, so one Horner evaluation serves both branches (the same operations on the same
+# numbers as evaluating each branch, i.e. bit-identical, at half the cost).
+_K_BY_SIGN = np.stack([K_ACCEL, K_DECEL])
+
+
 def _log_rate(k: np.ndarray, v_kmh: np.ndarray, a_kmhs: np.ndarray) -> np.ndarray:
-    # Horner in both variables: sum_i v^i (sum_j K_ij a^j)
+    # Horner in both variables: sum_i v^i (sum_j K_ij a^j); k is (4, 4) or (4, 4, ...) per element
     out = np.zeros_like(v_kmh)
     for i in range(3, -1, -1):
         row = ((k[i, 3] * a_kmhs + k[i, 2]) * a_kmhs + k[i, 1]) * a_kmhs + k[i, 0]
@@ -48,15 +54,21 @@ def vt_micro(speed_mps: ArrayLike, accel_mps2: ArrayLike) -> FloatArray | float:
     v = np.clip(np.asarray(speed_mps, dtype=float), 0.0, FREE_FLOW_SPEED_MPS)
     a = np.clip(np.asarray(accel_mps2, dtype=float), ACCEL_MIN_MPS2, ACCEL_MAX_MPS2)
     v, a = np.broadcast_arrays(v, a)
-    v_kmh = mps_to_kmh(v)
-    a_kmhs = mps_to_kmh(a)  # m/s^2 -> km/h/s
-    log_rate = np.where(
-        a >= 0.0, _log_rate(K_ACCEL, v_kmh, a_kmhs), _log_rate(K_DECEL, v_kmh, a_kmhs)
-    )
+    coef = np.moveaxis(_K_BY_SIGN[(a < 0.0).astype(np.intp)], (-2, -1), (0, 1))
+    out = np.exp(_log_rate(coef, mps_to_kmh(v), mps_to_kmh(a))) * 1000.0  # a: km/h/s
+    return out if out.ndim else float(out)
+
+
+def cruise_fuel(speed_mps: ArrayLike) -> FloatArray | float:
+    """e(v, 0) in ml/s: the fuel rate cruising at the speed (equal to ``vt_micro(v, 0)``)."""
+    v_kmh = mps_to_kmh(np.clip(np.asarray(speed_mps, dtype=float), 0.0, FREE_FLOW_SPEED_MPS))
+    log_rate = np.zeros_like(v_kmh)
+    for i in range(3, -1, -1):
+        log_rate = log_rate * v_kmh + K_ACCEL[i, 0]
     out = np.exp(log_rate) * 1000.0
     return out if out.ndim else float(out)
 
 
 def excess_fuel(speed_mps: ArrayLike, accel_mps2: ArrayLike) -> FloatArray | float:
     """Fuel above cruising at the same speed, e(v, a) - e(v, 0), in ml/s (reward variants)."""
-    return vt_micro(speed_mps, accel_mps2) - vt_micro(speed_mps, 0.0)
+    return vt_micro(speed_mps, accel_mps2) - cruise_fuel(speed_mps)

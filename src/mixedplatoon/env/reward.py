@@ -120,7 +120,14 @@ def original_reward(dd_m: np.ndarray, dv_mps: np.ndarray, speed_mps: np.ndarray,
     """r_o = exp(-(C l + F e)) per CAV (eq. 17, or the variant's fuel term)."""
     cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
                            cfg.comfort_weight)
-    fuel = energy_term(speed_mps, accel_mps2, cfg.variant) if cfg.energy_weight else 0.0
+    return _original_reward(cost, _fuel_term(speed_mps, accel_mps2, cfg), cfg)
+
+
+def _fuel_term(speed_mps: np.ndarray, accel_mps2: np.ndarray, cfg: RewardConfig) -> Any:
+    return energy_term(speed_mps, accel_mps2, cfg.variant) if cfg.energy_weight else 0.0
+
+
+def _original_reward(cost: np.ndarray, fuel: Any, cfg: RewardConfig) -> np.ndarray:
     return np.exp(-(cfg.cost_weight * cost + cfg.energy_weight * fuel) / cfg.exponent_scale)
 
 
@@ -173,12 +180,16 @@ def module_reward(dd_m: np.ndarray, dv_mps: np.ndarray, gap_m: np.ndarray,
     (v_t, a_t); dd, dv, the time gap and the speed limit use the state reached at t+1; the
     stability sums include step t.
     """
-    r_o = original_reward(dd_m, dv_mps, speed_mps, accel_mps2, cfg)
+    # the running cost and the fuel term are computed once and shared by r_o and v3's terms
+    cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
+                           cfg.comfort_weight)
+    fuel = _fuel_term(speed_mps, accel_mps2, cfg)
+    r_o = _original_reward(cost, fuel, cfg)
     r_p = safety_penalties(gap_m, speed_next_mps, cfg) + stability_penalty(
         sq_sum_cav, sq_sum_leader, check_now, cfg
     )
     if cfg.variant == "v3":
-        r_p = r_p + v3_terms(dd_m, dv_mps, gap_m, speed_next_mps, speed_mps, accel_mps2, cfg)
+        r_p = r_p + _v3_terms(cost, fuel, gap_m, speed_next_mps, accel_mps2, cfg)
     return r_o + r_p
 
 
@@ -187,11 +198,16 @@ def v3_terms(dd_m: np.ndarray, dv_mps: np.ndarray, gap_m: np.ndarray, speed_next
     """The extra, non-saturating terms of variant 'v3' (see the module docstring)."""
     cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
                            cfg.comfort_weight)
+    fuel = energy_term(speed_mps, accel_mps2, "v3") if cfg.energy_weight else 0.0
+    return _v3_terms(cost, fuel, gap_m, speed_next_mps, accel_mps2, cfg)
+
+
+def _v3_terms(cost: np.ndarray, fuel: Any, gap_m: np.ndarray, speed_next_mps: np.ndarray,
+              accel_mps2: np.ndarray, cfg: RewardConfig) -> np.ndarray:
     a = np.asarray(accel_mps2, dtype=float)
     out = -cfg.linear_cost_weight * cost - cfg.accel_weight * a * a
     if cfg.energy_weight:
-        out = out - cfg.linear_fuel_weight * cfg.energy_weight * energy_term(
-            speed_mps, accel_mps2, "v3")
+        out = out - cfg.linear_fuel_weight * cfg.energy_weight * fuel
     v = np.asarray(speed_next_mps, dtype=float)
     gap = np.asarray(gap_m, dtype=float)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -27,7 +27,7 @@ def build_venv(k: int, energy_weight: float, preset: TrainPreset, leaders: Any,
                      None, preset.episode_steps, preset.stability_check,
                      guided_leaders, guided_episodes_per_env,
                      exponent_scale=preset.reward_exponent_scale,
-                     randomization=preset.randomization, spec=preset.module_spec(k))
+                     randomization=preset.randomization, spec=preset.module_spec(k, energy_weight))
     venv: Any = ModuleVecEnv(core=core)
     if preset.norm_obs or preset.norm_reward:
         venv = VecNormalize(venv, norm_obs=preset.norm_obs, norm_reward=preset.norm_reward,

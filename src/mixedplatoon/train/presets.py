@@ -49,6 +49,8 @@ class TrainPreset:
     safety_guard: bool = True  # env.action safety guard (residual variants only)
     # 'direct' becomes 'direct-capped' (safety cap on the policy's acceleration) for k >= this
     safety_cap_from_k: int | None = None
+    # the same rule for M_k^0 (F = 0); None = as for F > 0
+    safety_cap_from_k_f0: int | None = None
     n_envs: int = 4  # the paper's parallel workers = sub-environments of the batched VecEnv
     episode_steps: int = 218
     episodes: dict[int, int] | None = None  # per module size; budget = episodes * episode_steps
@@ -96,14 +98,20 @@ class TrainPreset:
             raise PresetError(f"preset {self.name}: give episodes or timesteps")
         return int(self.timesteps)
 
-    def action_spec(self, k: int) -> ActionSpec:
+    def cap_from_k(self, energy_weight: float) -> int | None:
+        """The smallest module size whose 'direct' action is capped, for this F."""
+        if energy_weight == 0 and self.safety_cap_from_k_f0 is not None:
+            return self.safety_cap_from_k_f0
+        return self.safety_cap_from_k
+
+    def action_spec(self, k: int, energy_weight: float = 2.5) -> ActionSpec:
         from mixedplatoon.env.action import ActionSpec
 
         g = self.residual_gains
         ks, kv, ka = g[int(k)] if isinstance(g, dict) else g
         variant = self.action_variant
-        if variant == "direct" and self.safety_cap_from_k is not None \
-                and int(k) >= self.safety_cap_from_k:
+        cap_from = self.cap_from_k(energy_weight)
+        if variant == "direct" and cap_from is not None and int(k) >= cap_from:
             variant = "direct-capped"
         return ActionSpec(variant, ks, kv, ka, self.residual_bound, self.safety_guard)
 
@@ -114,8 +122,8 @@ class TrainPreset:
 
         return HistorySpec(self.history_s, self.history_sample_s)
 
-    def module_spec(self, k: int) -> ModuleSpec:
-        """The module contract (module.spec) of M_k trained with this preset."""
+    def module_spec(self, k: int, energy_weight: float = 2.5) -> ModuleSpec:
+        """The module contract (module.spec) of M_k (F = energy_weight) of this preset."""
         from mixedplatoon.module.spec import ModuleSpec, ObservationLayout
 
         hist = self.history_spec()
@@ -123,7 +131,7 @@ class TrainPreset:
         if self.v2x_ahead:
             extra += ("v2x_ahead",)
         return ModuleSpec(int(k), ObservationLayout(self.obs_variant, extra=extra),
-                          self.action_spec(k))
+                          self.action_spec(k, energy_weight))
 
     def override(self, **changes: Any) -> TrainPreset:
         changes = {k: v for k, v in changes.items() if v is not None}
@@ -167,12 +175,16 @@ PAPER_DEVIATIONS = {
     "braking-distance safety bound (controllers.safety, action 'direct-capped'); without it "
     "M_5 collides behind most training leaders. M_1 keeps eq. 6 as printed: with the cap its "
     "training did not learn (the paper's reward is then better served by enduring penalties)",
+    "safety_cap_from_k_f0": "M_1^0 (F = 0) is capped too (M_1^0..M_5^0 all 'direct-capped'): "
+    "uncapped, every seed of M_1^0 collided behind 7-31 of the 35 held-out leaders (without the "
+    "energy term the paper's reward does not keep M_1 off its leader)",
     "budget": "1.5 M steps (about 6,900 episodes of 218 steps) instead of 400 / 230 episodes",
 }
 
 PAPER = TrainPreset(
     name="paper",
     safety_cap_from_k=2,
+    safety_cap_from_k_f0=1,
     timesteps=1_500_000,
     learning_rate=3e-4,
     n_envs=64,
