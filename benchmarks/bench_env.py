@@ -5,7 +5,9 @@
 Prints env steps/s for the single gymnasium env and the batched SB3 VecEnv (B = 4, 64, 256),
 then PPO training steps/s: SB3 PPO on one plain ModuleEnv (DummyVecEnv, SB3 defaults n_steps
 2048, batch 64) vs the project's setups (preset 'default': B = 64; preset 'paper': B = 4),
-same 64x64 network. Synthetic leaders (the numbers do not depend on the data).
+same 64x64 network. Synthetic leaders (the numbers do not depend on the data). Last, where
+the `default` preset's PPO time goes (env step, policy forward in the rollout, the rest of the
+rollout, PPO's update), median seconds per 24,576 steps.
 """
 
 from __future__ import annotations
@@ -73,6 +75,39 @@ def ppo_ours(k, preset, steps):
     return model.num_timesteps / (time.perf_counter() - t0)
 
 
+def ppo_breakdown(k, preset, steps, repeats):
+    """Median seconds per phase over ``repeats`` learn() calls of ``steps`` (one warm model)."""
+    venv = build_venv(k, 2.5, preset, LEADERS)
+    model = make_model(venv, preset, seed=0)
+    model.learn(preset.n_envs * preset.n_steps)  # warm: the first rollout allocates
+    acc: dict[str, float] = {}
+
+    def timed(obj, name, key):
+        fn = getattr(obj, name)
+
+        def wrapper(*a, **kw):
+            t0 = time.perf_counter()
+            out = fn(*a, **kw)
+            acc[key] = acc.get(key, 0.0) + time.perf_counter() - t0
+            return out
+        setattr(obj, name, wrapper)
+
+    timed(venv, "step", "env step (with VecNormalize)")
+    timed(model.policy, "forward", "policy forward (rollout)")
+    timed(model, "collect_rollouts", "rollout")
+    timed(model, "train", "PPO update")
+    runs = []
+    for _ in range(repeats):
+        acc.clear()
+        t0 = time.perf_counter()
+        model.learn(steps, reset_num_timesteps=False)
+        runs.append({"total": time.perf_counter() - t0, **acc})
+    med = {key: statistics.median(r[key] for r in runs) for key in runs[0]}
+    med["rest of the rollout"] = (med["rollout"] - med["env step (with VecNormalize)"]
+                                  - med["policy forward (rollout)"])
+    return med
+
+
 def median(fn, repeats):
     return statistics.median(fn() for _ in range(repeats))
 
@@ -98,6 +133,14 @@ def main():
         print(f"| ours, preset {name} (B = {p.n_envs}, n_steps {p.n_steps}, batch "
               f"{p.batch_size}, {p.n_epochs} epochs) | "
               f"{median(lambda p=p, steps=steps: ppo_ours(k, p, steps), r):,.0f} |")
+    steps = 4096 * 6
+    med = ppo_breakdown(k, DEFAULT, steps, r)
+    print(f"\n| preset default, s per {steps:,} steps | median of {r} |")
+    print("|---|---|")
+    for key in ("env step (with VecNormalize)", "policy forward (rollout)",
+                "rest of the rollout", "PPO update", "total"):
+        print(f"| {key} | {med[key]:.3f} |")
+    print(f"| = steps/s | {steps / med['total']:,.0f} |")
 
 
 if __name__ == "__main__":
