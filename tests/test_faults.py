@@ -363,3 +363,9 @@ def test_the_ray_reaper_sweeps_ray_orphans_of_the_driver_session_and_nothing_els
         driver.kill()
         for pid in _alive({**fake, **other}):
             os.kill(pid, signal.SIGKILL)
+
+
+def test_experiment_processes_of_reproduce_jobs_die_with_their_parent(tmp_path):
+    out = tmp_path / "rep"
+    _orphan_check(["reproduce", "--quick", "--jobs", "2", "--only", "orders,penetration",
+                   "--controllers", "ctg", "--out", str(out)], "spawn_main", 2, tmp_path / "log")

@@ -83,3 +83,22 @@ def test_a_damaged_earlier_metrics_json_is_named_and_left_off(tmp_path, damaged)
     assert "two_vehicle" in r.output and "damaged" in r.output
     summary = json.loads((tmp_path / "report.json").read_text())
     assert {s["experiment"]: s["status"] for s in summary["status"]} == {"training_curves": "ok"}
+
+
+def test_jobs_run_experiments_side_by_side_with_the_serial_numbers(tmp_path):
+    args = ["--quick", "--controllers", "ctg", "--max-leaders", "2",
+            "--only", "two_vehicle,string_stability,six_vehicle"]
+    for jobs in ("1", "2"):
+        r = CliRunner().invoke(main, ["reproduce", "--out", str(tmp_path / jobs), "--jobs", jobs,
+                                      *args])
+        assert r.exit_code == 0, r.output
+    for name in ("two_vehicle", "string_stability", "six_vehicle"):
+        serial, parallel = (json.loads((tmp_path / j / name / "metrics.json").read_text())
+                            for j in ("1", "2"))
+        serial.pop("wall_s", None), parallel.pop("wall_s", None)
+        assert parallel == serial, name
+    summary = json.loads((tmp_path / "2" / "report.json").read_text())
+    assert [s["experiment"] for s in summary["status"]] == ["two_vehicle", "string_stability",
+                                                            "six_vehicle"]  # as asked
+    assert all(s["status"] == "ok" for s in summary["status"])
+    assert "jobs 2" in (tmp_path / "2" / "report.html").read_text()

@@ -25,6 +25,9 @@ from mixedplatoon.commands.options import (
 @ray_address_option()
 @click.option("--workers", type=click.IntRange(min=1), default=1, show_default=True,
               help="Local worker processes for the sweep cells.")
+@click.option("--jobs", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Experiments run at a time, each in its own process (the numbers do not "
+                   "change; 2 on a 2-core machine).")
 @click.option("--controllers", default=None,
               help="Comma list of CAV controllers (default rl,rl0,ctg,ctg-ff,acc,cacc,mpc).")
 @click.option("--only", default=None, help="Comma list of experiments to run (default: all).")
@@ -40,7 +43,7 @@ from mixedplatoon.commands.options import (
 @click.option("--hdv-params", default=None,
               help="Named parameter set of the HDV model (default: calibrated).")
 def command(out_dir: Path, quick: bool, engine: str, ray_address: str | None, workers: int,
-            controllers: str | None, only: str | None, latency_json: str | None,
+            jobs: int, controllers: str | None, only: str | None, latency_json: str | None,
             max_leaders: int | None, skip_missing: bool, hdv_model: str | None,
             hdv_params: str | None) -> None:
     """Run the paper's experiments (Sec. 4) and write one self-contained HTML page.
@@ -51,7 +54,7 @@ def command(out_dir: Path, quick: bool, engine: str, ray_address: str | None, wo
     from mixedplatoon.report.reproduce import reproduce
 
     names = [n for n in only.split(",") if n.strip()] if only else None
-    summary = reproduce(out_dir, quick=quick, engine=engine, workers=workers,
+    summary = reproduce(out_dir, quick=quick, engine=engine, workers=workers, jobs=jobs,
                         ray_address=ray_address, controllers=controllers,
                         max_leaders=max_leaders, only=names, latency_json=latency_json,
                         skip_missing=skip_missing,

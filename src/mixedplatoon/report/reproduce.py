@@ -1,7 +1,9 @@
 """Run every paper experiment into DIR/<name>/ and write the one-page DIR/report.html.
 
 An experiment that fails is recorded (its section shows the error) and the others still run;
-``reproduce`` returns the status of each so the command can exit non-zero.
+``reproduce`` returns the status of each so the command can exit non-zero. With ``jobs`` > 1
+the experiments run that many at a time, each in its own process (they share nothing but the
+read-only package data, so the numbers are those of the serial run).
 """
 
 from __future__ import annotations
@@ -80,6 +82,52 @@ REPRODUCE_DEFAULTS = {"quick": False, "engine": "internal", "controllers": None,
                       "skip_missing": False, "hdv": None}
 
 
+def run_experiment(name: str, out_dir: str, opts: dict) -> tuple[dict, str, float]:
+    """One experiment into ``out_dir``: (result, 'ok' or 'failed', wall s); never raises, a
+    failure's result holds the error and its traceback for the page."""
+    t0 = time.perf_counter()
+    try:
+        result, state = catalog.run(name, Path(out_dir), **opts), "ok"
+    except Exception as exc:  # noqa: BLE001 - recorded in the page and the summary
+        result = {"title": catalog.EXPERIMENTS[name][1],
+                  "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
+        state = "failed"
+    return result, state, round(time.perf_counter() - t0, 2)
+
+
+def _run_quiet(name: str, out_dir: str, opts: dict) -> tuple[dict, str, float]:
+    # in a worker process of --jobs: the experiments' own progress bars would interleave
+    os.environ["MIXEDPLATOON_QUIET"] = "1"
+    return run_experiment(name, out_dir, opts)
+
+
+def _run_experiments(plan: list[tuple[str, dict]], out: Path, jobs: int,
+                     done: Any) -> None:
+    """Run ``plan`` ([(name, options)]) serially or ``jobs`` at a time; ``done(name, result,
+    state, wall_s)`` as each ends."""
+    if jobs <= 1 or len(plan) <= 1:
+        for name, opts in plan:
+            done(name, *run_experiment(name, str(out / name), opts))
+        return
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    from mixedplatoon.worker_lifetime import die_with_parent
+
+    with ProcessPoolExecutor(max_workers=min(jobs, len(plan)), mp_context=get_context("spawn"),
+                             initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
+        futures = {pool.submit(_run_quiet, name, str(out / name), opts): name
+                   for name, opts in plan}
+        for fut in as_completed(futures):
+            name = futures[fut]
+            try:
+                done(name, *fut.result())
+            except Exception as exc:  # noqa: BLE001 - a worker died: that experiment failed
+                done(name, {"title": catalog.EXPERIMENTS[name][1],
+                            "error": f"{type(exc).__name__}: {exc} (its worker process ended)",
+                            "traceback": traceback.format_exc()}, "failed", None)
+
+
 def not_applied_note(name: str, dropped: dict) -> str | None:
     """A note naming the options set for reproduce that experiment ``name`` does not take."""
     given = {k: v for k, v in dropped.items() if v != REPRODUCE_DEFAULTS.get(k)}
@@ -104,9 +152,11 @@ def reproduce(out_dir: str | os.PathLike[str], *, quick: bool = False, engine: s
               max_leaders: int | None = None,
               only: Sequence[str] | None = None,
               latency_json: str | os.PathLike[str] | None = None, skip_missing: bool = False,
-              progress: bool | None = None, hdv: str | None = None) -> dict:
+              progress: bool | None = None, hdv: str | None = None, jobs: int = 1) -> dict:
     """Run the experiments (all, or ``only``) and write DIR/report.html; returns a summary.
 
+    ``jobs``: experiments run at a time, each in its own process (1: one after the other, in
+    this process); ``workers``: processes for the sweep cells inside each experiment.
     ``progress``: a bar / progress lines over the experiments (None: unless quiet)."""
     from mixedplatoon.engines import check_engine
     from mixedplatoon.experiments.common import check_controllers
@@ -131,31 +181,37 @@ def reproduce(out_dir: str | os.PathLike[str], *, quick: bool = False, engine: s
         options["hdv"] = hdv
     bar = progress_bar(total=len(names), desc="reproduce", unit="experiment",
                        quiet=None if progress is None else not progress)
+    if int(jobs) < 1:
+        raise ValueError(f"jobs must be >= 1 (experiments run at a time), got {jobs}")
+    plan, notes = [], {}
     for name in names:
-        t0 = time.perf_counter()
-        bar.note(f"running {name} ...")
         opts, dropped = catalog.split_options(name, options)
         if name == "robustness" and hdv is not None:  # its HDV-shift conditions are IDM's
             if hdv.startswith("idm:"):
                 opts["hdv"] = hdv.partition(":")[2]
             else:
                 dropped["hdv"] = opts.pop("hdv")
-        note = not_applied_note(name, dropped)
-        try:
-            results[name] = catalog.run(name, out / name, **opts)
-            state = "ok"
-        except Exception as exc:  # noqa: BLE001 - recorded in the page and the summary
-            results[name] = {"title": catalog.EXPERIMENTS[name][1], "error":
-                             f"{type(exc).__name__}: {exc}", "traceback":
-                             traceback.format_exc()}
-            state = "failed"
-        if note:
-            results[name].setdefault("notes", []).append(note)
-            bar.note(f"note: {note}")
-        wall = round(time.perf_counter() - t0, 2)
+        plan.append((name, opts))
+        notes[name] = not_applied_note(name, dropped)
+    if jobs > 1:
+        bar.note(f"running {len(names)} experiments, {jobs} at a time ...")
+    elif names:
+        bar.note(f"running {names[0]} ...")
+
+    def done(name: str, result: dict, state: str, wall: float | None) -> None:
+        results[name] = result
+        if notes[name]:
+            result.setdefault("notes", []).append(notes[name])
+            bar.note(f"note: {notes[name]}")
         status.append({"experiment": name, "wall_s": wall, "status": state})
         bar.note(f"{name}: {state} in {wall} s")
         bar.update()
+        upcoming = [n for n in names if n not in results]
+        if jobs <= 1 and upcoming:
+            bar.note(f"running {upcoming[0]} ...")
+
+    _run_experiments(plan, out, int(jobs), done)
+    status.sort(key=lambda s: names.index(s["experiment"]))  # the serial run's order
     bar.close()
     # experiments not run now but finished earlier in DIR stay on the page (marked)
     for name in catalog.EXPERIMENTS:
@@ -189,7 +245,7 @@ def reproduce(out_dir: str | os.PathLike[str], *, quick: bool = False, engine: s
         "compute": {"experiments": status, "latency": latency, "latency_source": source,
                     "total_wall_s": total,
                     "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, Python "
-                               f"{platform.python_version()}, workers {workers}"},
+                               f"{platform.python_version()}, workers {workers}, jobs {jobs}"},
     }
     path = page.write(out, results, meta)
     summary = {"report": str(path), "status": status, "total_wall_s": total, "quick": quick,
