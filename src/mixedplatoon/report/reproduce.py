@@ -207,8 +207,12 @@ def reproduce(out_dir: str | os.PathLike[str], *, quick: bool = False, engine: s
         bar.note(f"{name}: {state} in {wall} s")
         bar.update()
         upcoming = [n for n in names if n not in results]
-        if jobs <= 1 and upcoming:
+        if upcoming and jobs <= 1:
             bar.note(f"running {upcoming[0]} ...")
+        elif upcoming:  # the pool starts them in order: the first J unfinished are running
+            queued = len(upcoming) - jobs
+            bar.note(f"running {', '.join(upcoming[:jobs])}"
+                     + (f" ({queued} queued)" if queued > 0 else ""))
 
     _run_experiments(plan, out, int(jobs), done)
     status.sort(key=lambda s: names.index(s["experiment"]))  # the serial run's order
