@@ -82,16 +82,19 @@ REPRODUCE_DEFAULTS = {"quick": False, "engine": "internal", "controllers": None,
                       "skip_missing": False, "hdv": None}
 
 
+def _failure(name: str, exc: BaseException, why: str = "") -> dict:
+    """The result of a failed experiment: its error and traceback, for the page."""
+    return {"title": catalog.EXPERIMENTS[name][1], "error": f"{type(exc).__name__}: {exc}{why}",
+            "traceback": traceback.format_exc()}
+
+
 def run_experiment(name: str, out_dir: str, opts: dict) -> tuple[dict, str, float]:
-    """One experiment into ``out_dir``: (result, 'ok' or 'failed', wall s); never raises, a
-    failure's result holds the error and its traceback for the page."""
+    """One experiment into ``out_dir``: (result, 'ok' or 'failed', wall s); never raises."""
     t0 = time.perf_counter()
     try:
         result, state = catalog.run(name, Path(out_dir), **opts), "ok"
     except Exception as exc:  # noqa: BLE001 - recorded in the page and the summary
-        result = {"title": catalog.EXPERIMENTS[name][1],
-                  "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()}
-        state = "failed"
+        result, state = _failure(name, exc), "failed"
     return result, state, round(time.perf_counter() - t0, 2)
 
 
@@ -123,9 +126,7 @@ def _run_experiments(plan: list[tuple[str, dict]], out: Path, jobs: int,
             try:
                 done(name, *fut.result())
             except Exception as exc:  # noqa: BLE001 - a worker died: that experiment failed
-                done(name, {"title": catalog.EXPERIMENTS[name][1],
-                            "error": f"{type(exc).__name__}: {exc} (its worker process ended)",
-                            "traceback": traceback.format_exc()}, "failed", None)
+                done(name, _failure(name, exc, " (its worker process ended)"), "failed", None)
 
 
 def not_applied_note(name: str, dropped: dict) -> str | None:
@@ -179,10 +180,10 @@ def reproduce(out_dir: str | os.PathLike[str], *, quick: bool = False, engine: s
                "skip_missing": skip_missing}
     if hdv is not None:
         options["hdv"] = hdv
-    bar = progress_bar(total=len(names), desc="reproduce", unit="experiment",
-                       quiet=None if progress is None else not progress)
     if int(jobs) < 1:
         raise ValueError(f"jobs must be >= 1 (experiments run at a time), got {jobs}")
+    bar = progress_bar(total=len(names), desc="reproduce", unit="experiment",
+                       quiet=None if progress is None else not progress)
     plan, notes = [], {}
     for name in names:
         opts, dropped = catalog.split_options(name, options)
