@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from mixedplatoon.fuel import K_ACCEL, K_DECEL, excess_fuel, vt_micro
+from mixedplatoon.fuel import K_ACCEL, K_DECEL, cruise_fuel, excess_fuel, vt_micro
 from mixedplatoon.units import ACCEL_MAX_MPS2, FREE_FLOW_SPEED_MPS
 
 
@@ -67,3 +67,15 @@ def test_excess_fuel_zero_at_cruise_and_sign():
     assert excess_fuel(12.0, 0.0) == 0.0
     assert excess_fuel(12.0, 1.0) > 0
     assert excess_fuel(12.0, -1.0) < 0
+
+
+def test_each_element_gets_its_own_branch_and_cruise_is_a_zero():
+    # one array mixing a >= 0 and a < 0: every element as computed by hand with its matrix
+    v = np.array([[3.0, 8.0, 12.0], [20.0, 25.0, 0.5]])
+    a = np.array([[0.0, -0.3, 1.2], [-2.0, 0.4, -2.5]])  # inside [a_min, a_max]: not clipped
+    out = vt_micro(v, a)
+    for i, j in np.ndindex(v.shape):
+        assert out[i, j] == pytest.approx(_by_hand(v[i, j] * 3.6, a[i, j] * 3.6), rel=1e-12)
+    speeds = np.linspace(-2.0, 40.0, 43)
+    assert np.array_equal(cruise_fuel(speeds), vt_micro(speeds, 0.0))  # the same numbers
+    assert cruise_fuel(15.0) == pytest.approx(_by_hand(54.0, 0.0), rel=1e-12)

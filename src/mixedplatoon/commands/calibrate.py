@@ -99,7 +99,7 @@ def fit_command(models: tuple[str, ...], generations: int, members: int, seed: i
     from mixedplatoon.calibration.rule import calibrate_model, split_data
     from mixedplatoon.fileio import atomic_write_json
 
-    out = Path(out_dir) if out_dir else Path(__file__).resolve().parent.parent / "resources" / "hdv"
+    out = Path(out_dir) if out_dir else _shipped_hdv_dir()
     train = split_data("train")
     for model in models or MODEL_CHOICES:
         data = calibrate_model(model, train, generations, members, seed, not no_drivers,
@@ -107,6 +107,11 @@ def fit_command(models: tuple[str, ...], generations: int, members: int, seed: i
         path = atomic_write_json(out / f"{model}.json", data)
         click.echo(f"{model}: chosen {data['rule']['chosen']}, train RMSE "
                    f"{data['train_rmse_m']:.3f} m; wrote {path}")
+
+
+def _shipped_hdv_dir() -> Path:
+    """The package's resources/hdv/ (where `calibrate fit` writes and `screen` reads)."""
+    return Path(__file__).resolve().parent.parent / "resources" / "hdv"
 
 
 @group.command("screen")
@@ -117,14 +122,11 @@ def fit_command(models: tuple[str, ...], generations: int, members: int, seed: i
 def screen_command(models: tuple[str, ...], in_dir: Path | None) -> None:
     """Redo the training-data safety screen of a fitted population (heterogeneous drivers;
     `calibrate fit` runs it too) and rewrite <model>.json with it."""
-    from pathlib import Path
-
     from mixedplatoon.calibration.rule import screen_population, split_data
     from mixedplatoon.fileio import atomic_write_json
     from mixedplatoon.physics.hdv.base import HDVModelError
 
-    folder = Path(in_dir) if in_dir else (Path(__file__).resolve().parent.parent
-                                          / "resources" / "hdv")
+    folder = Path(in_dir) if in_dir else _shipped_hdv_dir()
     train = split_data("train")
     for model in models or MODEL_CHOICES:
         path = folder / f"{model}.json"

@@ -189,21 +189,14 @@ def module_reward(dd_m: np.ndarray, dv_mps: np.ndarray, gap_m: np.ndarray,
         sq_sum_cav, sq_sum_leader, check_now, cfg
     )
     if cfg.variant == "v3":
-        r_p = r_p + _v3_terms(cost, fuel, gap_m, speed_next_mps, accel_mps2, cfg)
+        r_p = r_p + v3_terms(cost, fuel, gap_m, speed_next_mps, accel_mps2, cfg)
     return r_o + r_p
 
 
-def v3_terms(dd_m: np.ndarray, dv_mps: np.ndarray, gap_m: np.ndarray, speed_next_mps: np.ndarray,
-             speed_mps: np.ndarray, accel_mps2: np.ndarray, cfg: RewardConfig) -> np.ndarray:
-    """The extra, non-saturating terms of variant 'v3' (see the module docstring)."""
-    cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
-                           cfg.comfort_weight)
-    fuel = energy_term(speed_mps, accel_mps2, "v3") if cfg.energy_weight else 0.0
-    return _v3_terms(cost, fuel, gap_m, speed_next_mps, accel_mps2, cfg)
-
-
-def _v3_terms(cost: np.ndarray, fuel: Any, gap_m: np.ndarray, speed_next_mps: np.ndarray,
-              accel_mps2: np.ndarray, cfg: RewardConfig) -> np.ndarray:
+def v3_terms(cost: np.ndarray, fuel: Any, gap_m: np.ndarray, speed_next_mps: np.ndarray,
+             accel_mps2: np.ndarray, cfg: RewardConfig) -> np.ndarray:
+    """The extra, non-saturating terms of variant 'v3' (see the module docstring), from the
+    running cost (ft units) and the fuel term of the same step."""
     a = np.asarray(accel_mps2, dtype=float)
     out = -cfg.linear_cost_weight * cost - cfg.accel_weight * a * a
     if cfg.energy_weight:

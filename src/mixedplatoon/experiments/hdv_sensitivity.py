@@ -59,7 +59,7 @@ def run(out_dir: str | Path, *, quick: bool = False, specs: Sequence[str] | None
             opts = {"quick": True, "hdv": spec, "skip_missing": skip_missing,
                     "workers": workers, "figures": False, "controllers": controllers,
                     "max_leaders": max_leaders}
-            opts = {k: v for k, v in opts.items() if k in catalog.options_of(name)}
+            opts, _ = catalog.split_options(name, opts)  # the options it takes
             result = catalog.run(name, out / _folder(spec) / name, **opts)
             for c in result.get("comparisons", []):
                 rows.append({"hdv": spec, "experiment": name, "quantity": c["quantity"],
