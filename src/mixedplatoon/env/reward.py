@@ -118,9 +118,14 @@ def energy_term(speed_mps: np.ndarray, accel_mps2: np.ndarray, variant: str = "p
 def original_reward(dd_m: np.ndarray, dv_mps: np.ndarray, speed_mps: np.ndarray,
                     accel_mps2: np.ndarray, cfg: RewardConfig) -> np.ndarray:
     """r_o = exp(-(C l + F e)) per CAV (eq. 17, or the variant's fuel term)."""
-    cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
+    return _original_reward(_cost_term(dd_m, dv_mps, accel_mps2, cfg),
+                            _fuel_term(speed_mps, accel_mps2, cfg), cfg)
+
+
+def _cost_term(dd_m: np.ndarray, dv_mps: np.ndarray, accel_mps2: np.ndarray,
+               cfg: RewardConfig) -> np.ndarray:
+    return running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
                            cfg.comfort_weight)
-    return _original_reward(cost, _fuel_term(speed_mps, accel_mps2, cfg), cfg)
 
 
 def _fuel_term(speed_mps: np.ndarray, accel_mps2: np.ndarray, cfg: RewardConfig) -> Any:
@@ -181,8 +186,7 @@ def module_reward(dd_m: np.ndarray, dv_mps: np.ndarray, gap_m: np.ndarray,
     stability sums include step t.
     """
     # the running cost and the fuel term are computed once and shared by r_o and v3's terms
-    cost = running_cost_ft(dd_m, dv_mps, accel_mps2, cfg.q_spacing, cfg.q_speed,
-                           cfg.comfort_weight)
+    cost = _cost_term(dd_m, dv_mps, accel_mps2, cfg)
     fuel = _fuel_term(speed_mps, accel_mps2, cfg)
     r_o = _original_reward(cost, fuel, cfg)
     r_p = safety_penalties(gap_m, speed_next_mps, cfg) + stability_penalty(
