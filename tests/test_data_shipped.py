@@ -130,7 +130,7 @@ def test_api_leaders_and_resolve(tmp_path):
     assert S.resolve_leaders(cid)[0].id == cid
     with pytest.raises(DataError, match="no shipped pair 'A:1-2'"):
         S.resolve_leaders("A:1-2")
-    from mixedplatoon.data.loaders import write_plain
+    from mixedplatoon.data.plain import write_plain
 
     write_plain(p, tmp_path / "mine.csv")
     got = S.resolve_leaders(f"{tmp_path / 'mine.csv'},{one.id}")
@@ -218,7 +218,7 @@ def test_spec_quick_chain_count_on_unfiltered_set_a():
 def test_load_any_reads_a_slice_file():
     from importlib import resources
 
-    from mixedplatoon.data.loaders import load_any
+    from mixedplatoon.data.detect import load_any
 
     with resources.as_file(resources.files("mixedplatoon.resources").joinpath(
             slice_io.SLICE_NAME)) as p:

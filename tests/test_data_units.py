@@ -75,7 +75,7 @@ def test_metric_files_and_the_shipped_records_pass():
 
 
 def test_units_option_only_for_plain_files(tmp_path):
-    from mixedplatoon.data.loaders import write_plain
+    from mixedplatoon.data.plain import write_plain
 
     p = shipped_records("heldout", "A")[0]
     from mixedplatoon.data.records import record_to_platoon

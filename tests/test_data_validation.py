@@ -6,7 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mixedplatoon.data.loaders import load_any, load_plain, set_b_records
+from mixedplatoon.data.detect import load_any
+from mixedplatoon.data.plain import load_plain
+from mixedplatoon.data.set_b import set_b_records
 from mixedplatoon.data.model import DataError
 from mixedplatoon.data.validate import contiguous_segments
 

@@ -108,7 +108,7 @@ def test_collided_runs_are_listed_not_averaged(tmp_path):
 
 
 def test_cli_writes_metrics_and_user_data(mods, tmp_path):
-    from mixedplatoon.data.loaders import write_plain
+    from mixedplatoon.data.plain import write_plain
 
     data = tmp_path / "mine.csv"
     write_plain(LEADERS[0], data)

@@ -133,7 +133,7 @@ def test_tiers_are_the_declared_six():
 
 def test_longest_prefix_wins():
     assert L.unit_of("data.shipped") == "data"
-    assert L.unit_of("data.loaders") == "data"
+    assert L.unit_of("data.plain") == "data"
     assert L.unit_of("data.__init__") == "data"
     assert L.unit_of("physics.hdv.idm") == "physics"
     assert L.unit_of("") == ""

@@ -15,17 +15,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mixedplatoon.data import tables as T  # what the formats share
 from mixedplatoon.data import validate as V
 from mixedplatoon.data.model import DataError, FieldPlatoon
 from mixedplatoon.data.records import records_to_platoons
-from mixedplatoon.data.tables import (
-    DEFAULT_MIN_SEGMENT_S,
-    LoadResult,
-    column,
-    make_records,
-    min_samples,
-    read_table,
-)
 from mixedplatoon.units import DT_S, LENGTH_UNITS, VEHICLE_LENGTH_M, to_metres
 
 PLAIN_REQUIRED = ("time_s", "leader_position_m", "leader_speed_mps")
@@ -35,13 +28,13 @@ PLAIN_OPTIONAL = ("leader_length_m", "leader_accel_mps2", "follower_accel_mps2",
                   "follower_length_m")
 
 
-def plain_records(path: str | os.PathLike[str], min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
-                  units: str = "m") -> LoadResult:
+def plain_records(path: str | os.PathLike[str], min_segment_s: float = T.DEFAULT_MIN_SEGMENT_S,
+                  units: str = "m") -> T.LoadResult:
     """The project's per-pair CSV; leader-only if the follower columns are absent."""
     if units not in LENGTH_UNITS:
         raise DataError(f"unknown units {units!r}: use one of {', '.join(LENGTH_UNITS)}")
     path = Path(path)
-    df = read_table(path)
+    df = T.read_table(path)
     p = str(path)
     V.require_columns(df.columns, PLAIN_REQUIRED, p, "the plain pair format")
     has_f = [n in df.columns for n in PLAIN_FOLLOWER]
@@ -51,7 +44,7 @@ def plain_records(path: str | os.PathLike[str], min_segment_s: float = DEFAULT_M
                         f"and follower_speed_mps, or neither (leader-only file)")
     rows = np.arange(len(df))
     names = list(PLAIN_REQUIRED) + [n for n in PLAIN_FOLLOWER + PLAIN_OPTIONAL if n in df.columns]
-    c = {n: column(df, n, path, rows) for n in names}
+    c = {n: T.column(df, n, path, rows) for n in names}
     for n in names:
         if n != "time_s":
             c[n] = to_metres(c[n], units)
@@ -80,17 +73,17 @@ def plain_records(path: str | os.PathLike[str], min_segment_s: float = DEFAULT_M
                                      "follower_position_m", "follower_speed_mps", rows)
         follower = ("follower", c["follower_position_m"], c["follower_speed_mps"],
                     length["follower"])
-    result = LoadResult()
+    result = T.LoadResult()
     stem = path.name.split(".")[0]
-    make_records(result, f"user:{stem}", "user", None, frames,
+    T.make_records(result, f"user:{stem}", "user", None, frames,
                  ("leader", c["leader_position_m"], c["leader_speed_mps"], length["leader"]),
-                 follower, min_samples(min_segment_s))
+                 follower, T.min_samples(min_segment_s))
     if not result.records:
         raise DataError(f"{p}: no usable piece: {'; '.join(r for _, r in result.dropped)}")
     return result
 
 
-def load_plain(path: str | os.PathLike[str], min_segment_s: float = DEFAULT_MIN_SEGMENT_S,
+def load_plain(path: str | os.PathLike[str], min_segment_s: float = T.DEFAULT_MIN_SEGMENT_S,
                units: str = "m") -> list[FieldPlatoon]:
     return records_to_platoons(plain_records(path, min_segment_s, units).records)
 

@@ -15,18 +15,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mixedplatoon.data import tables as T  # what the formats share
 from mixedplatoon.data import validate as V
 from mixedplatoon.data.model import DataError, FieldPlatoon
 from mixedplatoon.data.records import records_to_platoons
-from mixedplatoon.data.tables import (
-    CAR_CLASS,
-    CSV_ENCODING,
-    DEFAULT_MIN_SEGMENT_S,
-    LoadResult,
-    column,
-    make_records,
-    min_samples,
-)
 from mixedplatoon.safe_read import excerpt, read_table_bytes
 from mixedplatoon.units import ft_to_m
 
@@ -42,12 +34,12 @@ RAW_REQUIRED = ("Vehicle_ID", "Frame_ID", "Local_Y", "v_Length", "v_Class", "v_V
 def _read_raw(path: Path) -> pd.DataFrame:
     data = read_table_bytes(path, DataError)  # regular file, bounded (gzip by content)
     end = data.find(b"\n")
-    first = data[: end if end >= 0 else len(data)].decode(CSV_ENCODING, errors="replace")
+    first = data[: end if end >= 0 else len(data)].decode(T.CSV_ENCODING, errors="replace")
     sep = "," if "," in first else r"\s+"
     try:
         if "Vehicle_ID" in first:
             df = pd.read_csv(io.BytesIO(data), sep=sep, usecols=lambda c: c in RAW_COLUMNS,
-                             encoding=CSV_ENCODING)
+                             encoding=T.CSV_ENCODING)
         else:
             fields = first.split(",") if sep == "," else first.split()
             if len(fields) != len(RAW_COLUMNS):
@@ -55,7 +47,7 @@ def _read_raw(path: Path) -> pd.DataFrame:
                                 f"and {len(fields)} fields instead of {len(RAW_COLUMNS)})")
             # the original headerless whitespace .txt
             df = pd.read_csv(io.BytesIO(data), sep=sep, header=None, names=list(RAW_COLUMNS),
-                             encoding=CSV_ENCODING)
+                             encoding=T.CSV_ENCODING)
     except DataError:
         raise
     except Exception as exc:  # noqa: BLE001 - a parser failure, named with a short excerpt
@@ -67,7 +59,7 @@ def _read_raw(path: Path) -> pd.DataFrame:
 
 def raw_ngsim_records(path: str | os.PathLike[str], lanes: Sequence[int] | None = None,
                       cars_only: bool = True,
-                      min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> LoadResult:
+                      min_segment_s: float = T.DEFAULT_MIN_SEGMENT_S) -> T.LoadResult:
     """Raw NGSIM trajectories (feet) -> leader/follower records.
 
     A pair is a follower row with Preceding != 0 joined to the Preceding vehicle's row of the
@@ -78,7 +70,7 @@ def raw_ngsim_records(path: str | os.PathLike[str], lanes: Sequence[int] | None 
     V.require_columns(df.columns, RAW_REQUIRED, str(path), "raw NGSIM")
     p = str(path)
     rows = np.arange(len(df))
-    c = {n: column(df, n, path, rows) for n in RAW_REQUIRED}
+    c = {n: T.column(df, n, path, rows) for n in RAW_REQUIRED}
     for n in ("Local_Y", "v_Vel", "v_Length"):
         c[n] = ft_to_m(c[n])
     V.check_speed(c["v_Vel"], p, "v_Vel (converted from ft/s)", rows)
@@ -95,7 +87,7 @@ def raw_ngsim_records(path: str | os.PathLike[str], lanes: Sequence[int] | None 
                       "y": c["Local_Y"], "v": c["v_Vel"], "len": c["v_Length"],
                       "cls": c["v_Class"].astype(np.int64),
                       "pre": c["Preceding"].astype(np.int64), "row": rows})
-    cars = t["cls"] == CAR_CLASS
+    cars = t["cls"] == T.CAR_CLASS
     if cars.any():
         V.check_length(t["len"].to_numpy()[cars], p, "v_Length (converted from ft, cars)",
                        rows[cars.to_numpy()])
@@ -106,14 +98,14 @@ def raw_ngsim_records(path: str | os.PathLike[str], lanes: Sequence[int] | None 
     if lanes is not None:
         m = m[m["lane"].isin(list(lanes))]
     if cars_only:
-        m = m[(m["cls"] == CAR_CLASS) & (m["l_cls"] == CAR_CLASS)]
+        m = m[(m["cls"] == T.CAR_CLASS) & (m["l_cls"] == T.CAR_CLASS)]
     m = m.sort_values(["veh", "pre", "frame"], kind="stable")
-    result = LoadResult()
-    min_n = min_samples(min_segment_s)
+    result = T.LoadResult()
+    min_n = T.min_samples(min_segment_s)
     for (fv, pv), g in m.groupby(["veh", "pre"], sort=True):
         fr = g["frame"].to_numpy()
         lane_vals = g["lane"].to_numpy()
-        make_records(
+        T.make_records(
             result, f"raw:{fv}-{pv}", "raw", int(np.bincount(lane_vals).argmax()), fr,
             (int(pv), g["l_y"].to_numpy(), g["l_v"].to_numpy(), float(g["l_len"].iloc[0])),
             (int(fv), g["y"].to_numpy(), g["v"].to_numpy(), float(g["len"].iloc[0])), min_n,
@@ -123,5 +115,5 @@ def raw_ngsim_records(path: str | os.PathLike[str], lanes: Sequence[int] | None 
 
 def load_raw_ngsim(path: str | os.PathLike[str], lanes: Sequence[int] | None = None,
                    cars_only: bool = True,
-                   min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
+                   min_segment_s: float = T.DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
     return records_to_platoons(raw_ngsim_records(path, lanes, cars_only, min_segment_s).records)

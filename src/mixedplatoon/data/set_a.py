@@ -12,19 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
+from mixedplatoon.data import tables as T  # what the formats share
 from mixedplatoon.data import validate as V
 from mixedplatoon.data.model import FieldPlatoon
 from mixedplatoon.data.records import records_to_platoons
-from mixedplatoon.data.tables import (
-    CAR_CLASS,
-    DEFAULT_MIN_SEGMENT_S,
-    LoadResult,
-    column,
-    columns_of,
-    make_records,
-    min_samples,
-    read_table,
-)
 from mixedplatoon.units import DT_S
 
 SET_A_COLUMNS = (
@@ -35,13 +26,13 @@ SET_A_COLUMNS = (
 
 def set_a_records(path: str | os.PathLike[str], lanes: Sequence[int] | None = None,
                   cars_only: bool = True,
-                  min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> LoadResult:
+                  min_segment_s: float = T.DEFAULT_MIN_SEGMENT_S) -> T.LoadResult:
     """Set A (EMD I-80 pairs table, metric) -> records, one per pair_id piece."""
     path = Path(path)
-    V.require_columns(columns_of(path), SET_A_COLUMNS, str(path), "set A")
-    df = read_table(path, SET_A_COLUMNS)
+    V.require_columns(T.columns_of(path), SET_A_COLUMNS, str(path), "set A")
+    df = T.read_table(path, SET_A_COLUMNS)
     rows = np.arange(len(df))
-    c = {n: column(df, n, path, rows) for n in SET_A_COLUMNS if n != "pair_id"}
+    c = {n: T.column(df, n, path, rows) for n in SET_A_COLUMNS if n != "pair_id"}
     p = str(path)
     for n in ("v_vel", "preceding_vel"):
         V.check_speed(c[n], p, n, rows)
@@ -52,20 +43,20 @@ def set_a_records(path: str | os.PathLike[str], lanes: Sequence[int] | None = No
     if lanes is not None:
         keep &= np.isin(c["lane_id"], list(lanes))
     if cars_only:
-        keep &= (c["v_class"] == CAR_CLASS) & (c["preceding_class"] == CAR_CLASS)
+        keep &= (c["v_class"] == T.CAR_CLASS) & (c["preceding_class"] == T.CAR_CLASS)
     pair = np.asarray(df["pair_id"].astype(str))
     order = np.lexsort((c["frame_id"], pair))
-    result = LoadResult()
+    result = T.LoadResult()
     if cars_only:
-        trucks = sorted(set(pair[~keep & ((c["v_class"] != CAR_CLASS)
-                                          | (c["preceding_class"] != CAR_CLASS))]))
+        trucks = sorted(set(pair[~keep & ((c["v_class"] != T.CAR_CLASS)
+                                          | (c["preceding_class"] != T.CAR_CLASS))]))
         result.dropped.extend((f"A:{t}", "not a car pair (class != 2 on some rows)")
                               for t in trucks)
     order = order[keep[order]]
     pair_s = pair[order]
     starts = np.flatnonzero(np.r_[True, pair_s[1:] != pair_s[:-1]])
     ends = np.r_[starts[1:], len(order)]
-    min_n = min_samples(min_segment_s)
+    min_n = T.min_samples(min_segment_s)
     for a, b in zip(starts, ends, strict=True):
         idx = order[a:b]
         frames = c["frame_id"][idx].astype(np.int64)
@@ -74,7 +65,7 @@ def set_a_records(path: str | os.PathLike[str], lanes: Sequence[int] | None = No
             spd = "v_vel" if n == "local_y" else "preceding_vel"
             V.check_position_speed_units(c[n][idx], c[spd][idx], DT_S, p, n, spd, rows[idx])
         fid, lid = int(c["vehicle_id"][idx[0]]), int(c["preceding"][idx[0]])
-        make_records(
+        T.make_records(
             result, f"A:{pair_s[a]}", "A", int(c["lane_id"][idx[0]]), frames,
             (lid, c["preceding_local_y"][idx], c["preceding_vel"][idx],
              c["preceding_length"][idx[0]]),
@@ -85,5 +76,5 @@ def set_a_records(path: str | os.PathLike[str], lanes: Sequence[int] | None = No
 
 def load_set_a(path: str | os.PathLike[str], lanes: Sequence[int] | None = None,
                cars_only: bool = True,
-               min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
+               min_segment_s: float = T.DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
     return records_to_platoons(set_a_records(path, lanes, cars_only, min_segment_s).records)

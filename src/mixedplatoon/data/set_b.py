@@ -13,17 +13,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from mixedplatoon.data import tables as T  # what the formats share
 from mixedplatoon.data import validate as V
 from mixedplatoon.data.model import DataError, FieldPlatoon
 from mixedplatoon.data.records import records_to_platoons
-from mixedplatoon.data.tables import (
-    DEFAULT_MIN_SEGMENT_S,
-    LoadResult,
-    column,
-    make_records,
-    min_samples,
-    read_table,
-)
 from mixedplatoon.safe_read import excerpt, list_files
 from mixedplatoon.units import DT_S, VEHICLE_LENGTH_M, ft_to_m
 
@@ -77,7 +70,7 @@ def _set_b_files(directory: Path) -> list[dict]:
         return [_set_b_entry(directory)]
     manifest = directory / "manifest.csv"
     if manifest.exists():
-        m = read_table(manifest)
+        m = T.read_table(manifest)
         V.require_columns(m.columns, ("follower", "leader", "path"), str(manifest), "set B")
         out = []
         for i, r in enumerate(m.to_dict("records")):
@@ -95,7 +88,7 @@ def _set_b_files(directory: Path) -> list[dict]:
 
 
 def set_b_records(directory: str | os.PathLike[str],
-                  min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> LoadResult:
+                  min_segment_s: float = T.DEFAULT_MIN_SEGMENT_S) -> T.LoadResult:
     """Set B (a directory of per-pair CSVs in feet, or one such file) -> records.
 
     Follower lengths are not in the files: a follower that leads another pair of the set
@@ -105,10 +98,10 @@ def set_b_records(directory: str | os.PathLike[str],
     tables = []
     for e in entries:
         f = e["file"]
-        df = read_table(f)
+        df = T.read_table(f)
         V.require_columns(df.columns, SET_B_COLUMNS, str(f), "set B")
         rows = np.arange(len(df))
-        c = {n: column(df, n, f, rows) for n in SET_B_COLUMNS}
+        c = {n: T.column(df, n, f, rows) for n in SET_B_COLUMNS}
         for n in ("x_follower", "x_leader"):
             c[n] = ft_to_m(c[n])
         for n in ("v_follower", "v_leader"):
@@ -124,11 +117,11 @@ def set_b_records(directory: str | os.PathLike[str],
         leader = e["leader"] if e["leader"] is not None else f"{e['follower']}-leader"
         tables.append((e, c, frames, str(leader)))
     lead_len = {str(t[3]): float(t[1]["leader_length"][0]) for t in tables}
-    result = LoadResult()
-    min_n = min_samples(min_segment_s)
+    result = T.LoadResult()
+    min_n = T.min_samples(min_segment_s)
     for e, c, frames, leader in tables:
         fol = str(e["follower"])
-        make_records(
+        T.make_records(
             result, f"B:{fol}-{leader}", "B", e["lane"], frames,
             (leader, c["x_leader"], c["v_leader"], c["leader_length"][0]),
             (fol, c["x_follower"], c["v_follower"], lead_len.get(fol, VEHICLE_LENGTH_M)),
@@ -138,5 +131,5 @@ def set_b_records(directory: str | os.PathLike[str],
 
 
 def load_set_b(directory: str | os.PathLike[str],
-               min_segment_s: float = DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
+               min_segment_s: float = T.DEFAULT_MIN_SEGMENT_S) -> list[FieldPlatoon]:
     return records_to_platoons(set_b_records(directory, min_segment_s).records)

@@ -79,8 +79,10 @@ def run(out_dir: str | Path, quick: bool = False, max_leaders: int | None = None
                               topology="11111", information=information(C.HDV)))
     for topo in TOPOLOGIES:
         for name in h.available:
-            # quick: the QP controllers on one leader (the sweep limit)
-            idx = C.leaders_for(name, range(lp.n_platoons), quick, h, sweep=quick)
+            # this page is the QP controllers' comparison: a full run puts every controller
+            # behind every leader; quick: the slow ones on one leader (the sweep limit)
+            idx = C.leaders_for(name, range(lp.n_platoons), quick, h, sweep=True) if quick \
+                else list(range(lp.n_platoons))
             sub = C.subset(lp, idx)
             c0 = time.process_time()
             out = C.simulate(h, sub, topo, name)

@@ -19,6 +19,11 @@ import numpy as np
 from mixedplatoon.arraytypes import ArrayLike, FloatArray
 from mixedplatoon.physics.hdv.base import HDVModel, HDVModelError, per_follower
 
+# what physics.idm re-exports (the names the package has always imported from there)
+__all__ = ["IDM_PRESETS", "MIN_GAP_EPS_M", "SETA_LANE2_QUICKFIT", "TREIBER2000", "IDMParams",
+           "heterogeneous", "idm_acceleration", "idm_acceleration_into", "idm_equilibrium_gap",
+           "idm_params_by_vehicle", "idm_preset"]
+
 MIN_GAP_EPS_M = 1e-3  # keeps (s*/s)^2 finite at contact; a gap this small is a collision anyway
 
 
