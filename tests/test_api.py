@@ -78,7 +78,7 @@ def test_listings():
 
 
 def test_mypy_strict_on_the_api():
-    out = subprocess.run([sys.executable, "-m", "mypy", "--strict", "src/mixedplatoon/api.py"],
+    out = subprocess.run([sys.executable, "-m", "mypy", "--strict", "src/mixedplatoon/api"],
                          cwd=REPO, capture_output=True, text=True,
                          env={"PYTHONPATH": str(REPO / "src"), "PATH": "/usr/bin:/bin"})
     assert out.returncode == 0, out.stdout + out.stderr

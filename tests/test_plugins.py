@@ -366,6 +366,8 @@ ALLOWED_NAME_LITERALS = {
     ("controllers/linear.py", "acc"): "acc-simple's class labels its runs 'acc' (the law of acc)",
     ("commands/simulate.py", "idm"): "simulate's historic --idm option (IDM presets)",
     ("evaluation/inputs.py", "idm"): "evaluate's calibrated-IDM reference platoon row",
+    ("evaluation/simulation.py", "idm"): "simulate's IDM HDVs fall back to a named preset "
+                                         "when the calibrated file is missing",
     ("evaluation/inputs.py", "ctg"): "the baseline evaluate's targets are stated against",
     ("experiments/common.py", "idm"): "the all-HDV row's label in stored results of old runs",
     ("experiments/limits.py", "ctg-ff"): "the limits' linear laws are ctg-ff's family",

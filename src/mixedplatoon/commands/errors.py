@@ -3,7 +3,8 @@ output path that cannot be written. Bugs keep their traceback.
 
 Every command is a :class:`Command` (groups: :class:`Group`), whose ``invoke`` turns the
 package's named errors into ``Error: <one line>`` with exit code 2, so no command needs its
-own try/except. ``MIXEDPLATOON_DEBUG=1`` shows tracebacks for everything.
+own try/except: an ``ApiError`` (mixedplatoon.api) that names a command-line option becomes a
+bad parameter of that option. ``MIXEDPLATOON_DEBUG=1`` shows tracebacks for everything.
 """
 
 from __future__ import annotations
@@ -13,6 +14,8 @@ import os
 from typing import Any
 
 import click
+
+from mixedplatoon.api import ApiError
 
 
 class InputError(click.ClickException):
@@ -83,6 +86,15 @@ def debug() -> bool:
     return bool(os.environ.get("MIXEDPLATOON_DEBUG"))
 
 
+def click_error(exc: ApiError, ctx: click.Context | None = None) -> click.ClickException:
+    """The click error of an API error: one naming its option is a bad parameter of the
+    command (``Invalid value for --leader: ...``, with the --help hint), any other bad input
+    (exit code 2)."""
+    if exc.option is not None:
+        return click.BadParameter(one_line(exc.message), ctx=ctx, param_hint=exc.option)
+    return InputError(one_line(exc.message))
+
+
 class Command(click.Command):
     def invoke(self, ctx: click.Context) -> Any:
         from mixedplatoon.worker_lifetime import interrupt_on_sigterm, restore_sigterm, stop_signal
@@ -96,6 +108,10 @@ class Command(click.Command):
             raise Interrupted(f"interrupted ({stop_signal()}): {resume_hint(ctx)}") from None
         except (click.ClickException, click.exceptions.Exit, click.Abort):
             raise
+        except ApiError as exc:
+            if debug():
+                raise
+            raise click_error(exc, ctx) from exc
         except Exception as exc:
             msg = None if debug() else input_error_message(exc)
             if msg is None:

@@ -8,10 +8,12 @@ check. See docs/evaluate.md and mixedplatoon.evaluation.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import click
 
-from mixedplatoon.commands.errors import Command, InputError
+from mixedplatoon import api
+from mixedplatoon.commands.errors import Command
 from mixedplatoon.commands.options import (
     controllers_list,
     engine_option,
@@ -62,48 +64,16 @@ def command(module_k: str, strategy: str, leaders_spec: str, out_dir: Path,
             modules_dir: Path | None, controllers: str | None, engine: str,
             min_duration_s: float, limits: bool, units: str) -> None:
     """Evaluate M_k on a pure-CAV subsystem behind every leader of a set."""
-    from mixedplatoon.controllers.rl import ModuleError
-    from mixedplatoon.evaluation import (
-        EvaluationError,
-        evaluate_module,
-        format_comparison,
-        format_limits,
-        format_targets,
-        parse_module_size,
-        write_result,
-    )
-    from mixedplatoon.evaluation.run import check_baselines
+    from mixedplatoon.progress import is_quiet
 
-    try:
-        k = parse_module_size(module_k)
-    except ModuleError as exc:
-        raise click.BadParameter(str(exc), param_hint="--module") from exc
+    k = api.module_size(module_k)
     energy_weight = variant_weight(variant, energy_weight)
-    try:
-        baselines = check_baselines(controllers_list(controllers) or [])
-    except EvaluationError as exc:
-        raise click.BadParameter(str(exc), param_hint="--controllers") from exc
-    try:
-        result = evaluate_module(
-            k, strategy, leaders_spec, baselines, energy_weight, preset,
-            module_file, modules_dir, engine, min_duration_s or None, limits=limits,
-            units=units)
-    except ModuleError as exc:
-        raise InputError(f"module: {exc}") from exc
-    path = write_result(out_dir, result)
-    m = result["module"]
-    click.echo(f"M_{k} ({m['strategy']}: {'-'.join(map(str, m['sizes']))}), F = "
-               f"{m['energy_weight']:g}, preset {m['preset']}, {result['n_leaders']} leaders "
-               f"({result['leaders']}), engine {result['engine']}")
-    click.echo(format_comparison(result))
-    if result.get("limits"):
-        click.echo(format_limits(result))
-    click.echo("")
-    click.echo("targets (paper Sec. 4.2, docs/evaluate.md):")
-    click.echo(format_targets(result["targets"]))
-    for note in result["notes"]:
-        click.echo(f"note: {note}")
-    if result["n_collided"]:
-        click.echo(f"collided ({result['n_collided']}, not averaged): "
-                   + ", ".join(result["collided"][:10]))
+    ev = api.evaluate(k, leaders_spec, controllers_list(controllers) or [], strategy=strategy,
+                      energy_weight=energy_weight, preset=preset,
+                      engine=cast(api.Engine, engine), limits=limits,
+                      min_duration_s=min_duration_s, module_file=module_file,
+                      modules_dir=modules_dir, units=cast(api.Units, units),
+                      progress=not is_quiet())
+    path = ev.write(out_dir)
+    click.echo(ev.summary())
     click.echo(f"wrote {path}")

@@ -15,6 +15,8 @@ from typing import Any, TypeVar
 
 import click
 
+from mixedplatoon import budget as _budget
+
 # a click command callback (or command) that an option decorator returns unchanged
 _Decorated = TypeVar("_Decorated", bound=Callable[..., Any])
 OptionDecorator = Callable[[_Decorated], _Decorated]
@@ -200,18 +202,19 @@ LIMITS: dict[str, int] = {
     "members": 10_000,      # differential-evolution population
 }
 MAX_DURATION_S = 24 * 3600.0  # one simulated day (864 000 steps of 0.1 s)
-# A run whose arrays would need more than this is refused before it starts (estimate below).
-MEMORY_BUDGET_BYTES = 2 * 1024**3
+# A run whose arrays would need more than this is refused before it starts (mixedplatoon.budget).
+MEMORY_BUDGET_BYTES = _budget.MEMORY_BUDGET_BYTES
 
 
 def check_memory(what: str, n_numbers: float, hint: str) -> None:
-    """Refuse a run whose state needs ``n_numbers`` float64 values over the memory budget."""
-    need = 8.0 * float(n_numbers)
-    if not need <= MEMORY_BUDGET_BYTES:
-        from mixedplatoon.commands.errors import InputError
+    """Refuse a run whose state needs ``n_numbers`` float64 values over the memory budget
+    (one line, exit code 2)."""
+    from mixedplatoon.commands.errors import InputError
 
-        raise InputError(f"{what} would need about {need / 1024**3:.3g} GiB of memory (limit "
-                         f"{MEMORY_BUDGET_BYTES / 1024**3:g} GiB): {hint}")
+    try:
+        _budget.check_memory(what, n_numbers, hint)
+    except _budget.MemoryBudgetError as exc:
+        raise InputError(str(exc)) from exc
 
 
 class FiniteFloat(click.FloatRange):

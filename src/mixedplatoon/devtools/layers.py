@@ -33,8 +33,8 @@ PACKAGE_DIR = Path(__file__).resolve().parent.parent
 # units may import each other as long as the units form no cycle.
 TIERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("foundation", ("arraytypes", "units", "paper", "fileio", "safe_read", "staging", "runlock",
-                    "seeding", "progress", "extras", "worker_lifetime", "runner", "resources",
-                    "devtools")),
+                    "seeding", "progress", "extras", "budget", "worker_lifetime", "runner",
+                    "resources", "devtools")),
     # the closed-loop simulator and everything it runs: controllers (the M_k contract and the
     # classical laws) import nothing of the field data, and figures need only rollouts
     ("simulation", ("physics", "fuel", "topology", "metrics", "engines", "module", "controllers",
@@ -54,7 +54,8 @@ FACADES: tuple[str, ...] = ("data",)
 ROLES: dict[str, str] = {
     "units": "the paper's Table 2 in SI, every unit conversion, shared thresholds",
     "paper": "every number the paper reports: hyperparameters, results tables, figure values",
-    "api": "typed Python API: simulate, evaluate, load_leaders, controllers, hdv_models",
+    "api": "typed Python API: simulate, evaluate, studies, reproduce, train, calibrate, "
+           "export, field data (the commands call it; it imports nothing of them)",
     "arraytypes": "array types of the annotations",
     "fileio": "atomic writes, the one JSON cleaner",
     "safe_read": "bounded reads of files from strangers: regular files only, size limits",
@@ -63,6 +64,7 @@ ROLES: dict[str, str] = {
     "seeding": "counter-based random streams (SplitMix64)",
     "progress": "progress bars / log lines for long work",
     "extras": "messages for missing optional extras",
+    "budget": "the memory budget of one run (refused before it starts)",
     "devtools": "this import-graph check",
     "resources": "shipped data slice, split, calibrated IDM, trained modules",
     "worker_lifetime": "pool and Ray workers that end with their parent (kill -9 included)",
@@ -82,9 +84,10 @@ ROLES: dict[str, str] = {
     "train": "presets, PPO wiring, checkpoints, export",
     "baselines": "ctg gain tuning on the training split",
     "experiments": "one module per paper experiment, string stability, robustness, limits",
-    "evaluation": "evaluate on the experiments' harness: inputs, sections, limits, targets, text",
+    "evaluation": "one scored simulation (simulate); evaluate on the experiments' harness: "
+                  "inputs, sections, limits, targets, text",
     "report": "the HTML page (verdict table first) and reproduce",
-    "commands": "click commands",
+    "commands": "click commands: options, a call of the API, printing, files",
     "cli": "the click group (lazy: --help imports nothing heavy)",
     "__main__": "python -m mixedplatoon",
     "": "package version",

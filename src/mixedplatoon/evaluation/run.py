@@ -145,6 +145,13 @@ def evaluate_module(k: int | str, strategy: str = "cooperative",
     return result
 
 
+def result_files(result: dict) -> dict[str, str]:
+    """Baseline name -> the file write_result writes its section to (baseline_<name>.json; a
+    controller given as path/file.py:factory gets one safe file name)."""
+    return {name: f"baseline_{re.sub(r'[^A-Za-z0-9_.+-]+', '_', name).strip('_.')}.json"
+            for name in result["baselines"]}
+
+
 def write_result(out_dir: str | Path, result: dict) -> Path:
     """DIR/metrics.json (module + all sections) and DIR/baseline_<name>.json, atomically."""
     from mixedplatoon.fileio import atomic_write_json, json_safe
@@ -152,12 +159,9 @@ def write_result(out_dir: str | Path, result: dict) -> Path:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     clean = json_safe(result)
-    files = {}
+    files = result_files(clean)
     for name, sec in clean["baselines"].items():
-        # a controller given as path/file.py:factory: one safe file name
-        path = out / f"baseline_{re.sub(r'[^A-Za-z0-9_.+-]+', '_', name).strip('_.')}.json"
-        atomic_write_json(path, sec)
-        files[name] = path.name
+        atomic_write_json(out / files[name], sec)
     clean["files"] = files
     atomic_write_json(out / "metrics.json", clean)
     return out / "metrics.json"
