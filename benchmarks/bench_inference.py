@@ -59,7 +59,7 @@ def main(argv=None) -> int:
     import onnxruntime as ort
     import torch
 
-    from mixedplatoon.commands.export import export_onnx
+    from mixedplatoon.train.onnx_export import export_onnx
     from mixedplatoon.controllers.rl import ModuleController, load_numpy_policy, module_path
     from mixedplatoon.physics.rollout import Observation
     from mixedplatoon.train.export import load_policy

@@ -29,7 +29,7 @@ def _restore_registry(registry_state):
 
 @pytest.fixture(scope="module")
 def m1_onnx(tmp_path_factory):
-    from mixedplatoon.commands.export import export_onnx
+    from mixedplatoon.train.onnx_export import export_onnx
 
     out = tmp_path_factory.mktemp("onnx") / "M1.onnx"
     export_onnx(module_path(1, 2.5, "default"), out)

@@ -112,7 +112,7 @@ def test_results_as_docs_experiments_prints_them():
 
 def test_the_users_take_the_paper_values():
     """Each module that compares with the paper reads paper.py (the same objects' values)."""
-    from mixedplatoon.commands.data import PAPER_COUNTS
+    from mixedplatoon.api.field_data import PAPER_COUNTS
     from mixedplatoon.evaluation import targets
     from mixedplatoon.experiments import generalisation, limits, orders, penetration, two_vehicle
     from mixedplatoon.topology import PAPER_SPECIFIC_ORDERS

@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Literal, cast
 
 import click
 
+from mixedplatoon import api
 from mixedplatoon.commands.errors import Command, Group
 from mixedplatoon.commands.options import (
     OUT_DIR,
@@ -16,8 +18,6 @@ from mixedplatoon.commands.options import (
     bounded_int,
     finite,
 )
-from mixedplatoon.physics.hdv.registry import hdv_model_names
-from mixedplatoon.runlock import run_lock
 
 
 @click.command("calibrate-idm", cls=Command)
@@ -40,53 +40,15 @@ def command(source: str, seed: int, maxiter: int, popsize: int, tol: float, no_p
             out: Path | None, dry_run: bool, as_json: bool) -> None:
     """Fit IDM (delta = 4) to the recorded followers of the training split (gap RMSE, seeded
     differential evolution), report train / held-out errors beside the named presets."""
-    from mixedplatoon.calibration import calibrate, evaluate, result_json, write_calibrated
-    from mixedplatoon.data import shipped_platoons
-    from mixedplatoon.physics.idm import idm_preset
-
-    train = shipped_platoons("train", source)
-    held = shipped_platoons("heldout", source)
-    res = calibrate(train, seed=seed, maxiter=maxiter, popsize=popsize, tol=tol,
-                    polish=not no_polish)
-    held_rmse = evaluate(held, res.params)
-    compare = {}
-    for name in ("treiber2000", "seta-lane2-quickfit"):
-        p = idm_preset(name)
-        compare[name] = {"train_rmse_m": evaluate(train, p), "heldout_rmse_m": evaluate(held, p)}
-    data = result_json(res, held_rmse, {
-        "source": source, "n_heldout_pairs": len(held),
-        "split": "resources/split.json (train for the fit, heldout only for the report)",
-        "presets_compared": compare,
-    })
-    path = None
-    if not dry_run:
-        from mixedplatoon.calibration.paths import user_idm_file
-
-        target = Path(out) if out is not None else user_idm_file()
-        with run_lock(target.parent, "calibration"):
-            path = write_calibrated(data, target)
-    if as_json:
-        click.echo(json.dumps(data, indent=1))
-        return
-    p = data["params"]
-    click.echo(f"IDM pooled fit on {res.n_pairs} training pairs (source {source}), "
-               f"seed {seed}, {res.seconds:.1f} s, {data['optimizer']['evaluations']} "
-               f"objective evaluations")
-    click.echo("  v0 {desired_speed_mps:.2f} m/s  T {time_gap_s:.3f} s  s0 {min_gap_m:.3f} m  "
-               "a {max_accel_mps2:.3f} m/s^2  b {comfort_decel_mps2:.3f} m/s^2  "
-               "delta {delta:g}".format(**p))
-    click.echo(f"{'parameter set':<22}{'train RMSE (m)':>16}{'held-out RMSE (m)':>20}")
-    click.echo(f"{'calibrated (this fit)':<22}{res.train_rmse_m:>16.3f}{held_rmse:>20.3f}")
-    for name, c in compare.items():
-        click.echo(f"{name:<22}{c['train_rmse_m']:>16.3f}{c['heldout_rmse_m']:>20.3f}")
-    click.echo(f"held-out pairs: {len(held)}")
-    if path is not None:
-        click.echo(f"wrote {path}")
+    fit = api.calibrate_idm(cast(Literal["A", "B", "all"], source), seed=seed, maxiter=maxiter,
+                            popsize=popsize, tol=tol, polish=not no_polish, out=out,
+                            write=not dry_run)
+    click.echo(json.dumps(fit.to_dict(), indent=1) if as_json else fit.summary())
 
 
 # ------------------------------------------------------------------ `mixedplatoon calibrate`
 # every registered HDV model (the registry's records, installed plugins included)
-MODEL_CHOICES = hdv_model_names()
+MODEL_CHOICES = api.hdv_models()
 
 
 @click.group("calibrate", cls=Group)
@@ -115,26 +77,9 @@ def fit_command(models: tuple[str, ...], generations: int, members: int, seed: i
     """Global and per-driver fits of each model on the training pairs (set A), the reaction
     time chosen by the training rule (docs/hdv_models.md); writes <model>.json to --out (default:
     the user's data directory)."""
-    from mixedplatoon.calibration.paths import user_hdv_dir
-    from mixedplatoon.calibration.rule import calibrate_model, split_data
-    from mixedplatoon.fileio import atomic_write_json
-
-    out = Path(out_dir) if out_dir else user_hdv_dir()
-    with run_lock(out, "calibration"):
-        train = split_data("train")
-        for model in models or MODEL_CHOICES:
-            data = calibrate_model(model, train, generations, members, seed, not no_drivers,
-                                   log=click.echo, spectrum_weight_m=spectrum_weight_m)
-            path = atomic_write_json(out / f"{model}.json", data)
-            click.echo(f"{model}: chosen {data['rule']['chosen']}, train RMSE "
-                       f"{data['train_rmse_m']:.3f} m; wrote {path}")
-
-
-def _shipped_hdv_dir() -> Path:
-    """The package's resources/hdv/ (read only: the validated fits)."""
-    from mixedplatoon.calibration.paths import package_resources
-
-    return package_resources() / "hdv"
+    api.fit_hdv_models(models, generations=generations, members=members, seed=seed,
+                       drivers=not no_drivers, spectrum_weight_m=spectrum_weight_m,
+                       out_dir=out_dir, log=click.echo)
 
 
 @group.command("screen")
@@ -147,25 +92,7 @@ def _shipped_hdv_dir() -> Path:
 def screen_command(models: tuple[str, ...], in_dir: Path | None) -> None:
     """Redo the training-data safety screen of a fitted population (heterogeneous drivers;
     `calibrate fit` runs it too) and rewrite <model>.json with it."""
-    from mixedplatoon.calibration.paths import user_hdv_dir
-    from mixedplatoon.calibration.rule import screen_population, split_data
-    from mixedplatoon.fileio import atomic_write_json
-    from mixedplatoon.physics.hdv.base import HDVModelError
-
-    folder = Path(in_dir) if in_dir else user_hdv_dir()
-    with run_lock(folder, "calibration"):
-        train = split_data("train")
-        for model in models or MODEL_CHOICES:
-            path = folder / f"{model}.json"
-            source = path if in_dir or path.is_file() else _shipped_hdv_dir() / path.name
-            try:
-                data = json.loads(source.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise HDVModelError(f"{source}: cannot read a fitted model ({exc})") from None
-            if not isinstance(data, dict) or "population" not in data:
-                raise HDVModelError(f"{source}: no per-driver population to screen")
-            data["population"]["safety_screen"] = screen_population(data, train, log=click.echo)
-            click.echo(f"wrote {atomic_write_json(path, data)}")
+    api.screen_hdv_populations(models, in_dir, log=click.echo)
 
 
 @group.command("validate")
@@ -178,22 +105,10 @@ def validate_command(specs: tuple[str, ...], out_dir: Path | None, as_json: bool
     """Held-out pairs and chains (set A, trimmed at load), one row per model: per-link
     DR, cumulative DR by chain position beside the field (chains per position), stop-and-go
     band power ratio, gap/speed RMSE, and 15-HDV platoons behind every held-out leader."""
-    from mixedplatoon.calibration.validate import plot_dr_by_position, table_lines, validate
-    from mixedplatoon.fileio import atomic_write_json
-
-    result = validate(specs or None)
-    if as_json:
-        click.echo(json.dumps(result, indent=1))
-    else:
-        click.echo(f"held-out set A: {result['n_pairs']} pairs, {result['n_chains']} chains, "
-                   f"{result['n_leaders_long_platoon']} leaders >= 30 s for the 15-HDV platoon")
-        for line in table_lines(result):
-            click.echo(line)
-    if out_dir:
-        d = Path(out_dir)
-        atomic_write_json(d / "validation.json", result)
-        plot_dr_by_position(result, d / "dr_by_position.png")
-        click.echo(f"wrote {d / 'validation.json'} and {d / 'dr_by_position.png'}")
+    res = api.validate_hdv_models(specs, out_dir)
+    click.echo(json.dumps(res.to_dict(), indent=1) if as_json else res.summary())
+    if res.files:
+        click.echo(f"wrote {' and '.join(map(str, res.files))}")
 
 
 group.add_command(command, "idm")
@@ -209,11 +124,5 @@ group.add_command(command, "idm")
 def sensitivity_command(out_dir: str, specs: tuple[str, ...], quick: bool, workers: int) -> None:
     """Long-platoon, penetration and orders headline numbers (each at its --quick size) under
     each HDV model, reaction time and driver seed (docs/hdv_models.md)."""
-    from mixedplatoon.experiments.hdv_sensitivity import run, table_lines
-
-    with run_lock(out_dir, "sensitivity study"):
-        data = run(out_dir, specs=specs or None, quick=quick, workers=workers, log=click.echo)
-    for line in table_lines(data):
-        click.echo(line)
-    for note in data["notes"]:
-        click.echo(f"note: {note}")
+    click.echo(api.hdv_sensitivity(out_dir, specs, quick=quick, workers=workers,
+                                   log=click.echo).summary())

@@ -8,13 +8,13 @@ DIR/figures/*.png, and prints the paper-vs-project lines.
 
 from __future__ import annotations
 
-import inspect
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import click
 
+from mixedplatoon import api
 from mixedplatoon.commands.errors import Command, Group
 from mixedplatoon.commands.options import (
     MODULE_RANGE,
@@ -22,16 +22,11 @@ from mixedplatoon.commands.options import (
     SEED_RANGE,
     OptionDecorator,
     bounded_int,
-    check_memory,
     engine_option,
     finite,
     out_option,
     ray_address_option,
 )
-from mixedplatoon.controllers.registry import default_controllers
-from mixedplatoon.experiments.catalog import EXPERIMENTS, SWEEPS
-from mixedplatoon.physics.hdv.registry import hdv_model_names
-from mixedplatoon.physics.idm import IDM_PRESETS
 
 # Experiments whose ``seed`` draws sensor noise / packet loss, not topologies.
 NOISE_SEED = ("robustness",)
@@ -65,10 +60,10 @@ def _hdv_options(name: str) -> OptionDecorator:
                              help="Named parameter set of the HDV model [default: "
                                   "calibrated].")(f)
             f = click.option("--hdv-model", default=None,
-                             help="HDV car-following model: " + ", ".join(hdv_model_names())
+                             help="HDV car-following model: " + ", ".join(api.hdv_models())
                                   + " [default: the validated default, docs/hdv_models.md].")(f)
         return click.option("--idm", "hdv", default=None,
-                            type=click.Choice(IDM_PRESETS, case_sensitive=False),
+                            type=click.Choice(api.idm_presets(), case_sensitive=False),
                             help="HDVs by IDM with this preset.")(f)
     return deco
 
@@ -81,7 +76,7 @@ OPTIONS = {
     "seed": _seed_option,
     "controllers": lambda n: click.option(
         "--controllers", default=None,
-        help=f"Comma list of CAV controllers (default {','.join(default_controllers())}; "
+        help=f"Comma list of CAV controllers (default {','.join(api.default_controllers())}; "
              "'<name>+safety' wraps one in the safety filter where the study allows it; also "
              "an installed plugin, path/to/file.py:factory, package.module:factory or "
              "path/to/policy.onnx; the all-HDV platoon and the field always run)."),
@@ -164,91 +159,27 @@ LIST_OPTIONS = ("strategies", "module_controllers")
 
 def run_parameters(name: str) -> list[str]:
     """The keyword parameters of experiment ``name``'s run() (after out_dir)."""
-    from mixedplatoon.experiments.catalog import get
-
-    sig = inspect.signature(get(name).run)
-    return [p for p in sig.parameters if p != "out_dir"]
-
-
-def _format_string_stability(result: dict) -> str:
-    """One verdict line per controller: the worst link of the platoon, the last vehicle's
-    head-to-tail gain."""
-    lines = []
-    for r in result.get("table", []):
-        verdict = "string stable" if r.get("platoon_string_stable") else "NOT string stable"
-        worst = r.get("platoon_max_link_gain", r["max_link_gain"])
-        lines.append(f"{r['controller']}: {verdict} (max link gain {worst:.4f}; head-to-tail "
-                     f"gain at vehicle {r['vehicle']} up to {r['max_gain']:.4f}, at "
-                     f"{r['f_max_gain_hz']:.3g} Hz)")
-    return "\n".join(lines)
-
-
-def _format_robustness(result: dict) -> str:
-    from mixedplatoon.experiments.robustness import format_table
-
-    return format_table(result)
-
-
-FORMATTERS = {"string_stability": _format_string_stability, "robustness": _format_robustness}
-
-
-def _echo(name: str, result: dict, out_dir: Path) -> None:
-    from mixedplatoon.report.page import explain
-
-    click.echo(f"{result.get('title', result.get('experiment'))}  ({result.get('wall_s')} s)")
-    if name in FORMATTERS:
-        click.echo(FORMATTERS[name](result))
-    for c in result.get("comparisons", []):
-        click.echo("  " + explain(c))
-    for n in result.get("notes", []):
-        click.echo(f"  note: {n}")
-    for b in result.get("classical_beats_rl", [])[:10]:
-        click.echo(f"  classical beats RL: {b}")
-    click.echo(f"wrote {out_dir}/metrics.json and {len(result.get('figures', []))} figures")
-
-
-def _check_sweep_memory(kw: dict) -> None:
-    """The string-stability sweep holds n_freq platoons of followers + 1 vehicles over
-    warmup + max(100 s, 2 / f_min) seconds: refuse one that would not fit in memory."""
-    from mixedplatoon.experiments.string_stability.sweep import SweepConfig
-
-    d = SweepConfig()
-    n_freq = kw.get("n_frequencies") or (8 if kw.get("quick") else d.n_frequencies)
-    followers = kw.get("followers") or d.n_followers
-    f_min = kw.get("f_min_hz") or d.f_min_hz
-    seconds = kw.get("warmup_s", d.warmup_s) + max(100.0, 2.0 / f_min)
-    check_memory(f"a sweep of {n_freq} frequencies x {followers} followers over {seconds:g} s",
-                 n_freq * (followers + 1) * (seconds / d.dt_s) * SWEEP_ARRAYS,
-                 "lower --n-freq, --followers or --warmup, or raise --f-min")
-
-
-SWEEP_ARRAYS = 12  # float64 arrays per vehicle and step of a rollout (estimate)
+    return list(api.experiment_parameters(name))
 
 
 def _run(name: str, out_dir: Path, kw: dict) -> None:
-    from mixedplatoon.experiments.catalog import run
+    """The options as the study takes them (comma lists as lists, the HDV options as one
+    spec), then the run and its lines."""
     from mixedplatoon.progress import is_quiet
 
     for key in LIST_OPTIONS:
         if kw.get(key) is not None:
             kw[key] = [s.strip() for s in kw[key].split(",") if s.strip()]
     model, preset = kw.pop("hdv_model", None), kw.pop("hdv_params", None)
-    if kw.get("hdv") is not None:
+    if kw.get("hdv") is not None:  # --idm P; robustness takes the IDM preset itself
         kw["hdv"] = f"idm:{kw['hdv']}" if name != "robustness" else kw["hdv"]
     elif model is not None or preset is not None:
-        from mixedplatoon.physics.hdv.registry import hdv_spec_from_options
-
-        kw["hdv"] = hdv_spec_from_options(model, preset)
-    kw = {k: v for k, v in kw.items() if v is not None}
-    if name == "string_stability":
-        _check_sweep_memory(kw)
+        kw["hdv"] = api.hdv_spec(model, preset)
     if "progress" in run_parameters(name):
         kw["progress"] = not is_quiet()
-    from mixedplatoon.runlock import run_lock
-
-    with run_lock(out_dir, "experiment"):
-        result = run(name, out_dir, **kw)
-    _echo(name, result, out_dir)
+    run = api.run_experiment(name, out_dir, **kw)
+    click.echo(run.summary())
+    click.echo(f"wrote {out_dir}/metrics.json and {len(run.figures)} figures")
 
 
 def make_command(name: str, help_text: str, cli_name: str | None = None) -> click.Command:
@@ -263,7 +194,7 @@ def make_command(name: str, help_text: str, cli_name: str | None = None) -> clic
         if p in OPTIONS:
             f = OPTIONS[p](name)(f)
     f = out_option("Output directory (created; a rerun resumes from its finished cells)."
-                   if name in SWEEPS else "Output directory (created).")(f)
+                   if api.is_sweep(name) else "Output directory (created).")(f)
     return click.command(name=cli_name or name.replace("_", "-"), cls=Command, help=help_text,
                          short_help=help_text)(f)
 
@@ -274,5 +205,5 @@ def command() -> None:
     string-stability studies."""
 
 
-for _name, (_mod, _help) in EXPERIMENTS.items():
-    command.add_command(make_command(_name, _help))
+for _name in api.experiment_names():
+    command.add_command(make_command(_name, api.experiment_help(_name)))

@@ -5,13 +5,13 @@ See docs/experiments.md for the sections, the timings and how to resume an inter
 
 from __future__ import annotations
 
-import json
-import math
 from pathlib import Path
+from typing import cast
 
 import click
 
-from mixedplatoon.commands.errors import Command, InputError
+from mixedplatoon import api
+from mixedplatoon.commands.errors import Command
 from mixedplatoon.commands.options import (
     bounded_int,
     engine_option,
@@ -19,43 +19,6 @@ from mixedplatoon.commands.options import (
     ray_address_option,
     skip_missing_option,
 )
-from mixedplatoon.controllers.registry import default_controllers
-from mixedplatoon.physics.hdv.registry import hdv_model_names
-
-MAX_LATENCY_JSON_BYTES = 1024 * 1024
-
-
-def check_latency_json(path: str) -> None:
-    """A --latency-json file must be a JSON list of rows with a controller name and finite
-    numbers (benchmarks/bench_controllers.py --json): checked before any experiment runs."""
-    where = f"--latency-json {path}"
-    p = Path(path)
-    if not p.is_file():
-        raise click.BadParameter(f"{path} is not a regular file", param_hint="--latency-json")
-    with open(p, "rb") as fh:
-        raw = fh.read(MAX_LATENCY_JSON_BYTES + 1)
-    if len(raw) > MAX_LATENCY_JSON_BYTES:
-        raise click.BadParameter(f"{path} is over {MAX_LATENCY_JSON_BYTES} bytes",
-                                 param_hint="--latency-json")
-    try:
-        rows = json.loads(raw.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError, RecursionError) as exc:
-        raise click.BadParameter(f"{path} is not JSON ({type(exc).__name__}: "
-                                 f"{str(exc)[:80]})", param_hint="--latency-json") from None
-    if not isinstance(rows, list):
-        raise click.BadParameter(f"{path}: expected a JSON list of rows",
-                                 param_hint="--latency-json")
-    for i, row in enumerate(rows):
-        if not isinstance(row, dict) or not isinstance(row.get("controller"), str):
-            raise click.BadParameter(f"{where}: row {i} is not an object with a 'controller' "
-                                     "name", param_hint="--latency-json")
-        for key in ("k", "median_us", "p99_us", "calls"):
-            value = row.get(key)
-            if value is not None and (isinstance(value, bool)
-                                      or not isinstance(value, (int, float))
-                                      or not math.isfinite(value) or value < 0):
-                raise click.BadParameter(f"{where}: row {i} {key} = {str(value)[:40]!r} is not "
-                                         "a finite number >= 0", param_hint="--latency-json")
 
 
 @click.command(name="reproduce", cls=Command)
@@ -69,7 +32,7 @@ def check_latency_json(path: str) -> None:
               help="Experiments run at a time, each in its own process (the numbers do not "
                    "change; 2 on a 2-core machine).")
 @click.option("--controllers", default=None,
-              help=f"Comma list of CAV controllers (default {','.join(default_controllers())};"
+              help=f"Comma list of CAV controllers (default {','.join(api.default_controllers())};"
                    " also an installed plugin, path/to/file.py:factory, package.module:factory "
                    "or path/to/policy.onnx).")
 @click.option("--only", default=None, help="Comma list of experiments to run (default: all).")
@@ -80,7 +43,7 @@ def check_latency_json(path: str) -> None:
               help="Test-only: cap the number of leaders of every experiment.")
 @skip_missing_option()
 @click.option("--hdv-model", default=None,
-              help="HDV car-following model of every experiment: " + ", ".join(hdv_model_names())
+              help="HDV car-following model of every experiment: " + ", ".join(api.hdv_models())
                    + " (default: the validated default, docs/hdv_models.md).")
 @click.option("--hdv-params", default=None,
               help="Named parameter set of the HDV model (default: calibrated).")
@@ -94,19 +57,8 @@ def command(out_dir: Path, quick: bool, engine: str, ray_address: str | None, wo
 
     Options that an experiment does not take (e.g. --engine sumo for the string-stability
     sweep) are named in a note on that experiment."""
-    from mixedplatoon.experiments.catalog import EXPERIMENTS
-    from mixedplatoon.physics.hdv.registry import hdv_spec_from_options
-    from mixedplatoon.report.reproduce import reproduce
-    from mixedplatoon.runlock import run_lock
-
     if render_only:
-        from mixedplatoon.report.reproduce import rerender
-
-        if not any(out_dir.glob("*/metrics.json")):
-            raise InputError(f"{out_dir}: no experiment results (DIR/<experiment>/metrics.json) "
-                             "to draw the page from")
-        with run_lock(out_dir, "reproduce run"):
-            page = rerender(out_dir)
+        page = api.rerender_report(out_dir)
         click.echo(f"report: {page}  (drawn again, nothing run)")
         return
 
@@ -116,17 +68,13 @@ def command(out_dir: Path, quick: bool, engine: str, ray_address: str | None, wo
         if not names:
             raise click.BadParameter(
                 f"{only!r} names no experiment (leave --only out to run all): the experiments "
-                f"are {', '.join(n.replace('_', '-') for n in EXPERIMENTS)}",
+                f"are {', '.join(n.replace('_', '-') for n in api.experiment_names())}",
                 param_hint="--only")
-    if latency_json is not None:
-        check_latency_json(latency_json)
-    with run_lock(out_dir, "reproduce run"):
-        summary = reproduce(out_dir, quick=quick, engine=engine, workers=workers, jobs=jobs,
-                            ray_address=ray_address, controllers=controllers,
-                            max_leaders=max_leaders, only=names, latency_json=latency_json,
-                            skip_missing=skip_missing,
-                            hdv=hdv_spec_from_options(hdv_model, hdv_params))
-    click.echo(f"report: {summary['report']}  (total {summary['total_wall_s']} s)")
-    failed = [s["experiment"] for s in summary["status"] if s["status"] == "failed"]
-    if failed:
-        raise click.ClickException(f"experiments failed: {', '.join(failed)} (see the report)")
+    run = api.reproduce(out_dir, quick=quick, engine=cast(api.Engine, engine), workers=workers,
+                        jobs=jobs, ray_address=ray_address, controllers=controllers,
+                        max_leaders=max_leaders, only=names, latency_json=latency_json,
+                        skip_missing=skip_missing, hdv=api.hdv_spec(hdv_model, hdv_params))
+    click.echo(f"report: {run.report}  (total {run.total_wall_s} s)")
+    if run.failed:
+        raise click.ClickException(f"experiments failed: {', '.join(run.failed)} (see the "
+                                   "report)")

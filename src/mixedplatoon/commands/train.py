@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import cast
 
 import click
 
-from mixedplatoon.commands.errors import Command, InputError
+from mixedplatoon import api
+from mixedplatoon.commands.errors import Command
 from mixedplatoon.commands.options import (
     MODULE_RANGE,
     SEED,
@@ -67,56 +69,33 @@ def command(k: int | None, modules: list[int] | None, seeds: list[int] | None, w
     (process pool with --workers, or Ray tasks with --ray-address), resumable: rerunning the
     same command skips finished trainings and continues unfinished ones from their checkpoints.
     """
-    from mixedplatoon.extras import require
+    from mixedplatoon.progress import is_quiet
 
     if k is not None and modules is not None:
         raise click.UsageError(f"--module {k} and --modules {','.join(map(str, modules))} "
                                "both name module sizes: give one of them")
-    from mixedplatoon.progress import is_quiet
-
-    # before any work: a one-line error naming the missing extras
-    require("torch", "stable_baselines3", *(("ray",) if ray_address else ()), what="train")
     if progress is None:
         progress = not is_quiet()
-    from mixedplatoon.train.presets import PresetError, get_preset
-    from mixedplatoon.train.trainer import ResumeError, train_module
-
-    try:
-        p = get_preset(preset).override(n_envs=n_envs, guided_start=guided)
-    except PresetError as exc:
-        raise click.BadParameter(str(exc), param_hint="--preset") from exc
+    leaders = cast(api.TrainingLeaders, leader_src)
     if modules is not None or seeds is not None:
         ks = modules if modules is not None else [k] if k else []
-        ss = seeds if seeds is not None else [seed]
-        if not ks:
-            raise click.BadParameter("--train-seeds needs --module K or --modules",
-                                     param_hint="--modules")
-        from mixedplatoon.train.scaleout import train_grid
-
-        rows = train_grid(ks, ss, out_dir, energy_weight=energy_weight, preset=preset,
-                          timesteps=timesteps, n_envs=n_envs, leaders=leader_src,
-                          workers=workers, ray_address=ray_address, progress=progress)
-        for r in rows:
-            click.echo(f"M_{r['k']} seed {r['seed']}: {r['timesteps']} steps, "
-                       f"{_reward_text(r['final_reward'])}, {r['wall_time_s']:.1f} s -> "
-                       f"{r['module_path']}")
+        runs = api.train_grid(ks, seeds if seeds is not None else [seed], out_dir,
+                              energy_weight=energy_weight, preset=preset, timesteps=timesteps,
+                              n_envs=n_envs, leaders=leaders, workers=workers,
+                              ray_address=ray_address, progress=progress)
+        for r in runs:
+            click.echo(f"M_{r.k} seed {r.seed}: {r.timesteps} steps, "
+                       f"{_reward_text(r.final_reward)}, {r.wall_time_s:.1f} s -> "
+                       f"{r.module_path}")
         return
     if k is None:
         raise click.UsageError("give --module K (one training) or --modules/--train-seeds (a grid)")
-    leaders = None
-    if leader_src == "synthetic":
-        from mixedplatoon.env.leaders import synthetic_profiles
-
-        leaders = synthetic_profiles(32, max(400, p.episode_steps + 1), seed=seed)
-    try:
-        res = train_module(k, out_dir, p, energy_weight, leaders=leaders, timesteps=timesteps,
-                           seed=seed, resume=resume, progress=progress,
-                           guide_policy=guide_policy, checkpoint_every=checkpoint_every,
-                           leaders_source=leader_src)
-    except ResumeError as exc:
-        raise InputError(str(exc)) from exc  # bad input: one line, exit 2, no usage banner
+    res = api.train(k, out_dir, energy_weight=energy_weight, preset=preset, timesteps=timesteps,
+                    seed=seed, resume=resume, n_envs=n_envs, guided=guided,
+                    guide_policy=guide_policy, leaders=leaders,
+                    checkpoint_every=checkpoint_every, progress=progress)
     click.echo(
-        f"M_{k} (F={energy_weight:g}, preset {p.name}, seed {seed}): {res.timesteps} steps, "
+        f"M_{k} (F={energy_weight:g}, preset {res.preset}, seed {seed}): {res.timesteps} steps, "
         f"{res.episodes} episodes, {_reward_text(res.final_reward)}, "
         f"{res.wall_time_s:.1f} s; module -> {res.module_path}"
     )

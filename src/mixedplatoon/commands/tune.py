@@ -7,12 +7,12 @@ from pathlib import Path
 
 import click
 
-from mixedplatoon.baselines import DEFAULT_GAINS
+from mixedplatoon import api
 from mixedplatoon.commands.errors import Command
 from mixedplatoon.commands.options import OUT_FILE
 
 # the linear laws mixedplatoon.baselines tunes (its DEFAULT_GAINS), in its order
-TUNABLE = tuple(DEFAULT_GAINS)
+TUNABLE = api.tunable_baselines()
 
 
 @click.command("tune-baselines", cls=Command)
@@ -29,22 +29,9 @@ TUNABLE = tuple(DEFAULT_GAINS)
 def command(controllers: str, out_file: Path | None, max_leaders: int | None,
             no_heldout_check: bool, no_robust: bool) -> None:
     """Tune the ctg / ctg-ff gains on the training split (never on the held-out split)."""
-    from mixedplatoon.baselines import format_tuning, training_profiles, tune
-
-    names = tuple(c.strip().lower() for c in controllers.split(",") if c.strip())
-    bad = [n for n in names if n not in TUNABLE]
-    if bad or not names:
-        raise click.BadParameter(f"{', '.join(bad) or 'nothing'}: tunable baselines are "
-                                 + " and ".join(TUNABLE), param_hint="--controllers")
-    result = tune(names, training_profiles(max_leaders), heldout_check=not no_heldout_check,
-                  robust=not no_robust)
-    click.echo(format_tuning(result))
-    for name, e in result["baselines"].items():
-        b = e["tuned"]
-        click.echo(f"{name}: tuned k_s={b['k_s']:g} k_v={b['k_v']:g} k_a={b['k_a']:g} "
-                   f"({e['wall_s']} s)")
+    tuning = api.tune_baselines(controllers.split(","), max_leaders=max_leaders,
+                                heldout_check=not no_heldout_check, robust=not no_robust)
+    click.echo(tuning.summary())
     if out_file:
-        from mixedplatoon.fileio import atomic_write_json
-
-        atomic_write_json(out_file, result)
+        tuning.write(out_file)
         click.echo(f"wrote {out_file}")
