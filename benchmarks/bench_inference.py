@@ -59,10 +59,10 @@ def main(argv=None) -> int:
     import onnxruntime as ort
     import torch
 
-    from mixedplatoon.train.onnx_export import export_onnx
     from mixedplatoon.controllers.rl import ModuleController, load_numpy_policy, module_path
     from mixedplatoon.physics.rollout import Observation
     from mixedplatoon.train.export import load_policy
+    from mixedplatoon.train.onnx_export import export_onnx
 
     torch.set_num_threads(1)
     ap = argparse.ArgumentParser()
