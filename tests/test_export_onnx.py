@@ -9,13 +9,13 @@ from click.testing import CliRunner
 
 from mixedplatoon.baselines import write_linear_module
 from mixedplatoon.commands.export import command
-from mixedplatoon.train.onnx_export import export_onnx, random_observations
 from mixedplatoon.controllers.rl import ModuleController, load_numpy_policy
 from mixedplatoon.env.action import ActionSpec, module_command
 from mixedplatoon.env.observation import observation_from_platoon
 from mixedplatoon.physics.rollout import Observation
 from mixedplatoon.topology import decompose
 from mixedplatoon.train.export import load_policy
+from mixedplatoon.train.onnx_export import export_onnx, random_observations
 
 ort = pytest.importorskip("onnxruntime")
 
