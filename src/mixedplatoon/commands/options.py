@@ -15,8 +15,6 @@ from typing import Any, TypeVar
 
 import click
 
-from mixedplatoon import budget as _budget
-
 # a click command callback (or command) that an option decorator returns unchanged
 _Decorated = TypeVar("_Decorated", bound=Callable[..., Any])
 OptionDecorator = Callable[[_Decorated], _Decorated]
@@ -202,19 +200,8 @@ LIMITS: dict[str, int] = {
     "members": 10_000,      # differential-evolution population
 }
 MAX_DURATION_S = 24 * 3600.0  # one simulated day (864 000 steps of 0.1 s)
-# A run whose arrays would need more than this is refused before it starts (mixedplatoon.budget).
-MEMORY_BUDGET_BYTES = _budget.MEMORY_BUDGET_BYTES
-
-
-def check_memory(what: str, n_numbers: float, hint: str) -> None:
-    """Refuse a run whose state needs ``n_numbers`` float64 values over the memory budget
-    (one line, exit code 2)."""
-    from mixedplatoon.commands.errors import InputError
-
-    try:
-        _budget.check_memory(what, n_numbers, hint)
-    except _budget.MemoryBudgetError as exc:
-        raise InputError(str(exc)) from exc
+# The memory budget of one run (a run that would need more is refused before it starts) is
+# mixedplatoon.budget's: the API checks it, so the commands do through it.
 
 
 class FiniteFloat(click.FloatRange):
