@@ -159,3 +159,11 @@ def test_evaluate_metrics_json_is_the_api_result(tmp_path):
     assert _json(ev.to_dict()) == cli
     written = sorted(p.name for p in tmp_path.glob("baseline_*.json"))
     assert written == sorted(cli["files"].values())
+
+
+def test_the_help_names_the_simulations_fallback_preset():
+    # simulate's --help names the fallback preset without importing the simulation
+    from mixedplatoon.commands import simulate
+    from mixedplatoon.evaluation import simulation
+
+    assert simulate.FALLBACK_IDM == simulation.FALLBACK_IDM
