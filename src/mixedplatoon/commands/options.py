@@ -200,18 +200,8 @@ LIMITS: dict[str, int] = {
     "members": 10_000,      # differential-evolution population
 }
 MAX_DURATION_S = 24 * 3600.0  # one simulated day (864 000 steps of 0.1 s)
-# A run whose arrays would need more than this is refused before it starts (estimate below).
-MEMORY_BUDGET_BYTES = 2 * 1024**3
-
-
-def check_memory(what: str, n_numbers: float, hint: str) -> None:
-    """Refuse a run whose state needs ``n_numbers`` float64 values over the memory budget."""
-    need = 8.0 * float(n_numbers)
-    if not need <= MEMORY_BUDGET_BYTES:
-        from mixedplatoon.commands.errors import InputError
-
-        raise InputError(f"{what} would need about {need / 1024**3:.3g} GiB of memory (limit "
-                         f"{MEMORY_BUDGET_BYTES / 1024**3:g} GiB): {hint}")
+# The memory budget of one run (a run that would need more is refused before it starts) is
+# mixedplatoon.budget's: the API checks it, so the commands do through it.
 
 
 class FiniteFloat(click.FloatRange):
