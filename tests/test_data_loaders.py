@@ -7,12 +7,12 @@ import pandas as pd
 import pytest
 
 from mixedplatoon.data.detect import detect_format, load_any
+from mixedplatoon.data.model import DataError, leader_profiles
 from mixedplatoon.data.plain import load_plain, write_plain
 from mixedplatoon.data.raw_ngsim import load_raw_ngsim, raw_ngsim_records
+from mixedplatoon.data.records import consistent_track
 from mixedplatoon.data.set_a import load_set_a, set_a_records
 from mixedplatoon.data.set_b import load_set_b, set_b_records
-from mixedplatoon.data.model import DataError, leader_profiles
-from mixedplatoon.data.records import consistent_track
 from mixedplatoon.units import FT_M
 
 DT = 0.1

@@ -7,9 +7,9 @@ import pandas as pd
 import pytest
 
 from mixedplatoon.data.detect import load_any
+from mixedplatoon.data.model import DataError
 from mixedplatoon.data.plain import load_plain
 from mixedplatoon.data.set_b import set_b_records
-from mixedplatoon.data.model import DataError
 from mixedplatoon.data.validate import contiguous_segments
 
 DT = 0.1
