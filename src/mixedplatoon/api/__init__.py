@@ -30,81 +30,17 @@ field_data (the shipped data, user files).
 
 from __future__ import annotations
 
-from mixedplatoon.api.base import ApiError, Engine, Role, Strategy, Units
-from mixedplatoon.api.field_data import (
-    DataCheck,
-    LeaderRow,
-    Source,
-    Split,
-    build_data_slice,
-    check_data_file,
-    data_summary,
-    export_leaders,
-    list_leaders,
-)
-from mixedplatoon.api.learning import (
-    ONNX_CHECK_TOLERANCE_MPS2,
-    HdvFit,
-    HdvSensitivity,
-    HdvValidation,
-    IdmCalibration,
-    OnnxExport,
-    TrainingLeaders,
-    TrainingRun,
-    calibrate_idm,
-    export_module,
-    fit_hdv_models,
-    hdv_sensitivity,
-    screen_hdv_populations,
-    train,
-    train_grid,
-    validate_hdv_models,
-)
-from mixedplatoon.api.platoons import (
-    Evaluation,
-    Section,
-    SimulationResult,
-    VehicleIndexes,
-    controller_names,
-    controller_spec,
-    controllers,
-    default_controllers,
-    evaluate,
-    hdv_models,
-    hdv_spec,
-    idm_presets,
-    load_leaders,
-    module_size,
-    simulate,
-    simulate_default_controller,
-)
-from mixedplatoon.api.studies import (
-    ExperimentRun,
-    ReproduceRun,
-    Tuning,
-    check_latency_json,
-    experiment_help,
-    experiment_names,
-    experiment_parameters,
-    is_sweep,
-    reproduce,
-    rerender_report,
-    run_experiment,
-    tunable_baselines,
-    tune_baselines,
-)
+from mixedplatoon.api import base, field_data, learning, platoons, studies
+from mixedplatoon.api.base import *  # noqa: F403
+from mixedplatoon.api.field_data import *  # noqa: F403
+from mixedplatoon.api.learning import *  # noqa: F403
+from mixedplatoon.api.platoons import *  # noqa: F403
+from mixedplatoon.api.studies import *  # noqa: F403
 
-__all__ = [
-    "ONNX_CHECK_TOLERANCE_MPS2", "ApiError", "DataCheck", "Engine", "Evaluation",
-    "ExperimentRun", "HdvFit", "HdvSensitivity", "HdvValidation", "IdmCalibration",
-    "LeaderRow", "OnnxExport", "ReproduceRun", "Role", "Section", "SimulationResult", "Source",
-    "Split", "Strategy", "TrainingLeaders", "TrainingRun", "Tuning", "Units", "VehicleIndexes",
-    "build_data_slice", "calibrate_idm", "check_data_file", "check_latency_json",
-    "controller_names", "controller_spec", "controllers", "data_summary",
-    "default_controllers", "evaluate", "experiment_help", "experiment_names",
-    "experiment_parameters", "export_leaders", "export_module", "fit_hdv_models", "hdv_models",
-    "hdv_sensitivity", "hdv_spec", "idm_presets", "is_sweep", "list_leaders", "load_leaders",
-    "module_size", "rerender_report", "reproduce", "run_experiment", "screen_hdv_populations",
-    "simulate", "simulate_default_controller", "train", "train_grid", "tunable_baselines",
-    "tune_baselines", "validate_hdv_models",
-]
+# each part lists its public names once, in its own __all__
+__all__: list[str] = []
+__all__ += base.__all__
+__all__ += field_data.__all__
+__all__ += learning.__all__
+__all__ += platoons.__all__
+__all__ += studies.__all__

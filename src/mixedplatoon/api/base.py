@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Literal
 
+__all__ = ["ApiError", "Engine", "Role", "Strategy", "Units"]
+
 Engine = Literal["internal", "sumo"]
 # 'cooperative' (one M_k per CAV run, cut into M_5 + rest), 'non-cooperative' (all M_1), or a
 # partition such as '2-2-1' (a str) that sums to the run's length

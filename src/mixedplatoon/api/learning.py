@@ -4,7 +4,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
@@ -278,26 +278,41 @@ def fit_hdv_models(models: Sequence[str] = (), *, generations: int = 120, member
     training pairs (set A), the reaction time chosen by the training rule; writes
     <model>.json to ``out_dir`` (default: the user's data directory). ``log``: progress and
     one line per fitted model. `mixedplatoon calibrate fit` calls this function."""
-    from mixedplatoon.calibration.paths import user_hdv_dir
-    from mixedplatoon.calibration.rule import calibrate_model, split_data
+    from mixedplatoon.calibration.rule import calibrate_model
     from mixedplatoon.fileio import atomic_write_json
+
+    say = log or _quiet
+    out = _calibration_dir(out_dir)
+    fits = []
+    for model, train_set in _each_model(out, models):
+        data = calibrate_model(model, train_set, generations, members, seed, drivers,
+                               log=say, spectrum_weight_m=spectrum_weight_m)
+        path = atomic_write_json(out / f"{model}.json", data)
+        say(f"{model}: chosen {data['rule']['chosen']}, train RMSE "
+            f"{data['train_rmse_m']:.3f} m; wrote {path}")
+        fits.append(HdvFit(model, str(data["rule"]["chosen"]), float(data["train_rmse_m"]),
+                           Path(path), MappingProxyType(dict(data))))
+    return tuple(fits)
+
+
+def _calibration_dir(folder: str | Path | None) -> Path:
+    """The folder given, else the user's data directory (never the installed package)."""
+    from mixedplatoon.calibration.paths import user_hdv_dir
+
+    return Path(folder) if folder else user_hdv_dir()
+
+
+def _each_model(folder: Path, models: Sequence[str]) -> Iterator[tuple[str, Any]]:
+    """(model, the training split) for each model asked (default: every registered one),
+    under the folder's calibration lock."""
+    from mixedplatoon.calibration.rule import split_data
     from mixedplatoon.physics.hdv.registry import hdv_model_names
     from mixedplatoon.runlock import run_lock
 
-    say = log or _quiet
-    out = Path(out_dir) if out_dir else user_hdv_dir()
-    fits = []
-    with run_lock(out, "calibration"):
+    with run_lock(folder, "calibration"):
         train_set = split_data("train")
         for model in models or hdv_model_names():
-            data = calibrate_model(model, train_set, generations, members, seed, drivers,
-                                   log=say, spectrum_weight_m=spectrum_weight_m)
-            path = atomic_write_json(out / f"{model}.json", data)
-            say(f"{model}: chosen {data['rule']['chosen']}, train RMSE "
-                f"{data['train_rmse_m']:.3f} m; wrote {path}")
-            fits.append(HdvFit(model, str(data["rule"]["chosen"]), float(data["train_rmse_m"]),
-                               Path(path), MappingProxyType(dict(data))))
-    return tuple(fits)
+            yield model, train_set
 
 
 def screen_hdv_populations(models: Sequence[str] = (), in_dir: str | Path | None = None, *,
@@ -306,32 +321,28 @@ def screen_hdv_populations(models: Sequence[str] = (), in_dir: str | Path | None
     every model) and rewrite <model>.json in ``in_dir`` (default: the user's data directory,
     which starts from the package's own fit when it holds none). `mixedplatoon calibrate
     screen` calls this function."""
-    from mixedplatoon.calibration.paths import package_resources, user_hdv_dir
-    from mixedplatoon.calibration.rule import screen_population, split_data
+    from mixedplatoon.calibration.paths import package_resources
+    from mixedplatoon.calibration.rule import screen_population
     from mixedplatoon.fileio import atomic_write_json
     from mixedplatoon.physics.hdv.base import HDVModelError
-    from mixedplatoon.physics.hdv.registry import hdv_model_names
-    from mixedplatoon.runlock import run_lock
 
     say = log or _quiet
-    folder = Path(in_dir) if in_dir else user_hdv_dir()
+    folder = _calibration_dir(in_dir)
     written = []
-    with run_lock(folder, "calibration"):
-        train_set = split_data("train")
-        for model in models or hdv_model_names():
-            path = folder / f"{model}.json"
-            source = (path if in_dir or path.is_file()
-                      else package_resources() / "hdv" / path.name)
-            try:
-                data = json.loads(source.read_text())
-            except (OSError, json.JSONDecodeError) as exc:
-                raise HDVModelError(f"{source}: cannot read a fitted model ({exc})") from None
-            if not isinstance(data, dict) or "population" not in data:
-                raise HDVModelError(f"{source}: no per-driver population to screen")
-            data["population"]["safety_screen"] = screen_population(data, train_set, log=say)
-            out = atomic_write_json(path, data)
-            say(f"wrote {out}")
-            written.append(Path(out))
+    for model, train_set in _each_model(folder, models):
+        path = folder / f"{model}.json"
+        source = (path if in_dir or path.is_file()
+                  else package_resources() / "hdv" / path.name)
+        try:
+            data = json.loads(source.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise HDVModelError(f"{source}: cannot read a fitted model ({exc})") from None
+        if not isinstance(data, dict) or "population" not in data:
+            raise HDVModelError(f"{source}: no per-driver population to screen")
+        data["population"]["safety_screen"] = screen_population(data, train_set, log=say)
+        out = atomic_write_json(path, data)
+        say(f"wrote {out}")
+        written.append(Path(out))
     return tuple(written)
 
 
