@@ -127,7 +127,10 @@ class ModuleController:
         return load_module(k, self.energy_weight, self.preset, self.modules_dir)
 
     def __call__(self, obs: Observation) -> np.ndarray:
-        a = np.zeros_like(obs.speed)
+        s = obs.speed
+        # zeros in the layout of the state arrays (one row: C and F order at once, and
+        # np.zeros costs less than np.zeros_like)
+        a = np.zeros(s.shape) if s.shape[0] == 1 else np.zeros_like(s)
         for decide in self.decisions:
             decide(obs, a)
         return a

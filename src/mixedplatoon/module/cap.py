@@ -96,33 +96,53 @@ def residual_command(u: Any, dd_m: Any, dv_mps: Any, pred_accel_mps2: Any, k_s: 
             + minimum(clamp_min(u, u_min), u_max))
 
 
+# decide_rows' law parameters (module.ops.kernel_law_arguments packs them, float64)
+COL, PRED_COL, OUT_COL, RESIDUAL, CAPPED, K_S, K_V, K_A, U_MIN, U_MAX, MARGIN, A_MIN, DT = \
+    range(13)
+
+
 def decide_rows(u: Any, dd: Any, dv: Any, pred_accel: Any, gap: Any, speed: Any,
-                pred_speed: Any, residual: bool, capped: bool, k_s: float, k_v: float,
-                k_a: float, u_min: float, u_max: float, margin_m: float, a_min_mps2: float,
-                dt_s: float, out: Any) -> None:
-    """The action law element by element (the scalar backends' loop): every (B, k) input
-    indexed [row][i] (gap, speed and pred_speed are read only by the cap: any array of the
-    shape without it), the command written to out[row][i]. The arguments after the state are
-    module.ops.law_arguments of the ActionSpec. A non-finite input the law reads gives NaN
-    (scalar min/max would hide it, numpy's propagate it), which the caller reports."""
+                pred_speed: Any, law: Any, out: Any) -> int:
+    """The action law element by element (the scalar backends' loop); returns the number of
+    non-finite commands written.
+
+    u (B, k): the policy output. CAV i of row r reads dd, dv, gap and speed at
+    [r][law[COL] + i], pred_accel and pred_speed at [r][law[PRED_COL] + i] and writes its
+    command to out[r][law[OUT_COL] + i]: (B, k) arrays with the offsets 0, or the platoon's
+    (B, V) arrays with the subsystem's columns, sliced by no one. gap, speed and pred_speed
+    are read only by the cap (any array of the shape without it). ``law``: the law's
+    parameters after the offsets (module.ops.kernel_law_arguments: residual, capped, gains,
+    output bounds, margin, a_min, h), indexed by the names above. A non-finite input the law
+    reads gives NaN (scalar min/max would hide it, numpy's propagate it), which the caller
+    reports."""
+    col, pcol, ocol = int(law[COL]), int(law[PRED_COL]), int(law[OUT_COL])
+    residual, capped = law[RESIDUAL] != 0.0, law[CAPPED] != 0.0
+    k_s, k_v, k_a, u_min, u_max = law[K_S], law[K_V], law[K_A], law[U_MIN], law[U_MAX]
+    margin_m, a_min_mps2, dt_s = law[MARGIN], law[A_MIN], law[DT]
+    bad = 0
     for row in range(len(u)):
         ur, ddr, dvr, par = u[row], dd[row], dv[row], pred_accel[row]
         gr, sr, psr, outr = gap[row], speed[row], pred_speed[row], out[row]
         for i in range(len(ur)):
-            x = (ur[i], ddr[i], dvr[i], par[i], gr[i], sr[i], psr[i])
+            c, p = col + i, pcol + i
+            x = (ur[i], ddr[c], dvr[c], par[p], gr[c], sr[c], psr[p])
             total = x[0] + x[1] + x[2] + x[3]
             if capped:
                 total = total + x[4] + x[5] + x[6]
             if not total - total == 0.0:  # NaN or inf among the inputs
-                outr[i] = NAN
+                outr[ocol + i] = NAN
+                bad += 1
                 continue
             if residual:
-                c = residual_command(x[0], x[1], x[2], x[3], k_s, k_v, k_a, u_min, u_max)
+                a = residual_command(x[0], x[1], x[2], x[3], k_s, k_v, k_a, u_min, u_max)
             else:  # direct-capped: the policy's own acceleration, clipped to its bounds
-                c = minimum(clamp_min(x[0], u_min), u_max)
+                a = minimum(clamp_min(x[0], u_min), u_max)
             if capped:
-                c = capped_command(c, x[4], x[5], x[6], margin_m, a_min_mps2, dt_s)
-            outr[i] = c
+                a = capped_command(a, x[4], x[5], x[6], margin_m, a_min_mps2, dt_s)
+            if not a - a == 0.0:
+                bad += 1
+            outr[ocol + i] = a
+    return bad
 
 
 _FORMULAS = ("braking_distance", "inverse_reach", "next_speed_bound", "capped_command",
@@ -155,6 +175,19 @@ def _rebind(ops: dict, wrap: Callable[[Callable], Callable] | None = None
     return types.SimpleNamespace(**{n: namespace[n] for n in _FORMULAS})
 
 
+def numba_jit() -> Callable[[Callable], Callable]:
+    """numba's njit as the decision's kernels are compiled: no fastmath (the IEEE order is
+    kept), no on-disk cache (compiled code is never loaded from a file), bounds checked (a
+    state array of the wrong shape raises IndexError instead of reading past its end)."""
+    try:
+        import numba
+    except ImportError as exc:
+        from mixedplatoon.extras import MissingExtraError
+
+        raise MissingExtraError("numba", "the numba decision backend") from exc
+    return numba.njit(cache=False, nogil=True, boundscheck=True)
+
+
 def backend(name: str) -> types.SimpleNamespace:
     """The formulas compiled for 'numpy', 'scalar', 'numba' or 'torch' (built once)."""
     if name not in _BACKENDS:
@@ -163,14 +196,7 @@ def backend(name: str) -> types.SimpleNamespace:
         elif name == "scalar":
             ns = _rebind(_scalar_ops())
         elif name == "numba":
-            try:
-                import numba
-            except ImportError as exc:
-                from mixedplatoon.extras import MissingExtraError
-
-                raise MissingExtraError("numba", "the numba decision backend") from exc
-
-            jit = numba.njit(cache=False, nogil=True)  # no fastmath: IEEE order kept
+            jit = numba_jit()
             ops = {n: jit(f) for n, f in _scalar_ops().items() if n not in ("floor", "sqrt")}
             ns = _rebind({"floor": math.floor, "sqrt": math.sqrt, **ops}, jit)
         elif name == "torch":

@@ -17,15 +17,19 @@ The policy is any ``DecisionPolicy`` (``spec``, ``path``, ``buffers(n_rows)``,
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
 from mixedplatoon.module.ops import (
     ObservationBuilder,
+    kernel_law_arguments,
     law_arguments,
     law_backend,
+    law_kernel,
+    observe_arguments,
     observe_into,
+    observe_kernel,
 )
 from mixedplatoon.module.spec import ModuleError, ModuleSpec
 from mixedplatoon.module.v2x import (
@@ -87,13 +91,33 @@ class CompiledDecision:
             raise V2XError(f"controller {name}: recorded vehicles ahead for "
                            f"{self.ahead.n_rows} platoons, reset() was called for {self.n_rows}")
         self.work = policy.buffers(self.n_rows)
+        self.act_into = policy.act_into
         law = spec.action
         self.uses_state = law.uses_state  # a prior and/or the cap: not the raw output
-        self.backend = BACKEND if self.uses_state else "numpy"
+        self.backend = BACKEND
         if self.backend == "scalar" and self.n_rows * k > SCALAR_MAX_CAVS:
             self.backend = "numpy"
-        self.law = law_backend(self.backend)
-        self.law_args = law_arguments(law)
+        # the kernels (module.ops: observe_rows, module.cap.decide_rows) read the platoon's
+        # (B, V) arrays at the subsystem's columns, with their arguments packed here once
+        kernels = self.backend != "numpy"
+        self.observe_rows: Any = observe_kernel(self.backend) if kernels else None
+        self.obs_args = observe_arguments(spec, leader + 1, leader, leader + 1)
+        self.fast_observe = kernels and not spec.observation.extra
+        self.decide_rows: Any = law_kernel(self.backend) if kernels and self.uses_state else None
+        self.law_args = kernel_law_arguments(law, leader + 1, leader, leader + 1)
+        # the numpy law on the CAVs' columns (kernels: decide_rows; 'direct': the output)
+        self.law = law_backend("numpy") if self.uses_state and not kernels else None
+        self.numpy_law_args = law_arguments(law)
+        self.n_vehicles = leader + 1 + k  # the observation's columns the decision reads
+
+    def _check_rows(self, obs: Observation) -> None:
+        shape = obs.speed.shape
+        if shape[0] != self.n_rows:
+            raise ModuleError(f"controller {self.name}: observation of {shape[0]} "
+                              f"platoons, reset() was called for {self.n_rows}")
+        if len(shape) != 2 or shape[1] < self.n_vehicles:
+            raise ModuleError(f"controller {self.name}: observation of shape {shape}, M_{self.k} "
+                              f"drives vehicles {self.cav.start}..{self.cav.stop - 1}")
 
     def observe(self, obs: Observation) -> np.ndarray:
         """The policy input (n_rows, obs_dim) float32 of this step (the shared buffer)."""
@@ -103,14 +127,15 @@ class CompiledDecision:
 
     def _observe(self, obs: Observation, speed: np.ndarray, gap: np.ndarray, dv: np.ndarray,
                  dd: np.ndarray) -> np.ndarray:
-        if speed.shape[0] != self.n_rows:
-            raise ModuleError(f"controller {self.name}: observation of {speed.shape[0]} "
-                              f"platoons, reset() was called for {self.n_rows}")
+        self._check_rows(obs)
         a = obs.accel
+        if self.observe_rows is not None and not self.spec.observation.extra:
+            self.observe_rows(obs.speed, obs.gap, obs.dv, obs.dd, a, a, self.obs_args, self.buf)
+            return self.buf
         return observe_into(self.spec, self.buf, speed, gap, dv, dd, a[:, self.leader],
                             a[:, self.cav], step=obs.step,
                             v2x_ahead=None if self.ahead is None else self.v2x_inputs(obs),
-                            extra_state=self.extra)
+                            extra_state=self.extra, backend=self.backend)
 
     def v2x_inputs(self, obs: Observation) -> AheadInputs | None:
         """The V2X block's quantities of this step (None without the V2X option)."""
@@ -126,17 +151,33 @@ class CompiledDecision:
     def __call__(self, obs: Observation, out: np.ndarray) -> None:
         """Write the k commands of every row into ``out[:, cavs]`` (m/s^2, before the
         simulator's own bounds). Raises NonFiniteCommandError on a NaN/inf command."""
+        decide = self.decide_rows
+        if self.fast_observe and decide is not None:
+            # the kernels' path: the observation, the policy and the law on the platoon's
+            # arrays as they are (no slices, no checks but the shape and the kernel's count)
+            self._check_rows(obs)
+            a, v = obs.accel, obs.speed
+            self.observe_rows(v, obs.gap, obs.dv, obs.dd, a, a, self.obs_args, self.buf)
+            u = self.act_into(self.buf, self.work)
+            if decide(u, obs.dd, obs.dv, a, obs.gap, v, v, self.law_args, out):
+                self._raise(obs, out[:, self.cav])
+            return
         cav = self.cav
         # the CAVs' columns, sliced once for the observation and the law
         speed, gap, dv, dd = obs.speed[:, cav], obs.gap[:, cav], obs.dv[:, cav], obs.dd[:, cav]
-        u = self.policy.act_into(self._observe(obs, speed, gap, dv, dd), self.work)
-        if not self.uses_state:
+        u = self.act_into(self._observe(obs, speed, gap, dv, dd), self.work)
+        if decide is not None:
+            if decide(u, obs.dd, obs.dv, obs.accel, obs.gap, obs.speed, obs.speed,
+                      self.law_args, out):
+                self._raise(obs, out[:, cav])
+            return
+        if self.law is None:
             out[:, cav] = u
         else:
             pred = self.pred
             self.law(u, dd, dv, obs.accel[:, pred], gap, speed, obs.speed[:, pred],
-                     self.law_args, out[:, cav])
-        cmd = out[:, self.cav]
+                     self.numpy_law_args, out[:, cav])
+        cmd = out[:, cav]
         if not np.isfinite(cmd).all():
             self._raise(obs, cmd)
 

@@ -77,8 +77,8 @@ def _base_views(lay: Any, k: int, out: np.ndarray) -> tuple[np.ndarray, ...]:
 def observe_into(spec: Any, out: np.ndarray, speed: np.ndarray, gap: np.ndarray,
                  dv: np.ndarray, dd: np.ndarray, leader_accel: np.ndarray | None = None,
                  prev_accel: np.ndarray | None = None, *, step: Any = None,
-                 v2x_ahead: Any = None, extra_state: ObservationBuilder | None = None
-                 ) -> np.ndarray:
+                 v2x_ahead: Any = None, extra_state: ObservationBuilder | None = None,
+                 backend: str = "numpy") -> np.ndarray:
     """M_k's policy input of B rows written into ``out`` (B, obs_dim) float32; returns out.
 
     The one implementation of the observation (module doc). State arrays float64, SI:
@@ -87,9 +87,21 @@ def observe_into(spec: Any, out: np.ndarray, speed: np.ndarray, gap: np.ndarray,
     (layouts with accelerations). A layout with extra blocks needs ``extra_state``, the
     ObservationBuilder that holds the blocks' per-row state; ``step`` (steps since the
     episode / run start) and ``v2x_ahead`` (module.v2x.ahead_inputs) are the blocks' inputs.
+    ``backend``: the variant's columns vectorised ('numpy') or by the element-wise kernel
+    observe_rows ('scalar', 'numba': observe_kernel), the same bits; the blocks are numpy.
     Shapes are not checked here (the hot path): the allocating wrappers check them.
     """
     lay = spec.observation
+    if backend != "numpy":
+        if lay.has_accels and (leader_accel is None or prev_accel is None):
+            raise ObservationError(f"variant {lay.variant!r} needs leader_accel (B,) and "
+                                   "prev_action (B, k)")
+        lead = speed if leader_accel is None else np.reshape(leader_accel, (-1, 1))
+        observe_kernel(backend)(speed, gap, dv, dd, lead,
+                                speed if prev_accel is None else prev_accel,
+                                observe_arguments(spec), out)
+        return _fill_blocks(lay, out, speed, gap, dv, dd, leader_accel, prev_accel, step,
+                            v2x_ahead, extra_state)
     views = (_base_views(lay, spec.k, out) if extra_state is None
              else extra_state.base_views(out))
     # the variant's columns: each quantity divided by its scale in float64, rounded once to
@@ -104,6 +116,14 @@ def observe_into(spec: Any, out: np.ndarray, speed: np.ndarray, gap: np.ndarray,
                                    "prev_action (B, k)")
         np.divide(leader_accel, lay.accel_scale_mps2, out=views[4])
         np.divide(prev_accel, lay.accel_scale_mps2, out=views[5])
+    return _fill_blocks(lay, out, speed, gap, dv, dd, leader_accel, prev_accel, step,
+                        v2x_ahead, extra_state)
+
+
+def _fill_blocks(lay: Any, out: np.ndarray, speed: np.ndarray, gap: np.ndarray,
+                 dv: np.ndarray, dd: np.ndarray, leader_accel: Any, prev_accel: Any, step: Any,
+                 v2x_ahead: Any, extra_state: ObservationBuilder | None) -> np.ndarray:
+    """The extra blocks' columns of observe_into (none: out as it is)."""
     if lay.extra:
         if extra_state is None:
             raise ObservationError("a layout with extra blocks is observed with the "
@@ -112,6 +132,76 @@ def observe_into(spec: Any, out: np.ndarray, speed: np.ndarray, gap: np.ndarray,
             "speed": speed, "gap": gap, "dv": dv, "dd": dd, "leader_accel": leader_accel,
             "prev_accel": prev_accel, "step": step, "v2x_ahead": v2x_ahead})
     return out
+
+
+# observe_rows' parameters (observe_arguments packs them, float64)
+O_COL, O_LEAD_COL, O_PREV_COL, O_K, O_ACCELS, O_SPEED, O_GAP, O_DV, O_DD, O_ACCEL = range(10)
+
+
+def observe_arguments(spec: Any, col: int = 0, lead_col: int = 0, prev_col: int = 0
+                      ) -> np.ndarray:
+    """observe_rows' parameters of M_k's layout: the column offsets of the state arrays (CAV i
+    is column col + i of speed, gap, dv, dd and prev_col + i of prev_accel; the leader's
+    acceleration column lead_col), k, accelerations or not, and the scales (SI)."""
+    lay = spec.observation
+    return np.array([col, lead_col, prev_col, spec.k, lay.has_accels, lay.speed_scale_mps,
+                     lay.gap_scale_m, lay.dv_scale_mps, lay.dd_scale_m, lay.accel_scale_mps2],
+                    dtype=float)
+
+
+def observe_rows(speed: Any, gap: Any, dv: Any, dd: Any, leader_accel: Any, prev_accel: Any,
+                 obs: Any, out: Any) -> None:
+    """The variant's columns element by element (the 'scalar' and 'numba' backends of
+    observe_into): row r of every state array indexed [r][column] at the offsets in ``obs``
+    (observe_arguments; (B, k) arrays at offset 0, or the platoon's (B, V) arrays with the
+    subsystem's columns), written into out[r] (float32) in the column map of _base_views /
+    ObservationLayout.column. Each quantity is divided by its scale in float64 and rounded
+    once to float32 on the store, as numpy's divide into the float32 views does."""
+    col, k = int(obs[O_COL]), int(obs[O_K])
+    s_v, s_g, s_dv, s_dd = obs[O_SPEED], obs[O_GAP], obs[O_DV], obs[O_DD]
+    accels = obs[O_ACCELS] != 0.0
+    for row in range(len(out)):
+        sr, gr, dvr, ddr, outr = speed[row], gap[row], dv[row], dd[row], out[row]
+        for i in range(k):
+            c, j = col + i, 4 * i  # CAV i's block of 4: v, g, dv, dd
+            outr[j] = sr[c] / s_v
+            outr[j + 1] = gr[c] / s_g
+            outr[j + 2] = dvr[c] / s_dv
+            outr[j + 3] = ddr[c] / s_dd
+        if accels:  # then the leader's and the CAVs' accelerations
+            s_a, pcol, par = obs[O_ACCEL], int(obs[O_PREV_COL]), prev_accel[row]
+            outr[4 * k] = leader_accel[row][int(obs[O_LEAD_COL])] / s_a
+            for i in range(k):
+                outr[4 * k + 1 + i] = par[pcol + i] / s_a
+
+
+ObserveKernel = Callable[..., None]
+_OBSERVE_KERNELS: dict[str, ObserveKernel] = {}
+
+
+def _scalar_observe(speed: Any, gap: Any, dv: Any, dd: Any, leader_accel: Any,
+                    prev_accel: Any, obs: Any, out: np.ndarray) -> None:
+    # Python floats: the arrays as lists, the row built in a list and stored at once (one
+    # rounding to float32 per number, as an element store)
+    rows = [[0.0] * out.shape[1] for _ in range(out.shape[0])]
+    observe_rows(speed.tolist(), gap.tolist(), dv.tolist(), dd.tolist(), leader_accel.tolist(),
+                 prev_accel.tolist(), obs.tolist(), rows)
+    n = 4 * int(obs[O_K]) + (int(obs[O_K]) + 1 if obs[O_ACCELS] else 0)
+    out[:, :n] = [r[:n] for r in rows]
+
+
+def observe_kernel(name: str) -> ObserveKernel:
+    """observe_rows for 'scalar' (Python floats) or 'numba' (compiled once per process):
+    (speed, gap, dv, dd, leader_accel, prev_accel, observe_arguments, out) -> None, every
+    state array 2-d (leader_accel too: (B, 1) at offset 0, or the platoon's accelerations)."""
+    if name not in _OBSERVE_KERNELS:
+        if name == "scalar":
+            _OBSERVE_KERNELS[name] = _scalar_observe
+        elif name == "numba":
+            _OBSERVE_KERNELS[name] = cap.numba_jit()(observe_rows)
+        else:
+            raise ValueError(f"unknown observation kernel {name!r}: scalar or numba")
+    return _OBSERVE_KERNELS[name]
 
 
 def observe_base(spec: Any, speed: ArrayLike, gap: ArrayLike, dv: ArrayLike, dd: ArrayLike,
@@ -237,37 +327,68 @@ def _numpy_law(u: Any, dd: Any, dv: Any, pred_accel: Any, gap: Any, speed: Any,
     return out
 
 
-def _kernel_law(name: str) -> LawBackend:
-    """module.cap.decide_rows compiled for ``name``: Python floats read from lists
-    ('scalar': a few CAVs cost less in float operations than in numpy calls) or the arrays
-    ('numba'). Without the cap the kernel indexes gap, speed and pred_speed but reads none:
-    dd stands in for them."""
-    kernel = cap.backend(name).decide_rows
+def kernel_law_arguments(law: Any, col: int = 0, pred_col: int = 0, out_col: int = 0
+                         ) -> np.ndarray:
+    """module.cap.decide_rows' parameters, float64: the column offsets of its state arrays
+    and of out (cap.COL, PRED_COL, OUT_COL), then law_arguments."""
+    return np.array([col, pred_col, out_col, *law_arguments(law)], dtype=float)
 
-    def scalar_law(u: Any, dd: Any, dv: Any, pred_accel: Any, gap: Any, speed: Any,
+
+LawKernel = Callable[..., int]
+_LAW_KERNELS: dict[str, LawKernel] = {}
+
+
+def _scalar_decide() -> LawKernel:
+    decide_rows = cap.backend("scalar").decide_rows
+
+    def scalar_decide(u: Any, dd: Any, dv: Any, pred_accel: Any, gap: Any, speed: Any,
+                      pred_speed: Any, law: np.ndarray, out: np.ndarray) -> int:
+        # Python floats read from lists; a few CAVs cost less in float operations than in
+        # numpy calls. Without the cap gap, speed and pred_speed are not read.
+        dd_l = dd.tolist()
+        if law[cap.CAPPED]:
+            g, s, ps = gap.tolist(), speed.tolist(), pred_speed.tolist()
+        else:
+            g = s = ps = dd_l
+        return decide_rows(u.tolist(), dd_l, dv.tolist(), pred_accel.tolist(), g, s, ps,
+                           law.tolist(), out)
+
+    return scalar_decide
+
+
+def law_kernel(name: str) -> LawKernel:
+    """module.cap.decide_rows for 'scalar' (Python floats, read from the arrays as lists) or
+    'numba' (the compiled function itself: nothing between the call and the loop):
+    (u, dd, dv, pred_accel, gap, speed, pred_speed, kernel_law_arguments, out) -> the number
+    of non-finite commands."""
+    if name not in _LAW_KERNELS:
+        if name == "scalar":
+            _LAW_KERNELS[name] = _scalar_decide()
+        elif name == "numba":
+            _LAW_KERNELS[name] = cap.backend("numba").decide_rows
+        else:
+            raise ValueError(f"unknown law kernel {name!r}: scalar or numba")
+    return _LAW_KERNELS[name]
+
+
+def _kernel_law(name: str) -> LawBackend:
+    """The law backend ``name`` of command: law_kernel on (B, k) arrays (offsets 0)."""
+    kernel = law_kernel(name)
+
+    def kernel_law(u: Any, dd: Any, dv: Any, pred_accel: Any, gap: Any, speed: Any,
                    pred_speed: Any, args: LawArguments, out: np.ndarray | None) -> np.ndarray:
         if out is None:
             out = np.empty(np.shape(u))
-        dd_l = dd.tolist()
+        u, dd, dv, pred_accel = (np.asarray(x) for x in (u, dd, dv, pred_accel))
         if args[1]:
-            kernel(u.tolist(), dd_l, dv.tolist(), pred_accel.tolist(), gap.tolist(),
-                   speed.tolist(), pred_speed.tolist(), *args, out)
-        else:
-            kernel(u.tolist(), dd_l, dv.tolist(), pred_accel.tolist(), dd_l, dd_l, dd_l,
-                   *args, out)
+            gap, speed, pred_speed = (np.asarray(x) for x in (gap, speed, pred_speed))
+        else:  # read by the cap only: dd stands in
+            gap = speed = pred_speed = dd
+        kernel(u, dd, dv, pred_accel, gap, speed, pred_speed,
+               np.array([0, 0, 0, *args], dtype=float), out)
         return out
 
-    def array_law(u: Any, dd: Any, dv: Any, pred_accel: Any, gap: Any, speed: Any,
-                  pred_speed: Any, args: LawArguments, out: np.ndarray | None) -> np.ndarray:
-        if out is None:
-            out = np.empty(np.shape(u))
-        if args[1]:
-            kernel(u, dd, dv, pred_accel, gap, speed, pred_speed, *args, out)
-        else:
-            kernel(u, dd, dv, pred_accel, dd, dd, dd, *args, out)
-        return out
-
-    return scalar_law if name == "scalar" else array_law
+    return kernel_law
 
 
 _LAWS: dict[str, LawBackend] = {"numpy": _numpy_law}

@@ -7,12 +7,31 @@ preallocated buffers; ``act`` allocates (same numbers).
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from mixedplatoon.module.files import ModuleFiles
 from mixedplatoon.module.spec import ActionSpec, CardError, ModuleError, ModuleSpec
+
+# the clip ufunc itself (np.clip wraps it in Python: several calls per clip)
+try:
+    _umath: Any = importlib.import_module("numpy._core.umath")
+except ImportError:  # numpy 1.x
+    _umath = importlib.import_module("numpy.core.umath")
+_clip = _umath.clip
+
+
+class PolicyBuffers(list):
+    """NumpyPolicy.act_into's work arrays (a list, as DecisionPolicy.buffers returns) and,
+    for one row, each as a 1-d view (``flat``; None for several rows)."""
+
+    def __init__(self, arrays: list[np.ndarray]):
+        super().__init__(arrays)
+        self.flat = [a.reshape(-1) for a in arrays] if arrays and arrays[0].shape[0] == 1 \
+            else None
 
 
 class CardPolicy:
@@ -58,11 +77,15 @@ class NumpyPolicy(CardPolicy):
     path: str = ""
     module_spec: ModuleSpec | None = None  # None: read from the card
     _relu: bool = field(init=False, default=False)
+    _clip_ufunc: bool = field(init=False, default=False)
 
     def __post_init__(self) -> None:
         if self.activation not in ("tanh", "relu"):
             raise ModuleError(f"{self.path}: unknown activation {self.activation!r}")
         self._relu = self.activation == "relu"
+        # numpy's clip ufunc and the maximum/minimum pair differ only on which zero they
+        # return for a bound of 0 (+0 or -0): the one call only for bounds away from 0
+        self._clip_ufunc = bool(np.all(self.low != 0) and np.all(self.high != 0))
         if self.module_spec is None:
             self.module_spec = ModuleSpec.from_card(self.card, self.path or "model card")
 
@@ -76,7 +99,8 @@ class NumpyPolicy(CardPolicy):
         """Work buffers of ``act_into`` for n_rows observations."""
         bufs = [np.empty((n_rows, self.obs_dim), np.float32)] if self.clip_obs is not None \
             else []
-        return bufs + [np.empty((n_rows, w.shape[1]), np.float32) for w, _ in self.weights]
+        return PolicyBuffers(bufs + [np.empty((n_rows, w.shape[1]), np.float32)
+                                     for w, _ in self.weights])
 
     def act_into(self, x: np.ndarray, bufs: list[np.ndarray]) -> np.ndarray:
         """Actions of observations x (B, obs_dim) float32 into ``bufs`` (returns the last)."""
@@ -87,19 +111,31 @@ class NumpyPolicy(CardPolicy):
             np.divide(z, self.obs_std, out=z)
             np.clip(z, -self.clip_obs, self.clip_obs, out=z)
             x, i = z, 1
+        # np.dot makes the BLAS call np.matmul makes (gemv for one row, gemm for more: the
+        # same bits, tests/test_decision_speed.py) at less cost per call, for a C-contiguous
+        # float32 input (else numpy's matmul, whose loop for strided inputs is its own); the
+        # work buffers are. One row: the bias and the bounds on 1-d views (fewer numpy
+        # steps per call).
+        dot = np.dot if x.dtype == np.float32 and x.flags.c_contiguous else np.matmul
+        flat = bufs.flat if isinstance(bufs, PolicyBuffers) else None
         last = len(self.weights) - 1
         for j, (w, b) in enumerate(self.weights):
             h = bufs[i + j]
-            np.matmul(x, w, out=h)
-            np.add(h, b, out=h)
+            dot(x, w, h)
+            hf = h if flat is None else flat[i + j]
+            np.add(hf, b, hf)
             if j < last:
                 if self._relu:
                     np.maximum(h, 0.0, out=h)
                 else:
-                    np.tanh(h, out=h)
-            x = h
-        np.maximum(x, self.low, out=x)
-        np.minimum(x, self.high, out=x)
+                    np.tanh(h, h)
+            x, dot = h, np.dot
+        xf = x if flat is None else flat[-1]
+        if self._clip_ufunc:  # min(max(x, low), high), NaN kept: the pair below in one call
+            _clip(xf, self.low, self.high, xf)
+        else:
+            np.maximum(xf, self.low, out=xf)
+            np.minimum(xf, self.high, out=xf)
         return x
 
     def act(self, obs: np.ndarray) -> np.ndarray:
