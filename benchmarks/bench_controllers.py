@@ -11,8 +11,10 @@ alike; the table gives the median and p99 over all timed calls (the first 20 of 
 warm-up and not timed), in microseconds, on one core.
 
 The RL rows time the shipped modules' full decision (module.decision: observation, policy,
-residual prior, safety cap) on its default backend (scalar math) and, for k = 5, on the numba
-and numpy backends: the same commands bit for bit, side by side with the MPC in one run.
+residual prior, safety cap) on its default backend ('auto': numba where it is installed, else
+Python scalar math) and, for k = 5, on the numba, scalar and numpy backends: the same commands
+bit for bit, side by side with the MPC in one run. The numba kernels compile before the first
+timed pass (the warm-up of every pass is not timed either).
 
 To add a controller, register a factory:
 
@@ -86,10 +88,13 @@ BENCHMARKS: dict[str, Bench] = {
     "mpc H=50 h=0.1": Bench(lambda: MPCController(horizon=50, step_s=0.1)),
     "mpc H=25 h=0.2": Bench(lambda: MPCController(horizon=25, step_s=0.2)),
     # the shipped RL modules (M_1 and M_5, F = 2.5), full decision: observation, policy,
-    # residual prior and safety cap (module.decision; default backend: scalar math)
+    # residual prior and safety cap (module.decision; default backend 'auto': numba where it
+    # imports, else scalar math)
     "rl (shipped M_k)": Bench(lambda: ModuleController(energy_weight=2.5)),
-    # the same decision with the prior and cap compiled by numba / vectorised in numpy
+    # the same decision with its kernels compiled by numba, in Python scalar math (the
+    # default without numba) and vectorised in numpy
     "rl numba backend": Bench(lambda: BackendController("numba"), sizes=(5,)),
+    "rl scalar backend": Bench(lambda: BackendController("scalar"), sizes=(5,)),
     "rl numpy backend": Bench(lambda: BackendController("numpy"), sizes=(5,)),
     # DeeP-LCC over the whole mixed platoon: 1 CAV followed by 4 HDVs, and 5 CAVs
     "deep-lcc 1 CAV + 4 HDVs": Bench(lambda: DeepLCC(), sizes=(1,), hdvs_behind=4),

@@ -3,7 +3,8 @@
 ``ModuleController`` decomposes the platoon (topology.decompose, with a strategy) and, at
 reset, compiles one decision per subsystem (module.decision): the module's observation
 (module.spec layout), the numpy forward pass of the shipped policy of its size, the residual
-prior and the braking-distance cap, with precomputed column slices and buffers. It calls the
+prior and the braking-distance cap, with the subsystem's columns, buffers and kernels fixed
+(numba where it is installed, else Python scalar math: module.decision.BACKEND). It calls the
 training environment's observe and command functions (module.ops), so the numbers are the
 same bit for bit. A non-finite command is
 an error naming the controller and the step (module.decision.NonFiniteCommandError).

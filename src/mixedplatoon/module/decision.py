@@ -1,15 +1,17 @@
 """The compiled decision of one subsystem: observation, policy, prior and cap in one call.
 
 ``compile_decision(policy, subsystem, n_rows)`` runs at the controller's reset. It fixes the
-subsystem's column slices (the module leader and its k CAVs are consecutive vehicles), one
-observation buffer and the policy's work buffers, and looks up the law's backend and
-arguments once, so a step does no index building and no allocation in numpy. The observation
-is module.ops.observe_into into that buffer and the command module.ops' law backend: the
-numpy law, or for one platoon (rows * k <= SCALAR_MAX_CAVS) the element-wise kernel of
-module.cap in Python scalar math (a few CAVs cost far less in float operations than in numpy
-calls); the 'numba' backend compiles the same loop. These are the functions the training env
-calls, so every backend gives its numbers bit for bit (tests/test_module_contract.py);
-benchmarks/bench_controllers.py times them side by side.
+subsystem's columns (the module leader and its k CAVs are consecutive vehicles), one
+observation buffer, the policy's work buffers and the backend's kernels with their arguments
+packed once (module.ops.observe_arguments, kernel_law_arguments), so a step is three calls on
+the platoon's arrays as they are: module.ops.observe_rows into the buffer, the policy's
+forward pass into its buffers, and module.cap.decide_rows, which writes the commands and
+counts the non-finite ones. No slice, dict or dataclass is built per step. The kernels are the
+'numba' or 'scalar' (Python floats; rows * k <= SCALAR_MAX_CAVS, else numpy) backend of
+module.ops.observe_into and module.ops.command, the functions the training env calls, so every
+backend gives the same numbers bit for bit (tests/test_module_contract.py,
+tests/test_decision_kernels.py); the 'numpy' backend and layouts with extra blocks take the
+vectorised path. benchmarks/bench_controllers.py times them side by side.
 
 The policy is any ``DecisionPolicy`` (``spec``, ``path``, ``buffers(n_rows)``,
 ``act_into(x, buffers)``): module.policy.NumpyPolicy, or train.guided's sampling policy.
@@ -17,6 +19,7 @@ The policy is any ``DecisionPolicy`` (``spec``, ``path``, ``buffers(n_rows)``,
 
 from __future__ import annotations
 
+import os
 from typing import Any, Protocol
 
 import numpy as np
@@ -44,10 +47,39 @@ from mixedplatoon.physics.rollout import Observation
 from mixedplatoon.topology import Subsystem
 
 SCALAR_MAX_CAVS = 5  # scalar backend: rows * k up to this in Python floats, else numpy
-# Backend of new decisions: 'scalar' (Python floats; numpy for larger batches), 'numpy'
-# (vectorised) or 'numba' (the same loop compiled: faster per call, but the compilation costs
-# seconds in every process, and a cache would load compiled code from disk: docs/modules.md).
-BACKEND = "scalar"
+DECISION_BACKENDS = ("auto", "numba", "scalar", "numpy")
+BACKEND_ENV = "MIXEDPLATOON_DECISION_BACKEND"
+# Backend of new decisions: 'numba' (the kernels compiled: the fastest per call; the
+# compilation costs seconds once per process, and no compiled code is cached on disk:
+# docs/modules.md), 'scalar' (the same kernels in Python floats; numpy for larger batches),
+# 'numpy' (vectorised), or 'auto': numba where it imports (the optional extra), else scalar.
+# The environment variable MIXEDPLATOON_DECISION_BACKEND sets it for a process. Every
+# backend gives the same commands bit for bit.
+BACKEND = os.environ.get(BACKEND_ENV, "auto")
+_NUMBA: list[bool] = []  # whether numba imports, found once per process
+
+
+def numba_available() -> bool:
+    """Whether the optional numba extra imports in this process (tried once)."""
+    if not _NUMBA:
+        try:
+            import numba  # noqa: F401
+        except ImportError:
+            _NUMBA.append(False)
+        else:
+            _NUMBA.append(True)
+    return _NUMBA[0]
+
+
+def resolve_backend(name: str) -> str:
+    """The backend a decision runs on for the setting ``name`` ('auto': numba if it imports,
+    else scalar)."""
+    if name not in DECISION_BACKENDS:
+        raise ModuleError(f"unknown decision backend {name!r} (module.decision.BACKEND or "
+                          f"{BACKEND_ENV}): {', '.join(DECISION_BACKENDS)}")
+    if name == "auto":
+        return "numba" if numba_available() else "scalar"
+    return name
 
 
 class DecisionPolicy(Protocol):
@@ -94,7 +126,7 @@ class CompiledDecision:
         self.act_into = policy.act_into
         law = spec.action
         self.uses_state = law.uses_state  # a prior and/or the cap: not the raw output
-        self.backend = BACKEND
+        self.backend = resolve_backend(BACKEND)
         if self.backend == "scalar" and self.n_rows * k > SCALAR_MAX_CAVS:
             self.backend = "numpy"
         # the kernels (module.ops: observe_rows, module.cap.decide_rows) read the platoon's

@@ -8,7 +8,11 @@ policy output to commanded accelerations through one backend table (``law_backen
 numpy law (the env, batched evaluation) and the element-wise kernels of module.cap ('scalar',
 'numba': the per-platoon decision), all fed the same arguments derived from the ActionSpec
 (``law_arguments``), with the same IEEE operations in the same order, so every backend gives
-the same bits (tests/test_module_contract.py).
+the same bits (tests/test_module_contract.py). The observation has the same backends: the
+numpy divides into float32 views, or the element-wise kernel ``observe_rows`` ('scalar',
+'numba'). The kernels read their state arrays at column offsets packed with their
+parameters in one float64 array (``observe_arguments``, ``kernel_law_arguments``), so the
+compiled decision passes the platoon's (B, V) arrays without slicing them.
 """
 
 from __future__ import annotations

@@ -112,7 +112,7 @@ class NumpyPolicy(CardPolicy):
             np.clip(z, -self.clip_obs, self.clip_obs, out=z)
             x, i = z, 1
         # np.dot makes the BLAS call np.matmul makes (gemv for one row, gemm for more: the
-        # same bits, tests/test_decision_speed.py) at less cost per call, for a C-contiguous
+        # same bits, tests/test_decision_kernels.py) at less cost per call, for a C-contiguous
         # float32 input (else numpy's matmul, whose loop for strided inputs is its own); the
         # work buffers are. One row: the bias and the bounds on 1-d views (fewer numpy
         # steps per call).
