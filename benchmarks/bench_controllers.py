@@ -13,8 +13,8 @@ warm-up and not timed), in microseconds, on one core.
 The RL rows time the shipped modules' full decision (module.decision: observation, policy,
 residual prior, safety cap) on its default backend ('auto': numba where it is installed, else
 Python scalar math) and, for k = 5, on the numba, scalar and numpy backends: the same commands
-bit for bit, side by side with the MPC in one run. The numba kernels compile before the first
-timed pass (the warm-up of every pass is not timed either).
+bit for bit, side by side with the MPC in one run. The numba kernels compile at their first
+call in the process, inside the untimed warm-up of the first pass.
 
 To add a controller, register a factory:
 
