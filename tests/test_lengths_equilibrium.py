@@ -194,10 +194,10 @@ def test_raw_ngsim_v_length_reaches_the_leader(tmp_path):
         # vehicle 2 (a 75 ft truck) leads vehicle 1 (a 15 ft car), 10 ft/s, 120 ft apart
         rows.append((2, f, 0, 0, 6.0, 500 + f, 0, 0, 75.0, 8, 3, 10.0, 0, 2, 0, 1, 0, 0))
         rows.append((1, f, 0, 0, 6.0, 380 + f, 0, 0, 15.0, 6, 2, 10.0, 0, 2, 2, 0, 120, 12))
-    from mixedplatoon.data.loaders import RAW_COLUMNS
+    from mixedplatoon.data.raw_ngsim import RAW_COLUMNS
 
     pd.DataFrame(rows, columns=RAW_COLUMNS).to_csv(tmp_path / "raw.csv", index=False)
-    from mixedplatoon.data.loaders import load_raw_ngsim
+    from mixedplatoon.data.raw_ngsim import load_raw_ngsim
 
     p = load_raw_ngsim(tmp_path / "raw.csv", cars_only=False)[0]
     assert p.leader.length_m == pytest.approx(75.0 * FT)
