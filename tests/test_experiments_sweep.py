@@ -242,3 +242,41 @@ def test_the_sensitivity_section_pins_the_mpc_leaders_of_its_reruns():
     finally:
         C.MPC_LEADERS_SET.reset(token)
     assert hdv_sensitivity.SWEEP_SEEDS == (0, 1)
+
+
+def test_no_slow_budget_puts_the_slow_controllers_behind_every_leader_and_seed():
+    from mixedplatoon.experiments import common as C
+
+    h = C.Harness(("mpc",))
+    assert C.leaders_for("mpc", range(20), False, h, sweep=True) == list(range(6))
+    assert C.seeds_for("mpc", range(5), False, h) == (0, 1)
+    token = C.SLOW_BUDGET.set(False)
+    try:
+        assert C.leaders_for("mpc", range(20), False, h, sweep=True) == list(range(20))
+        assert C.seeds_for("mpc", range(5), False, h) == (0, 1, 2, 3, 4)
+    finally:
+        C.SLOW_BUDGET.reset(token)
+    assert C.leaders_for("mpc", range(20), False, h, sweep=True) == list(range(6))
+
+
+def test_experiment_cli_no_slow_budget_runs_the_mpc_behind_every_quick_leader(tmp_path):
+    """`experiment predictive --quick`: the MPC behind 1 of 2 leaders by default, behind both
+    with --no-slow-budget (the rows' n_leaders, and the budget note only in the first run)."""
+    import json
+
+    from click.testing import CliRunner
+
+    from mixedplatoon.cli import main
+
+    rows = {}
+    for flag in ("--slow-budget", "--no-slow-budget"):
+        out = tmp_path / flag.strip("-")
+        res = CliRunner().invoke(main, ["experiment", "predictive", "--quick", "--max-leaders",
+                                        "2", "--controllers", "mpc", flag, "--out", str(out)])
+        assert res.exit_code == 0, res.output
+        m = json.loads((out / "metrics.json").read_text())
+        rows[flag] = ({r["topology"]: r["n_leaders"] for r in m["table"]
+                       if r["controller"] == "mpc"},
+                      any("mpc runs on the first" in n for n in m["notes"]))
+    assert rows["--slow-budget"] == ({"00000": 1, "01111": 1}, True)
+    assert rows["--no-slow-budget"] == ({"00000": 2, "01111": 2}, False)

@@ -137,24 +137,31 @@ def _check_sweep_memory(kw: Mapping[str, Any]) -> None:
         raise ApiError(str(exc)) from exc
 
 
-def run_experiment(name: str, out_dir: str | Path, **options: object) -> ExperimentRun:
+def run_experiment(name: str, out_dir: str | Path, *, slow_budget: bool = True,
+                   **options: object) -> ExperimentRun:
     """Run study ``name`` (``experiment_names()``) into ``out_dir``, holding the folder's run
     lock. ``options``: the keyword options the study takes (``experiment_parameters(name)``:
     quick, engine, seed, controllers, max_leaders, hdv, figures, workers, ...; None means
     the study's default); an option it does not take is an ApiError, never dropped.
+    ``slow_budget`` False: controllers of cost class slow (the MPC, DeeP-LCC) run behind
+    every leader and topology seed like the others, not on the first few (noted).
     `mixedplatoon experiment NAME` calls this function."""
     from mixedplatoon.experiments.catalog import UnknownOptionError, run
+    from mixedplatoon.experiments.common import SLOW_BUDGET
     from mixedplatoon.runlock import run_lock
 
     key = _experiment_key(name)
     kw = {k: v for k, v in options.items() if v is not None}
     if key == "string_stability":
         _check_sweep_memory(kw)
+    token = SLOW_BUDGET.set(bool(slow_budget))
     try:
         with run_lock(Path(out_dir), "experiment"):
             result = run(key, out_dir, **kw)
     except UnknownOptionError as exc:
         raise ApiError(str(exc)) from exc
+    finally:
+        SLOW_BUDGET.reset(token)
     out = Path(out_dir)
     return ExperimentRun(
         name=key, out_dir=out, metrics_path=out / "metrics.json",

@@ -383,6 +383,14 @@ MPC_LEADERS = {(True, False): 1, (False, False): 12, (True, True): 1, (False, Tr
 MPC_LEADERS_SET: contextvars.ContextVar[dict[tuple[bool, bool], int] | None] = \
     contextvars.ContextVar("mpc_leaders", default=None)
 MPC_SWEEP_SEEDS = {True: 1, False: 2}
+# False: the slow controllers run behind every leader and topology seed, as the others do
+# (`--no-slow-budget`; hours of CPU for DeeP-LCC on the 15-follower platoons)
+SLOW_BUDGET: contextvars.ContextVar[bool] = contextvars.ContextVar("slow_budget", default=True)
+
+
+def budgeted(name: str) -> bool:
+    """Whether controller ``name`` runs on the reduced budget of cost class slow here."""
+    return is_slow(name) and SLOW_BUDGET.get()
 
 
 def quick_sweep_skip() -> tuple[str, ...]:
@@ -423,7 +431,7 @@ def leaders_for(name: str, idx: Sequence[int], quick: bool, h: Harness, sweep: b
                 ) -> list[int]:
     """Leader indices a controller runs on: all, except for a slow one (limited, noted)."""
     idx = list(idx)
-    if not is_slow(name):
+    if not budgeted(name):
         return idx
     n = (MPC_LEADERS_SET.get() or MPC_LEADERS)[(bool(quick), bool(sweep))]
     if len(idx) > n:
@@ -435,7 +443,7 @@ def leaders_for(name: str, idx: Sequence[int], quick: bool, h: Harness, sweep: b
 def seeds_for(name: str, seeds: Sequence[int], quick: bool, h: Harness) -> tuple[int, ...]:
     """Topology seeds a controller runs in a sweep: all, except for a slow one (limited, noted)."""
     seeds = tuple(seeds)
-    if not is_slow(name) or len(seeds) <= MPC_SWEEP_SEEDS[bool(quick)]:
+    if not budgeted(name) or len(seeds) <= MPC_SWEEP_SEEDS[bool(quick)]:
         return seeds
     n = MPC_SWEEP_SEEDS[bool(quick)]
     h.note(f"{name} runs topology seeds {list(seeds[:n])} only of {list(seeds)}")

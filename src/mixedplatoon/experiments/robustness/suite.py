@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 
 from mixedplatoon.controllers.registry import is_slow, record
-from mixedplatoon.experiments.common import ControllerNames
+from mixedplatoon.experiments.common import ControllerNames, budgeted
 from mixedplatoon.experiments.robustness.cells import _probe, check_controllers, run_cell
 from mixedplatoon.experiments.robustness.conditions import (
     HDV_REFERENCE,
@@ -97,7 +97,7 @@ def build_cells(plan: Plan, conditions: Sequence[Condition], topologies: Sequenc
                 if label != HDV_REFERENCE and cond.hdv_only and "1" not in topo:
                     continue  # an HDV shift does nothing to a platoon without HDVs
                 n = n_leaders
-                if is_slow(label) and cond.leaders == "heldout":
+                if budgeted(label) and cond.leaders == "heldout":
                     n = min(n or 10**9, MPC_LEADERS[quick])
                 cells.append(_cell_key(label, cond, topo, engine, hdv, n, seed))
     return cells
@@ -180,7 +180,7 @@ def run(out_dir: str | Path, *, quick: bool = False, controllers: ControllerName
     notes.append(f"held-out NGSIM leaders of >= {MIN_LEADER_DURATION_S:g} s: {n_held} per "
                  "data-based cell; the synthetic conditions have one leader each (n = 1)")
     for c in dict.fromkeys(c.removesuffix(SAFETY_SUFFIX) for c in plan.controllers
-                           if is_slow(c)):
+                           if budgeted(c)):
         notes.append(f"{c} runs on the first {MPC_LEADERS[quick]} held-out leader(s) only "
                      f"(cost class slow: {record(c).description})")
     notes.append("collided platoons are counted (n_collided of n_platoons) and left out of "
