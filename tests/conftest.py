@@ -3,12 +3,19 @@
 from __future__ import annotations
 
 import json
+import signal
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+
+# A shell starts a background job ('cmd &') with SIGINT ignored, and every child inherits that:
+# the commands the Ctrl-C tests start would then never see it. A handler (unlike SIG_IGN) is
+# reset to the default at exec, so each child gets Python's own KeyboardInterrupt.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture
