@@ -1,8 +1,9 @@
 """DeeP-LCC's data length: the smallest T of the rank condition vs the default 3 x T_min, behind
-the first held-out leaders, one CAV followed by four default HDVs, beside ctg and lcc
-(docs/deep_lcc.md, "Deviations"). Prints one JSON line per controller.
+the first training leaders (a setting is chosen on the training split, never on the held-out
+one), one CAV followed by four default HDVs, beside ctg and lcc (docs/deep_lcc.md,
+"Deviations"). Prints one JSON line per controller.
 
-    python benchmarks/deep_lcc_data_length.py [--leaders 3]
+    python benchmarks/deep_lcc_data_length.py [--leaders 10]
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import time
 
 from mixedplatoon.controllers.deep_lcc import DeepLCC
 from mixedplatoon.controllers.registry import make_controller
-from mixedplatoon.data import heldout_leaders, leader_profiles
+from mixedplatoon.data import leader_profiles, training_leaders
 from mixedplatoon.engines.internal import simulate
 from mixedplatoon.metrics import evaluate
 from mixedplatoon.physics.hdv.registry import resolve_hdv
@@ -26,9 +27,9 @@ KEYS = ("running_cost", "fuel_ml_per_s", "last_dampening_ratio", "min_time_gap_s
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--leaders", type=int, default=3)
+    ap.add_argument("--leaders", type=int, default=10)
     args = ap.parse_args(argv)
-    lp = leader_profiles(heldout_leaders(MIN_LEADER_DURATION_S)[:args.leaders])
+    lp = leader_profiles(training_leaders(MIN_LEADER_DURATION_S)[:args.leaders])
     hdv = resolve_hdv(None)
     runs = {"deep-lcc T = T_min": DeepLCC(data_length_factor=1.0),
             "deep-lcc T = 3 T_min (default)": DeepLCC(),
@@ -44,7 +45,8 @@ def main(argv: list[str] | None = None) -> None:
         problem = getattr(ctrl, "problem", None)
         if problem is not None:
             row.update(data_length=int(problem.n_g and ctrl.data_for(out.topology).length),
-                       qp_variables=problem.n_g, n_fallbacks=ctrl.n_fallbacks)
+                       qp_variables=problem.n_g, n_fallbacks=ctrl.n_fallbacks,
+                       n_closed_form=ctrl.n_closed_form, n_osqp=ctrl.n_osqp)
         print(json.dumps(row))
 
 

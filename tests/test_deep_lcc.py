@@ -198,6 +198,71 @@ def test_exact_deep_lcc_equals_model_mpc(topology, spacing_lo):
     del sp
 
 
+def test_closed_form_equals_model_mpc_where_no_bound_binds():
+    """The closed-form optimum (no inequality row active) against the model-based MPC written
+    above, on exact data: equal where the bounds are loose, refused where they bind."""
+    lin = LinearPlatoon("10110")
+    tini, n_h = 10, 25
+    m = len(lin.cavs)
+    data = linear_data("10110", min_data_length(m, tini + n_h, 2 * lin.n), seed=3)
+    weights = (1.0, 0.5, 0.1)
+    rng = np.random.default_rng(11)
+    s0, v0 = rng.normal(0, 0.5, lin.n), rng.normal(0, 0.5, lin.n)
+    us, e, ys, s_now, v_now = lin.run(s0, v0, rng.uniform(-1, 1, (tini, m)),
+                                      rng.uniform(-1, 1, tini))
+    for a_bounds, spacing_lo, s_hi, binds in [((-50.0, 50.0), -100.8, 103.0, False),
+                                              ((-1.0, 0.3), -0.8, 3.0, True)]:
+        pr = DeepLCCProblem(data, lin.n, [c + 1 for c in lin.cavs], tini, n_h, *weights, 0.0,
+                            math.inf, *a_bounds, 0.6, s_hi)
+        lo_vec = np.full(m, spacing_lo)
+        q, lo, hi = pr.vectors(us.reshape(1, -1), e[None], ys.reshape(1, -1), lo_vec[None])
+        g, ok = pr.closed_form(q, lo, hi)
+        assert bool(ok[0]) is not binds
+        if not binds:
+            u_model = model_mpc(lin, s_now, v_now, e[-1], n_h, weights, a_bounds, lo_vec, s_hi,
+                                0.6)
+            np.testing.assert_allclose(pr.first_input(g[0]), u_model, atol=1e-6)
+
+
+def test_closed_form_is_the_qp_optimum_behind_a_field_leader():
+    """On the states of a run behind a field leader (1 CAV + 4 HDVs, the published case), the
+    closed form is taken on most steps and equals a tight OSQP solve of the whole QP there;
+    a bound made to bind sends the step to OSQP."""
+    import osqp
+
+    from mixedplatoon import api
+
+    seen = []
+
+    class Recording(DeepLCC):
+        def step_vectors(self, obs):
+            q, lo, hi = super().step_vectors(obs)
+            seen.append((q, lo, hi))
+            return q, lo, hi
+
+    ctrl = Recording()
+    api.simulate("01111", "A:1003-996", ctrl, duration_s=20.0)
+    assert ctrl.n_closed_form + ctrl.n_osqp == len(seen) == 200
+    assert ctrl.n_closed_form >= 150 and ctrl.n_fallbacks == 0
+    pr = ctrl.problem
+    solver = osqp.OSQP()
+    solver.setup(pr.P, seen[0][0][0], pr.A, seen[0][1][0], seen[0][2][0], verbose=False,
+                 eps_abs=1e-9, eps_rel=1e-9, max_iter=200000, polishing=True)
+    checked = 0
+    for q, lo, hi in seen[10::19]:
+        g, ok = pr.closed_form(q, lo, hi)
+        if not ok[0]:
+            continue
+        solver.update(q=q[0], l=lo[0], u=hi[0])
+        res = solver.solve(raise_error=False)
+        np.testing.assert_allclose(pr.first_input(g[0]), pr.first_input(res.x), atol=1e-5)
+        checked += 1
+        hi2 = hi.copy()  # the acceleration bound of the first step just below the optimum
+        hi2[0, pr.rows_u.start] = pr.first_input(g[0])[0] - 0.05
+        assert not pr.closed_form(q, lo, hi2)[1][0]
+    assert checked >= 5
+
+
 def test_rank_condition_fails_by_name_on_short_data():
     lin = LinearPlatoon("01111")
     t_min = min_data_length(1, 35, 10)

@@ -193,9 +193,10 @@ def make_command(name: str, help_text: str, cli_name: str | None = None) -> clic
     if "controllers" in params:
         f = click.option(
             "--slow-budget/--no-slow-budget", default=True, show_default=True,
-            help="Run controllers of cost class slow (mpc, deep-lcc) on the first few leaders "
-                 "and seeds only (noted); --no-slow-budget: behind every one, like the "
-                 "others.")(f)
+            help="Run controllers of cost class slow ("
+                 + ", ".join(r.name for r in api.controllers() if r.cost == "slow")
+                 + ") on the first few leaders and seeds only (noted); --no-slow-budget: "
+                 "behind every one, like the others.")(f)
     for p in reversed(params):
         if p in OPTIONS:
             f = OPTIONS[p](name)(f)

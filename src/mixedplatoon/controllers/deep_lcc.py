@@ -30,7 +30,12 @@ Online, each step and platoon, the regularised QP over g (sigma_y = Y_p g - y_in
 lambda_y = inf gives the exact-data formulation (Y_p g = y_ini as equalities). v* is the mean
 head-vehicle speed over the past window; the outputs of the past are recomputed with it. P and
 A are built once per topology and each platoon's OSQP problem is set up once in ``reset``; per
-step only q, l and u change, and each solve is warm-started from the previous one. Where a solve
+step only q, l and u change. Each step first takes the optimum of the QP without its inequality
+rows, in closed form (the KKT inverse is built with P; one batched product for all platoons).
+Where it satisfies the inequality rows it is the QP's exact optimum and OSQP is not called;
+elsewhere OSQP solves, warm-started from it (``closed_form=False``: OSQP always). On the
+15-follower platoons OSQP's default tolerance moves commands by metres per second squared
+(docs/deep_lcc.md, measured), so the exact optimum is also the faithful one. Where a solve
 fails (infeasible, iteration limit) the CAVs get ctg 0.2 dd + 0.6 dv, a_min where the gap is
 already below g_t v + m (the MPC's fallback); ``n_fallbacks`` counts them.
 """
@@ -269,8 +274,17 @@ class DeepLCCProblem:
             r = int((sing > sing[0] * 1e-9).sum())
             self.eq_map = left[:, :r].T / sing[:r, None]
             eq = right[:r]  # orthonormal rows: OSQP's scaling needs no more
-        self.A = sp.csc_matrix(np.vstack([eq, self.Uf, sel_lo @ self.Yf, sel_hi @ self.Yf]))
+        ineq = np.vstack([self.Uf, sel_lo @ self.Yf, sel_hi @ self.Yf])
+        self.A = sp.csc_matrix(np.vstack([eq, ineq]))
         n_eq = eq.shape[0]
+        # the optimum of the equality-constrained QP is linear in (q, c): g = -M_q q + M_c c,
+        # from the KKT system [H E'; E 0] (least-squares inverse: E may be rank-deficient)
+        kkt = np.block([[h, eq.T], [eq, np.zeros((n_eq, n_eq))]])
+        kkt_inv = np.linalg.pinv(kkt, hermitian=True)
+        self.M_q = np.ascontiguousarray(kkt_inv[:self.n_g, :self.n_g])
+        self.M_c = np.ascontiguousarray(kkt_inv[:self.n_g, self.n_g:])
+        self.E = eq
+        self.A_ineq = ineq
         self.rows_u = slice(n_eq, n_eq + m * self.n_h)
         self.rows_lo = slice(self.rows_u.stop, self.rows_u.stop + n_c * self.n_h)
         self.rows_hi = slice(self.rows_lo.stop, self.rows_lo.stop + n_c * self.n_h)
@@ -303,7 +317,21 @@ class DeepLCCProblem:
         return np.ascontiguousarray(q), lo, hi
 
     def first_input(self, g: np.ndarray) -> np.ndarray:
-        return self.Uf[:self.m] @ g
+        return g @ self.Uf[:self.m].T
+
+    def closed_form(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float = 1e-6
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """(g (B, n_g), ok (B,)): the optimum of the QP without its inequality rows, and
+        whether it satisfies them (and the equalities) to ``tol`` (m/s^2, m). Where it does it
+        is the QP's optimum: the inequality rows are inactive, so the KKT conditions of the
+        whole QP hold with zero multipliers for them."""
+        c = lo[:, :self.n_eq]
+        g = c @ self.M_c.T - q @ self.M_q.T
+        ax = g @ self.A_ineq.T
+        ok = np.all(ax >= lo[:, self.n_eq:] - tol, axis=1) \
+            & np.all(ax <= hi[:, self.n_eq:] + tol, axis=1) \
+            & np.all(np.abs(g @ self.E.T - c) <= tol, axis=1)
+        return g, ok
 
     def predict(self, u_ini: np.ndarray, e_ini: np.ndarray, y_ini: np.ndarray,
                 u_f: np.ndarray, e_f: np.ndarray) -> np.ndarray:
@@ -349,6 +377,7 @@ class DeepLCC:
     safe_time_gap_s: float = SAFE_TIME_GAP_S
     min_gap_margin_m: float = 1.0
     osqp_settings: dict = field(default_factory=dict)
+    closed_form: bool = True
     name: str = "deep-lcc"
 
     def __post_init__(self) -> None:
@@ -360,7 +389,7 @@ class DeepLCC:
                              f"{self.lambda_y}")
         self.problem: DeepLCCProblem | None = None
         self._solvers: list = []
-        self.n_fallbacks = 0
+        self.n_fallbacks = self.n_closed_form = self.n_osqp = 0
         self.last_status: list[str] = []
 
     def settings(self) -> dict:
@@ -419,7 +448,7 @@ class DeepLCC:
         self._spacing = np.zeros((b, ti, len(self.cavs)))  # CAV spacings
         self._u = np.zeros((b, ti, len(self.cavs)))  # CAV accelerations (sample pairing)
         self._filled = False
-        self.n_fallbacks = 0
+        self.n_fallbacks = self.n_closed_form = self.n_osqp = 0
         self.last_status = [""] * n_platoons
 
     def equilibrium_spacing_m(self, v_star: np.ndarray, pred_len: np.ndarray) -> np.ndarray:
@@ -473,8 +502,20 @@ class DeepLCC:
         q, lo, hi = self.step_vectors(obs)
         cmd = np.empty((b, len(self.cavs)))
         failed = np.zeros(b, dtype=bool)
+        if self.closed_form:
+            g, solved = pr.closed_form(q, lo, hi)
+            cmd[solved] = pr.first_input(g[solved])
+        else:
+            g, solved = None, np.zeros(b, dtype=bool)
+        self.n_closed_form += int(solved.sum())
         for p, solver in enumerate(self._solvers):
+            if solved[p]:
+                self.last_status[p] = "closed form"
+                continue
             solver.update(q=q[p], l=lo[p], u=hi[p])
+            if g is not None:  # the constrained optimum is near the unconstrained one
+                solver.warm_start(x=g[p])
+            self.n_osqp += 1
             res = solver.solve(raise_error=False)
             status = res.info.status
             self.last_status[p] = status

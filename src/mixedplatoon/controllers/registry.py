@@ -68,7 +68,7 @@ CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
     "deep-lcc": (lambda **kw: _deep_lcc(**kw),
                  "DeeP-LCC: data-driven predictive QP over the whole mixed platoon (all vehicles' "
                  "speeds, CAV spacings, by V2X; T_ini 10, N 25, weights 1/0.5/0.1, lambda_g 100, "
-                 "lambda_y 1e4; OSQP)"),
+                 "lambda_y 1e4; the QP's closed-form optimum where no bound binds, else OSQP)"),
     "rl": (lambda **kw: _rl_module(energy_weight=2.5, **kw),
            "shipped RL modules M_k (energy weight F = 2.5), one per subsystem"),
     "rl0": (lambda **kw: _rl_module(energy_weight=0.0, **kw),
@@ -118,9 +118,10 @@ _BUILTIN: dict[str, dict[str, Any]] = {
                 default_in=("robustness", "predictive", "evaluate"),
                 information_summary="vehicle ahead + the HDVs behind up to the next CAV (gaps, "
                                     "speeds by V2X)"),
-    # not a default: its centralised QP grows with the platoon, so the 10- and 15-follower
-    # sweeps run it only when named; the predictive and robustness experiments run it
-    "deep-lcc": dict(cost="slow", spacing=_PAPER_SPACING,
+    # cost fast: a step is one batched product (the closed form; OSQP only where a bound
+    # binds). Not in the sweeps' defaults: their figures hold 8 series at most, and the
+    # predictive experiment is its comparison; named, the sweeps run it like the others
+    "deep-lcc": dict(spacing=_PAPER_SPACING,
                      information=("every vehicle's speed and the CAVs' spacings (V2X)",
                                   "the head vehicle's past speed"),
                      default_in=("robustness", "predictive", "evaluate"),
