@@ -1,8 +1,9 @@
-"""DeeP-LCC's QP: the closed form against OSQP at its default tolerance, each judged against a
-tight OSQP solve (eps 1e-8, polished) of the same QPs, recorded behind a training leader
-(docs/deep_lcc.md, "Solver accuracy and cost"). Prints one JSON line per platoon and solver.
+"""DeeP-LCC's QP: the controller's closed form (no inequality row binds) and active set (one
+does) against OSQP at its default tolerance, each judged against a tight OSQP solve (eps 1e-8,
+polished) of the same QPs, recorded behind a training leader (docs/deep_lcc.md, "Solver
+accuracy and cost"). Prints one JSON line per platoon, kind of state and solver.
 
-    python benchmarks/deep_lcc_solver.py [--states 60] [--duration 20]
+    python benchmarks/deep_lcc_solver.py [--states 60] [--duration S]
 """
 
 from __future__ import annotations
@@ -20,8 +21,9 @@ from mixedplatoon.physics.hdv.registry import resolve_hdv
 from mixedplatoon.physics.rollout import LeaderProfiles
 from mixedplatoon.units import DT_S
 
-# one CAV followed by four HDVs (the published case) and a mixed 15-follower platoon (8 CAVs)
-TOPOLOGIES = ("01111", "010011010110100")
+# one CAV followed by four HDVs (the published case) and two mixed 15-follower platoons (8 and
+# 6 CAVs)
+TOPOLOGIES = ("01111", "010011010110100", "011110010101110")
 MIN_DURATION_S = 50.0
 
 
@@ -58,11 +60,12 @@ def osqp_commands(pr, qps, settings: dict) -> tuple[np.ndarray, float, float]:  
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--states", type=int, default=60, help="recorded QPs compared per platoon")
-    ap.add_argument("--duration", type=float, default=20.0, help="seconds of the leader run")
+    ap.add_argument("--states", type=int, default=60, help="recorded QPs compared per platoon and kind")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="seconds of the leader run (default: all of it)")
     args = ap.parse_args(argv)
     leader = training_leaders(MIN_DURATION_S)[0]
-    steps = int(round(args.duration / DT_S)) + 1
+    steps = None if args.duration is None else int(round(args.duration / DT_S)) + 1
     lp = LeaderProfiles.from_speeds([leader.leader.speed_mps[:steps]],
                                     initial_positions_m=[float(leader.leader.position_m[0])],
                                     lengths_m=[leader.leader.length_m], ids=[leader.id])
@@ -71,32 +74,48 @@ def main(argv: list[str] | None = None) -> None:
         ctrl = Recording()
         simulate(lp, topology, ctrl, hdv)
         pr = ctrl.problem
-        idx = np.linspace(10, len(ctrl.qps) - 1, args.states).astype(int)
-        qps = [ctrl.qps[i] for i in idx]
         base = ctrl.settings()
         tight = dict(base, eps_abs=1e-8, eps_rel=1e-8, max_iter=400000, polishing=True)
-        ref, t_ref, it_ref = osqp_commands(pr, qps, tight)
-        default, t_def, it_def = osqp_commands(pr, qps, base)
-        cf_cmds, ok, cf_times = [], [], []
-        for q, lo, hi in qps:
-            t0 = time.perf_counter()
-            g, solved = pr.closed_form(q[None], lo[None], hi[None])
-            cf_times.append(time.perf_counter() - t0)
-            cf_cmds.append(pr.first_input(g[0]))
-            ok.append(bool(solved[0]))
-        ok_arr, cf = np.array(ok), np.array(cf_cmds)
-        common = dict(topology=topology, leader=leader.id, states=len(qps), qp_variables=pr.n_g,
-                      qp_rows=pr.n_rows, steps_closed_form_in_run=ctrl.n_closed_form,
-                      steps_osqp_in_run=ctrl.n_osqp)
-        print(json.dumps({**common, "solver": "osqp eps 1e-8 polished (reference)",
-                          "median_ms": 1e3 * t_ref, "median_iterations": it_ref}))
-        print(json.dumps({**common, "solver": "osqp eps 1e-4 (controller default)",
-                          "median_ms": 1e3 * t_def, "median_iterations": it_def,
-                          "max_abs_diff_mps2": float(np.abs(default - ref).max())}))
-        print(json.dumps({**common, "solver": "closed form", "median_ms":
-                          1e3 * float(np.median(cf_times)), "share_inactive": float(ok_arr.mean()),
-                          "max_abs_diff_mps2": float(np.abs(cf[ok_arr] - ref[ok_arr]).max())
-                          if ok_arr.any() else None}))
+        inactive = [bool(pr.closed_form(q[None], lo[None], hi[None])[1][0])
+                    for q, lo, hi in ctrl.qps]
+        common = dict(topology=topology, leader=leader.id, qp_variables=pr.n_g,
+                      qp_rows=pr.n_rows, run_steps=len(ctrl.qps),
+                      run_closed_form=ctrl.n_closed_form, run_active_set=ctrl.n_active_set,
+                      run_osqp=ctrl.n_osqp)
+        # the states where no inequality binds (closed form) and where one does (active set)
+        for kind, want in (("closed form", True), ("active set", False)):
+            pool = [i for i, ok in enumerate(inactive) if ok is want]
+            if not pool:
+                print(json.dumps({**common, "states": 0, "solver": kind}))
+                continue
+            pick = [pool[j] for j in np.unique(np.linspace(0, len(pool) - 1, args.states)
+                                               .astype(int))]
+            qps = [ctrl.qps[i] for i in pick]
+            ref, t_ref, it_ref = osqp_commands(pr, qps, tight)
+            default, t_def, it_def = osqp_commands(pr, qps, base)
+            ours, times, certified = [], [], []
+            for q, lo, hi in qps:
+                t0 = time.perf_counter()
+                g, ok = pr.closed_form(q[None], lo[None], hi[None])
+                g, ok = g[0], bool(ok[0])
+                if not ok:
+                    g, ok = pr.active_set(g, lo[pr.n_eq:], hi[pr.n_eq:])
+                times.append(time.perf_counter() - t0)
+                ours.append(pr.first_input(g))
+                certified.append(ok)
+            cert = np.array(certified)
+            got = np.array(ours)
+            row = {**common, "states": len(qps)}
+            print(json.dumps({**row, "solver": f"osqp eps 1e-8 polished (reference), {kind} "
+                              "states", "median_ms": 1e3 * t_ref, "median_iterations": it_ref}))
+            print(json.dumps({**row, "solver": f"osqp eps 1e-4 (default), {kind} states",
+                              "median_ms": 1e3 * t_def, "median_iterations": it_def,
+                              "max_abs_diff_mps2": float(np.abs(default - ref).max())}))
+            print(json.dumps({**row, "solver": kind, "median_ms":
+                              1e3 * float(np.median(times)), "share_certified":
+                              float(cert.mean()), "max_abs_diff_mps2":
+                              float(np.abs(got[cert] - ref[cert]).max()) if cert.any()
+                              else None}))
 
 
 if __name__ == "__main__":

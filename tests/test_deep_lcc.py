@@ -227,7 +227,7 @@ def test_closed_form_equals_model_mpc_where_no_bound_binds():
 def test_closed_form_is_the_qp_optimum_behind_a_field_leader():
     """On the states of a run behind a field leader (1 CAV + 4 HDVs, the published case), the
     closed form is taken on most steps and equals a tight OSQP solve of the whole QP there;
-    a bound made to bind sends the step to OSQP."""
+    with a bound made to bind, the active set equals the tight solve of that QP."""
     import osqp
 
     from mixedplatoon import api
@@ -242,7 +242,7 @@ def test_closed_form_is_the_qp_optimum_behind_a_field_leader():
 
     ctrl = Recording()
     api.simulate("01111", "A:1003-996", ctrl, duration_s=20.0)
-    assert ctrl.n_closed_form + ctrl.n_osqp == len(seen) == 200
+    assert ctrl.n_closed_form + ctrl.n_active_set + ctrl.n_osqp == len(seen) == 200
     assert ctrl.n_closed_form >= 150 and ctrl.n_fallbacks == 0
     pr = ctrl.problem
     solver = osqp.OSQP()
@@ -257,10 +257,40 @@ def test_closed_form_is_the_qp_optimum_behind_a_field_leader():
         res = solver.solve(raise_error=False)
         np.testing.assert_allclose(pr.first_input(g[0]), pr.first_input(res.x), atol=1e-5)
         checked += 1
-        hi2 = hi.copy()  # the acceleration bound of the first step just below the optimum
-        hi2[0, pr.rows_u.start] = pr.first_input(g[0])[0] - 0.05
-        assert not pr.closed_form(q, lo, hi2)[1][0]
+        # the first step's acceleration bound just below the optimum: the closed form is
+        # refused, and the active set gives the tight solve of that QP, on its bound
+        hi2 = hi.copy()
+        bound = pr.first_input(g[0])[0] - 0.05
+        hi2[0, pr.rows_u.start] = bound
+        g2, ok2 = pr.closed_form(q, lo, hi2)
+        assert not ok2[0]
+        g_as, certified = pr.active_set(g2[0], lo[0, pr.n_eq:], hi2[0, pr.n_eq:])
+        assert certified
+        solver.update(u=hi2[0])
+        res2 = solver.solve(raise_error=False)
+        np.testing.assert_allclose(pr.first_input(g_as), pr.first_input(res2.x), atol=1e-5)
+        assert pr.first_input(g_as)[0] == pytest.approx(bound, abs=1e-6)
     assert checked >= 5
+
+
+def test_the_three_solution_paths_give_the_tight_solves_commands():
+    """Tight acceleration bounds make every path run in one platoon: closed form, active set,
+    OSQP. The commands equal those of OSQP alone on every step, both solved tightly."""
+    from mixedplatoon import api
+
+    tight = dict(eps_abs=1e-9, eps_rel=1e-9, max_iter=200000, polishing=True)
+    runs = {}
+    for closed_form in (True, False):
+        ctrl = DeepLCC(a_max_mps2=0.5, a_min_mps2=-0.5, closed_form=closed_form,
+                       osqp_settings=tight)
+        res = api.simulate("01111", "A:1003-996", ctrl, duration_s=6.0)
+        runs[closed_form] = (ctrl, res)
+    paths, _ = runs[True]
+    assert paths.n_closed_form > 0 and paths.n_active_set > 0 and paths.n_osqp > 0
+    assert runs[False][0].n_osqp == 60 and runs[False][0].n_closed_form == 0
+    for a, b in zip(runs[True][1].vehicles, runs[False][1].vehicles):
+        assert a.mean_speed_mps == pytest.approx(b.mean_speed_mps, abs=1e-6)
+        assert a.comfort_cost == pytest.approx(b.comfort_cost, rel=1e-5, abs=1e-7)
 
 
 def test_rank_condition_fails_by_name_on_short_data():

@@ -49,6 +49,7 @@ from typing import Any
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.linalg import cho_factor, cho_solve
 
 from mixedplatoon.physics.rollout import Observation
 from mixedplatoon.topology import parse_topology
@@ -285,6 +286,10 @@ class DeepLCCProblem:
         self.M_c = np.ascontiguousarray(kkt_inv[:self.n_g, self.n_g:])
         self.E = eq
         self.A_ineq = ineq
+        # with inequality rows W held at their bounds the optimum is g0 - S C_W' mu, with
+        # (C_W S C_W') mu = C_W g0 - d_W (S = M_q): S C' and C S C' once, for the active set
+        self.SC = np.ascontiguousarray(self.M_q @ ineq.T)
+        self.G = ineq @ self.SC
         self.rows_u = slice(n_eq, n_eq + m * self.n_h)
         self.rows_lo = slice(self.rows_u.stop, self.rows_u.stop + n_c * self.n_h)
         self.rows_hi = slice(self.rows_lo.stop, self.rows_lo.stop + n_c * self.n_h)
@@ -331,6 +336,53 @@ class DeepLCCProblem:
         ok = np.all(ax >= lo[:, self.n_eq:] - tol, axis=1) \
             & np.all(ax <= hi[:, self.n_eq:] + tol, axis=1) \
             & np.all(np.abs(g @ self.E.T - c) <= tol, axis=1)
+        return g, ok
+
+    def active_set(self, g0: np.ndarray, lo: np.ndarray, hi: np.ndarray, tol: float = 1e-6,
+                   max_iter: int = 12) -> tuple[np.ndarray, bool]:
+        """(g, ok) for one platoon whose closed form ``g0`` breaks an inequality row: a
+        primal-dual active-set method on the KKT inverse (Hintermueller, Ito, Kunisch 2002);
+        ``lo``, ``hi``: the bounds of the inequality rows. ok only with a certificate: every
+        row within its bounds to ``tol``, every held row's multiplier of the right sign, the
+        equalities kept; then g is the QP's optimum (the KKT conditions hold). Otherwise
+        (no certificate in ``max_iter`` steps, or held rows that are linearly dependent) ok is
+        False and the caller solves with OSQP."""
+        r0 = self.A_ineq @ g0
+        n = r0.size
+        mu = np.zeros(n)
+        r = r0
+        has_lo, has_hi = lo > -INF / 2, hi < INF / 2
+        w = np.zeros(0, dtype=int)
+        mu_w = np.zeros(0)
+        seen: set[tuple[bytes, bytes]] = set()
+        for _ in range(max_iter):
+            up = has_hi & (mu + (r - hi) > 0)
+            low = has_lo & ~up & (-mu + (lo - r) > 0)
+            w = np.flatnonzero(up | low)
+            d = np.where(up, hi, lo)[w]
+            key = (up.tobytes(), low.tobytes())
+            if key in seen:  # the working set came back: a cycle
+                return g0, False
+            seen.add(key)
+            try:
+                # held rows that are linearly dependent (more than the horizon's free inputs)
+                # make G_W singular: the method cannot go on (OSQP can)
+                mu_w = cho_solve(cho_factor(self.G[np.ix_(w, w)]), r0[w] - d) if w.size \
+                    else np.zeros(0)
+            except np.linalg.LinAlgError:
+                return g0, False
+            if not np.all(np.isfinite(mu_w)):
+                return g0, False
+            mu = np.zeros(n)
+            mu[w] = mu_w
+            r = r0 - self.G[:, w] @ mu_w
+            if np.all(r >= lo - tol) and np.all(r <= hi + tol) \
+                    and np.all(mu[up] >= -1e-9) and np.all(mu[low] <= 1e-9):
+                break
+        else:
+            return g0, False
+        g = g0 - self.SC[:, w] @ mu_w
+        ok = bool(np.all(np.abs(self.E @ g - self.E @ g0) <= tol))
         return g, ok
 
     def predict(self, u_ini: np.ndarray, e_ini: np.ndarray, y_ini: np.ndarray,
@@ -389,7 +441,7 @@ class DeepLCC:
                              f"{self.lambda_y}")
         self.problem: DeepLCCProblem | None = None
         self._solvers: list = []
-        self.n_fallbacks = self.n_closed_form = self.n_osqp = 0
+        self.n_fallbacks = self.n_closed_form = self.n_active_set = self.n_osqp = 0
         self.last_status: list[str] = []
 
     def settings(self) -> dict:
@@ -448,7 +500,7 @@ class DeepLCC:
         self._spacing = np.zeros((b, ti, len(self.cavs)))  # CAV spacings
         self._u = np.zeros((b, ti, len(self.cavs)))  # CAV accelerations (sample pairing)
         self._filled = False
-        self.n_fallbacks = self.n_closed_form = self.n_osqp = 0
+        self.n_fallbacks = self.n_closed_form = self.n_active_set = self.n_osqp = 0
         self.last_status = [""] * n_platoons
 
     def equilibrium_spacing_m(self, v_star: np.ndarray, pred_len: np.ndarray) -> np.ndarray:
@@ -512,6 +564,13 @@ class DeepLCC:
             if solved[p]:
                 self.last_status[p] = "closed form"
                 continue
+            if g is not None:
+                g_p, ok = pr.active_set(g[p], lo[p, pr.n_eq:], hi[p, pr.n_eq:])
+                if ok:
+                    cmd[p] = pr.first_input(g_p)
+                    self.last_status[p] = "active set"
+                    self.n_active_set += 1
+                    continue
             solver.update(q=q[p], l=lo[p], u=hi[p])
             if g is not None:  # the constrained optimum is near the unconstrained one
                 solver.warm_start(x=g[p])
