@@ -46,7 +46,8 @@ def main(argv: list[str] | None = None) -> None:
         if problem is not None:
             row.update(data_length=int(problem.n_g and ctrl.data_for(out.topology).length),
                        qp_variables=problem.n_g, n_fallbacks=ctrl.n_fallbacks,
-                       n_closed_form=ctrl.n_closed_form, n_osqp=ctrl.n_osqp)
+                       n_closed_form=ctrl.n_closed_form, n_active_set=ctrl.n_active_set,
+                       n_osqp=ctrl.n_osqp)
         print(json.dumps(row))
 
 

@@ -60,7 +60,8 @@ def osqp_commands(pr, qps, settings: dict) -> tuple[np.ndarray, float, float]:  
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--states", type=int, default=60, help="recorded QPs compared per platoon and kind")
+    ap.add_argument("--states", type=int, default=60,
+                    help="recorded QPs compared per platoon and kind")
     ap.add_argument("--duration", type=float, default=None,
                     help="seconds of the leader run (default: all of it)")
     args = ap.parse_args(argv)

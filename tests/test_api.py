@@ -93,3 +93,21 @@ def test_the_documented_example_runs(registry_state, capsys):
     assert printed[1].startswith("my-ctg ")
     defaults = ['rl', 'rl0', 'ctg', 'ctg-ff', 'acc', 'cacc', 'mpc', 'lcc']
     assert printed[2] == str(defaults) + " " + str(mp.hdv_models())
+
+
+def test_a_passed_object_never_replaces_the_registered_controller(registry_state):
+    """A tuned DeepLCC passed to simulate runs as 'deep-lcc-object'; 'deep-lcc' stays the
+    registered default for later calls (it once became the passed object, silently)."""
+    from mixedplatoon.controllers.deep_lcc import DeepLCC
+    from mixedplatoon.controllers.record import ControllerRecord
+    from mixedplatoon.controllers.registry import make_controller
+
+    tuned = DeepLCC(a_max_mps2=0.5, closed_form=False)
+    run = mp.simulate("01111", "A:1003-996", tuned, duration_s=1.0)
+    assert run.controller == "deep-lcc-object"
+    fresh = make_controller("deep-lcc")
+    assert fresh is not tuned and fresh.closed_form and fresh.a_max_mps2 > 0.5
+    again = mp.simulate("01111", "A:1003-996", DeepLCC(a_max_mps2=0.4), duration_s=1.0)
+    assert again.controller == "deep-lcc-object"  # the earlier passed object is replaced
+    with pytest.raises(mp.ApiError, match="'ctg'.*taken by a registered controller"):
+        mp.simulate("0", "A:1003-996", ControllerRecord("ctg", lambda **_: tuned, "x"))

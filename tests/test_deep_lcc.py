@@ -288,7 +288,7 @@ def test_the_three_solution_paths_give_the_tight_solves_commands():
     paths, _ = runs[True]
     assert paths.n_closed_form > 0 and paths.n_active_set > 0 and paths.n_osqp > 0
     assert runs[False][0].n_osqp == 60 and runs[False][0].n_closed_form == 0
-    for a, b in zip(runs[True][1].vehicles, runs[False][1].vehicles):
+    for a, b in zip(runs[True][1].vehicles, runs[False][1].vehicles, strict=True):
         assert a.mean_speed_mps == pytest.approx(b.mean_speed_mps, abs=1e-6)
         assert a.comfort_cost == pytest.approx(b.comfort_cost, rel=1e-5, abs=1e-7)
 

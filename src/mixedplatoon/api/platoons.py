@@ -304,24 +304,45 @@ def load_leaders(source: str | Path, min_duration_s: float | None = None,
         raise ApiError(str(exc)) from exc
 
 
+# the records registered for records and objects passed to simulate / evaluate: the next one
+# passed under the same key may replace them; a built-in or plugin record never is
+_PASSED: dict[str, ControllerRecord] = {}
+
+
+def _free(key: str) -> bool:
+    """Whether ``key`` is unregistered or holds a record passed earlier."""
+    from mixedplatoon.controllers.registry import controller_names, record
+
+    return key not in controller_names() or record(key) is _PASSED.get(key)
+
+
 def _controller_key(controller: str | Controller | ControllerRecord,
                     option: str | None = None) -> str:
     """The registry key of a name / spec, a record (registered), or a controller object
-    (registered under its ``name`` attribute or class name)."""
+    (registered under its ``name`` attribute or class name, as ``<name>-object`` where that
+    name is a registered controller: an object never replaces one)."""
     from mixedplatoon.controllers.record import ControllerRecord, UnknownControllerError
     from mixedplatoon.controllers.registry import register, resolve
 
     if isinstance(controller, ControllerRecord):
-        return register(controller, replace=True).name
-    if not isinstance(controller, str):
+        if not _free(controller.name.strip().lower()):
+            raise ApiError(f"controller record {controller.name!r}: the name is taken by a "
+                           "registered controller; give the record another name", option)
+        rec = register(controller, replace=True)
+    elif not isinstance(controller, str):
         obj = controller
         name = str(getattr(obj, "name", type(obj).__name__)).strip().lower()
-        return register(name, lambda **_: obj, f"object {type(obj).__name__}",
-                        replace=True).name
-    try:
-        return resolve(controller)
-    except UnknownControllerError as exc:
-        raise ApiError(str(exc), option) from exc
+        # an object never replaces the registered controller of its name (a tuned DeepLCC
+        # passed here must not become 'deep-lcc' for later calls): it runs as '<name>-object'
+        key = name if _free(name) else f"{name}-object"
+        rec = register(key, lambda **_: obj, f"object {type(obj).__name__}", replace=True)
+    else:
+        try:
+            return resolve(controller)
+        except UnknownControllerError as exc:
+            raise ApiError(str(exc), option) from exc
+    _PASSED[rec.name] = rec
+    return rec.name
 
 
 def simulate(topology: str | Sequence[int], leader: str,
