@@ -46,7 +46,7 @@ def test_builtin_records_keep_the_former_lists():
                                        "lcc")
     builtin = [r for r in R.records() if r.origin == "built-in"]
     assert {r.name for r in builtin if r.scope == "per-subsystem"} == {"mpc", "rl", "rl0"}
-    assert [r.name for r in builtin if r.cost == "slow"] == ["mpc"]
+    assert [r.name for r in builtin if r.cost == "slow"] == ["mpc", "deep-lcc"]
     assert R.is_slow("mpc+safety") and not R.is_slow("ctg") and not R.is_slow("idm")
     assert {r.name for r in R.records()} == set(R.CONTROLLERS)
     assert "mpc: receding-horizon QP" in R.describe()

@@ -118,10 +118,11 @@ _BUILTIN: dict[str, dict[str, Any]] = {
                 default_in=("robustness", "predictive", "evaluate"),
                 information_summary="vehicle ahead + the HDVs behind up to the next CAV (gaps, "
                                     "speeds by V2X)"),
-    # cost fast: a step is one batched product (the closed form; OSQP only where a bound
-    # binds). Not in the sweeps' defaults: their figures hold 8 series at most, and the
-    # predictive experiment is its comparison; named, the sweeps run it like the others
-    "deep-lcc": dict(spacing=_PAPER_SPACING,
+    # cost slow: most steps are one batched product (the closed form), but under actuator lag,
+    # delays and losses many bind beyond the active set and go to OSQP (tens of ms each).
+    # Not in the sweeps' defaults: their figures hold 8 series at most, and the predictive
+    # experiment is its comparison
+    "deep-lcc": dict(cost="slow", spacing=_PAPER_SPACING,
                      information=("every vehicle's speed and the CAVs' spacings (V2X)",
                                   "the head vehicle's past speed"),
                      default_in=("robustness", "predictive", "evaluate"),
