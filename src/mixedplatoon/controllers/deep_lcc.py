@@ -33,7 +33,9 @@ A are built once per topology and each platoon's OSQP problem is set up once in 
 step only q, l and u change. Each step first takes the optimum of the QP without its inequality
 rows, in closed form (the KKT inverse is built with P; one batched product for all platoons).
 Where it satisfies the inequality rows it is the QP's exact optimum and OSQP is not called;
-elsewhere OSQP solves, warm-started from it (``closed_form=False``: OSQP always). On the
+elsewhere a primal-dual active set on the same inverse, taken only with a KKT certificate, and
+OSQP, warm-started from the closed form, where it has none (``closed_form=False``: OSQP
+always). On the
 15-follower platoons OSQP's default tolerance moves commands by metres per second squared
 (docs/deep_lcc.md, measured), so the exact optimum is also the faithful one. Where a solve
 fails (infeasible, iteration limit) the CAVs get ctg 0.2 dd + 0.6 dv, a_min where the gap is
@@ -572,7 +574,7 @@ class DeepLCC:
                     self.n_active_set += 1
                     continue
             solver.update(q=q[p], l=lo[p], u=hi[p])
-            if g is not None:  # the constrained optimum is near the unconstrained one
+            if g is not None:  # the constrained optimum is near the closed form
                 solver.warm_start(x=g[p])
             self.n_osqp += 1
             res = solver.solve(raise_error=False)
