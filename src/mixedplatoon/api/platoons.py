@@ -309,11 +309,16 @@ def load_leaders(source: str | Path, min_duration_s: float | None = None,
 _PASSED: dict[str, ControllerRecord] = {}
 
 
-def _free(key: str) -> bool:
-    """Whether ``key`` is unregistered or holds a record passed earlier."""
-    from mixedplatoon.controllers.registry import controller_names, record
+def _free(name: str) -> bool:
+    """Whether controller ``name`` is unregistered or holds a record passed earlier."""
+    from mixedplatoon.controllers.record import UnknownControllerError
+    from mixedplatoon.controllers.registry import record
 
-    return key not in controller_names() or record(key) is _PASSED.get(key)
+    try:
+        rec = record(name)
+    except UnknownControllerError:
+        return True
+    return rec is _PASSED.get(rec.name)
 
 
 def _controller_key(controller: str | Controller | ControllerRecord,
@@ -325,7 +330,7 @@ def _controller_key(controller: str | Controller | ControllerRecord,
     from mixedplatoon.controllers.registry import register, resolve
 
     if isinstance(controller, ControllerRecord):
-        if not _free(controller.name.strip().lower()):
+        if not _free(controller.name):
             raise ApiError(f"controller record {controller.name!r}: the name is taken by a "
                            "registered controller; give the record another name", option)
         rec = register(controller, replace=True)

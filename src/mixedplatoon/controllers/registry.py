@@ -68,7 +68,8 @@ CONTROLLERS: dict[str, tuple[Callable[..., Controller], str]] = {
     "deep-lcc": (lambda **kw: _deep_lcc(**kw),
                  "DeeP-LCC: data-driven predictive QP over the whole mixed platoon (all vehicles' "
                  "speeds, CAV spacings, by V2X; T_ini 10, N 25, weights 1/0.5/0.1, lambda_g 100, "
-                 "lambda_y 1e4; the QP's closed-form optimum where no bound binds, else OSQP)"),
+                 "lambda_y 1e4; closed form where no bound binds, else a certified active set, "
+                 "else OSQP)"),
     "rl": (lambda **kw: _rl_module(energy_weight=2.5, **kw),
            "shipped RL modules M_k (energy weight F = 2.5), one per subsystem"),
     "rl0": (lambda **kw: _rl_module(energy_weight=0.0, **kw),
@@ -118,8 +119,8 @@ _BUILTIN: dict[str, dict[str, Any]] = {
                 default_in=("robustness", "predictive", "evaluate"),
                 information_summary="vehicle ahead + the HDVs behind up to the next CAV (gaps, "
                                     "speeds by V2X)"),
-    # cost slow: most steps are one batched product (the closed form), but under actuator lag,
-    # delays and losses many bind beyond the active set and go to OSQP (tens of ms each).
+    # cost slow: most steps are one batched product (the closed form), but a quick robustness
+    # run (lag, delays, losses) with it behind every leader spent its time in OSQP's solve.
     # Not in the sweeps' defaults: their figures hold 8 series at most, and the predictive
     # experiment is its comparison
     "deep-lcc": dict(cost="slow", spacing=_PAPER_SPACING,
